@@ -1,0 +1,55 @@
+"""Skeleton math: forward kinematics and the character's heading.
+
+Joints are stored parent-before-child: ``parents[j] < j`` for every joint but the
+root, whose parent is ``-1``. Quaternions follow :mod:`qtg_runtime.quat`.
+"""
+
+import numpy as np
+
+from . import quat
+
+UP = np.array([0.0, 1.0, 0.0])
+FORWARD = np.array([0.0, 0.0, 1.0])
+
+
+def forward_kinematics(local_rot, local_pos, parents):
+    """Global rotations and positions of every joint.
+
+    local_rot: ``(..., J, 4)`` local joint rotations.
+    local_pos: ``(..., J, 3)`` local joint positions (the offsets; the root's is its
+        global position).
+    parents: ``(J,)`` parent indices, parents before children.
+    Returns ``(global_rot (..., J, 4), global_pos (..., J, 3))``.
+    """
+    local_rot = np.asarray(local_rot)
+    local_pos = np.broadcast_to(local_pos, local_rot.shape[:-1] + (3,))
+    g_rot = [local_rot[..., 0, :]]
+    g_pos = [local_pos[..., 0, :]]
+    for j in range(1, len(parents)):
+        p = parents[j]
+        g_pos.append(quat.rotate(g_rot[p], local_pos[..., j, :]) + g_pos[p])
+        g_rot.append(quat.mul(g_rot[p], local_rot[..., j, :]))
+    return np.stack(g_rot, axis=-2), np.stack(g_pos, axis=-2)
+
+
+def global_positions(local_rot, local_pos, parents):
+    """Global joint positions ``(..., J, 3)``; see :func:`forward_kinematics`."""
+    return forward_kinematics(local_rot, local_pos, parents)[1]
+
+
+def heading(root_rot, forward=FORWARD):
+    """Rotations about the up axis ``(..., 4)`` that carry ``forward`` to the
+    ground-plane projection of where ``root_rot`` ``(..., 4)`` sends it."""
+    return quat.from_angle_axis(heading_angle(root_rot, forward), UP)
+
+
+def heading_angle(root_rot, forward=FORWARD):
+    """The heading of :func:`heading` as an angle about the up axis, ``(...)``."""
+    f = quat.rotate(root_rot, np.broadcast_to(forward, np.shape(root_rot)[:-1] + (3,)))
+    return np.arctan2(f[..., 0], f[..., 2]) - np.arctan2(forward[0], forward[2])
+
+
+def remove_heading(root_rot, forward=FORWARD):
+    """``root_rot`` with its heading taken out: ``inv(heading) * root_rot``."""
+    return quat.inv_mul(heading(root_rot, forward), root_rot)
+
