@@ -99,3 +99,13 @@ def relativise(root_pos, rot, forward=skeleton.FORWARD):
     origin, heading = reference(root_pos[..., 0, :], rot[..., 0, 0, :], forward)
     pos, rot = to_local(root_pos, quat.normalize(rot), origin, heading)
     return pos, sign_window(rot), origin, heading
+
+
+def global_positions(root_pos, rot, offsets, parents):
+    """Global joint positions ``(..., J, 3)`` of frames given as root positions
+    ``(..., 3)`` and rotations ``(..., J, 4)`` (root global, others local), on the
+    skeleton ``offsets`` ``(J, 3)``, ``parents`` ``(J,)``."""
+    rot = np.asarray(rot)
+    local = np.array(np.broadcast_to(offsets, rot.shape[:-1] + (3,)), dtype=np.result_type(rot, offsets))
+    local[..., 0, :] = root_pos
+    return skeleton.global_positions(rot, local, parents)

@@ -1,0 +1,92 @@
+"""The ``qtg`` command line.
+
+Each subcommand imports what it needs inside its handler, so commands that only
+use the NumPy runtime (``generate``, ``evaluate``) start without importing torch.
+"""
+
+import argparse
+import sys
+
+
+def cmd_prepare(a):
+    from . import dataset
+
+    config = dataset.Config(transition=a.transition, holdout_kind=a.holdout_kind)
+    if a.joints:
+        config.joints = a.joints.split(",")
+    summary = dataset.prepare(a.data, a.out, config, progress=not a.quiet)
+    print(f"wrote {summary['out']}")
+    print(f"{'split':8s} {'clips':>6s} {'frames':>8s} {'windows (stride 10)':>20s}")
+    for split in ("train", "val", "test", "holdout"):
+        s = summary[split]
+        print(f"{split:8s} {s['clips']:6d} {s['frames']:8d} {s['windows']:20d}")
+    print(f"{summary['joints']} model joints; clips loaded in {summary['load_seconds']:.1f} s, "
+          f"{summary['seconds']:.1f} s in all")
+
+
+def cmd_train(a):
+    from . import train
+
+    opts = {k: getattr(a, k) for k in train.default_args() if hasattr(a, k) and getattr(a, k) is not None}
+    opts["progress"] = not a.quiet
+    best = train.train(a.data, a.out, resume=a.resume, **opts)
+    print(f"best checkpoint: {best}")
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="qtg", description="Neural animation transitions: train, export, evaluate, generate.")
+    from . import __version__
+    p.add_argument("--version", action="version", version=f"qtg {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("prepare", help="build the transition dataset cache from BVH clips")
+    s.add_argument("--data", required=True, help="folder of .bvh/.bvh.gz files, or a .tar.xz archive of them")
+    s.add_argument("--out", required=True, help="output .npz cache")
+    s.add_argument("--transition", type=int, default=30, help="transition length T in frames (default 30)")
+    s.add_argument("--holdout-kind", default="walk-turn-right", help="motion kind held out from training")
+    s.add_argument("--joints", help="comma-separated model joints (default: every joint whose rotation moves)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_prepare)
+
+    s = sub.add_parser("train", help="train QTG or RTN on a prepared cache")
+    s.add_argument("--data", required=True, help="dataset cache from `qtg prepare`")
+    s.add_argument("--model", choices=["qtg", "rtn"], default="qtg")
+    s.add_argument("--out", required=True, help="run folder (checkpoints last.pt, best.pt and log.jsonl)")
+    s.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    s.add_argument("--epochs", type=int)
+    s.add_argument("--batch", type=int)
+    s.add_argument("--lr", type=float)
+    s.add_argument("--beta1", type=float)
+    s.add_argument("--beta2", type=float)
+    s.add_argument("--weight-decay", dest="weight_decay", type=float)
+    s.add_argument("--lr-decay-epochs", dest="lr_decay_epochs", type=int, help="cosine decay of the lr to 0 over this many epochs")
+    s.add_argument("--stride", type=int, help="window stride of the training clips (default 5)")
+    s.add_argument("--seed", type=int)
+    s.add_argument("--w-pose", dest="w_pose", type=float, help="weight of the pose-vector MAE (paper loss)")
+    s.add_argument("--w-pos", dest="w_pos", type=float, help="weight of the global position term (m)")
+    s.add_argument("--w-vel", dest="w_vel", type=float, help="weight of the global velocity (seam) term")
+    s.add_argument("--w-recon", dest="w_recon", type=float, help="weight of the auto-encoder term (paper form)")
+    s.add_argument("--latent", type=int)
+    s.add_argument("--hidden", type=int)
+    s.add_argument("--gru", type=int)
+    s.add_argument("--base", choices=["hermite", "lerp", "none"], help="blend the QTG corrects ('none': the paper's form)")
+    s.add_argument("--threads", type=int, help="torch threads (default 1)")
+    s.add_argument("--max-minutes", dest="max_minutes", type=float, help="stop (with a checkpoint) after this long")
+    s.add_argument("--max-steps", dest="max_steps", type=int, help="stop (with a checkpoint) after this many steps in all")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    try:
+        return a.func(a) or 0
+    except (ValueError, FileNotFoundError, KeyError) as e:
+        print(f"qtg {a.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
