@@ -2,10 +2,28 @@
 
 Each subcommand imports what it needs inside its handler, so commands that only
 use the NumPy runtime (``generate``, ``evaluate``) start without importing torch.
+
+Subcommands other than ``prepare`` and ``train`` live in the module named in
+``COMMANDS``: it provides ``add_arguments(parser)`` and ``run(args)``, and its
+top level imports only numpy, the standard library and ``qtg_runtime`` (torch,
+onnx and matplotlib are imported inside functions), so building the parser
+stays fast.
 """
 
 import argparse
+import importlib
 import sys
+
+# (name, module under qtg_export, help)
+COMMANDS = [
+    ("export", "exporter", "export a checkpoint to ONNX and to the NumPy weight file"),
+    ("check", "exporter", "compare an exported .npz and .onnx pair (and the torch checkpoint)"),
+    ("ops", "ops", "count multiply-accumulates per transition of QTG and RTN"),
+    ("evaluate", "evaluate", "evaluate QTG and the classical baselines on held-out windows"),
+    ("bench", "bench", "time every engine side by side"),
+    ("generate", "generate", "generate a transition between two BVH clips"),
+    ("demo", "demo", "run the offline demo on the shipped sample and model"),
+]
 
 
 def cmd_prepare(a):
@@ -75,6 +93,17 @@ def build_parser():
     s.add_argument("--max-steps", dest="max_steps", type=int, help="stop (with a checkpoint) after this many steps in all")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train)
+
+    for name, module, help_text in COMMANDS:
+        try:
+            mod = importlib.import_module(f"{__package__}.{module}")
+        except ModuleNotFoundError as e:
+            if e.name != f"{__package__}.{module}":
+                raise
+            continue  # not written yet
+        s = sub.add_parser(name, help=help_text)
+        getattr(mod, f"add_{name}_arguments", getattr(mod, "add_arguments", None))(s)
+        s.set_defaults(func=getattr(mod, f"run_{name}", getattr(mod, "run", None)))
     return p
 
 
