@@ -59,8 +59,11 @@ def clip_kind(name):
 
 
 def clip_split(name, config):
-    """Deterministic split of a clip from a hash of its base name."""
+    """Deterministic split of a clip from a hash of its base name (``.bvh``; a
+    ``.bvh.gz`` copy of a clip lands in the same split)."""
     base = os.path.basename(name)
+    if base.endswith(".gz"):
+        base = base[:-3]
     u = int(hashlib.sha1(base.encode()).hexdigest()[:8], 16) / 2 ** 32
     if u < config.test_fraction:
         return "test"
