@@ -201,52 +201,94 @@ def from_euler(angles, order="zxy"):
     rotation is intrinsic in that order, as BVH defines it: for ``"zxy"`` the result
     is ``Rz * Rx * Ry``.
     """
-    order = order.lower()
+    order = _check_order(order)
     angles = np.asarray(angles)
+    if angles.shape[-1:] != (3,):
+        raise ValueError(f"from_euler: angles must have shape (..., 3), got {angles.shape}")
     q = from_angle_axis(angles[..., 0], AXES[order[0]])
     for i in (1, 2):
         q = mul(q, from_angle_axis(angles[..., i], AXES[order[i]]))
     return q
 
 
-def to_euler(q, order="zxy"):
+ORDERS = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx", "xyx", "xzx", "yxy", "yzy", "zxz", "zyz")
+
+
+def _check_order(order):
+    order = str(order).lower()
+    if order not in ORDERS:
+        raise ValueError(f"Euler order {order!r}: expected one of {', '.join(ORDERS)}")
+    return order
+
+
+def to_euler(q, order="zxy", eps=1e-12):
     """Euler angles ``(..., 3)`` in radians such that ``from_euler(to_euler(q, o), o)``
-    is the rotation ``q``. Any of the 12 orders (Tait-Bryan and proper Euler)."""
-    order = order.lower()
-    m = to_matrix(normalize(q))
-    i, j, k = ("xyz".index(c) for c in order)
-    if i == k:
-        return _to_proper_euler(m, i, j)
-    # R = R_i(a) R_j(b) R_k(c); sign of the permutation (i, j, k).
-    sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    b = np.arcsin(np.clip(sign * m[..., i, k], -1.0, 1.0))
-    a = np.arctan2(-sign * m[..., j, k], m[..., k, k])
-    c = np.arctan2(-sign * m[..., i, j], m[..., i, i])
-    # Gimbal lock: put the whole remaining rotation into the first angle.
-    lock = np.abs(sign * m[..., i, k]) > 1.0 - 1e-9
-    a_lock = np.arctan2(sign * m[..., k, j], m[..., j, j])
-    a = np.where(lock, a_lock, a)
-    c = np.where(lock, 0.0, c)
-    return np.stack([a, b, c], axis=-1)
+    is the rotation ``q``, for any of the 12 orders (Tait-Bryan and proper Euler).
+
+    The middle angle is in ``[-pi/2, pi/2]`` (Tait-Bryan) or ``[0, pi]`` (proper),
+    the others in ``[-pi, pi]``. At gimbal lock the free rotation goes into the
+    first angle and the last is zero.
+
+    Works on the quaternion directly (Bernardes & Viollet 2022, "Quaternion to
+    Euler angles conversion: a direct, general and computationally efficient
+    method"): half-angle sums and differences from ``arctan2`` stay accurate to
+    rounding error right up to gimbal lock, where an ``arcsin`` of a matrix entry
+    loses half the digits.
+    """
+    order = _check_order(order)
+    q = normalize(np.asarray(q, dtype=np.float64))
+    # from_euler's intrinsic R_o0(a0) R_o1(a1) R_o2(a2) is the extrinsic sequence
+    # (i, j, k) = (o2, o1, o0) with angles (t1, t2, t3) = (a2, a1, a0).
+    i, j, k = (1 + "xyz".index(c) for c in order[::-1])
+    proper = i == k
+    if proper:
+        k = 6 - i - j
+    e = (i - j) * (j - k) * (k - i) / 2.0  # +1 for an even permutation, -1 for odd
+    w, qi, qj, qk = q[..., 0], q[..., i], q[..., j], q[..., k]
+    if proper:
+        a, b, c, d = w, qi, qj, qk * e
+    else:
+        a, b, c, d = w - qj, qi + qk * e, qj + w, qk * e - qi
+    t2 = 2.0 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    plus = np.arctan2(b, a)
+    minus = np.arctan2(d, c)
+    # Gimbal lock: only t1 + t3 (t2 = 0) or t3 - t1 (t2 = pi) is defined; set t1 = 0.
+    lock0 = np.abs(t2) < eps
+    lock1 = np.abs(t2 - np.pi) < eps
+    t1 = np.where(lock0 | lock1, 0.0, plus - minus)
+    t3 = np.where(lock0, 2.0 * plus, np.where(lock1, 2.0 * minus, plus + minus))
+    if not proper:
+        t3 = e * t3
+        t2 = t2 - np.pi / 2.0
+    return np.stack([_wrap(t3), t2, _wrap(t1)], axis=-1)
 
 
-def _to_proper_euler(m, i, j):
-    """Angles for ``R = R_i(a) R_j(b) R_i(c)`` from matrices ``(..., 3, 3)``."""
-    k = 3 - i - j
-    sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    b = np.arccos(np.clip(m[..., i, i], -1.0, 1.0))
-    a = np.arctan2(m[..., j, i], -sign * m[..., k, i])
-    c = np.arctan2(m[..., i, j], sign * m[..., i, k])
-    lock = np.abs(np.sin(b)) < 1e-9
-    # At b = 0 (or pi) only a + c (or a - c) is defined: keep it in a.
-    a_lock = np.arctan2(sign * m[..., k, j], m[..., j, j])
-    a = np.where(lock, a_lock, a)
-    c = np.where(lock, 0.0, c)
-    return np.stack([a, b, c], axis=-1)
+def _wrap(a):
+    """Angles in ``[-2 pi, 2 pi]`` wrapped to ``[-pi, pi]``."""
+    return np.where(a > np.pi, a - 2.0 * np.pi, np.where(a < -np.pi, a + 2.0 * np.pi, a))
 
 
-def between(a, b):
-    """Shortest rotations ``(..., 4)`` taking unit vectors ``a`` to ``b`` ``(..., 3)``."""
+def _check_order(order):
+    order = str(order).lower()
+    if len(order) != 3 or any(c not in "xyz" for c in order) or order[0] == order[1] or order[1] == order[2]:
+        raise ValueError(f"Euler order must be 3 of the axes 'xyz', no axis twice in a row (e.g. 'zxy', 'xyx'), got {order!r}")
+    return order
+
+
+def between(a, b, eps=EPS):
+    """Shortest rotations ``(..., 4)`` taking the directions of vectors ``a`` to those
+    of ``b`` ``(..., 3)``. Opposite vectors give a half turn about an axis
+    perpendicular to ``a``."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
     c = np.cross(a, b)
     w = np.sqrt(np.sum(a * a, axis=-1) * np.sum(b * b, axis=-1)) + np.sum(a * b, axis=-1)
-    return normalize(np.concatenate([w[..., None], c], axis=-1))
+    q = np.concatenate([w[..., None], c], axis=-1)
+    # Opposite directions: w and c vanish; turn half way round about any perpendicular.
+    scale = np.sqrt(np.sum(a * a, axis=-1) * np.sum(b * b, axis=-1))
+    opposite = (np.linalg.norm(q, axis=-1) <= eps * np.maximum(scale, eps)) & (scale > 0.0)
+    if np.any(opposite):
+        helper = np.where(np.abs(a[..., :1]) < 0.9, AXES["x"], AXES["y"])
+        perp = np.cross(a, helper)
+        q = np.where(opposite[..., None], np.concatenate([np.zeros_like(w)[..., None], perp], axis=-1), q)
+    return normalize(q)

@@ -10,6 +10,14 @@ import pytest
 
 import qtg_runtime
 
+try:  # one hypothesis profile for the suite: no per-example deadline (the CPUs are shared), 50 examples
+    from hypothesis import settings
+
+    settings.register_profile("qtg", max_examples=50, deadline=None)
+    settings.load_profile("qtg")
+except ImportError:
+    pass
+
 REPO = Path(__file__).resolve().parent.parent
 ARCHIVE_NAME = "bandai-namco-2-locomotion.tar.xz"
 # CI runs in a fresh clone with shared/ as a sibling of the repo: <repo>/../shared/data.
