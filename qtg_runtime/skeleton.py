@@ -22,7 +22,18 @@ def forward_kinematics(local_rot, local_pos, parents):
     Returns ``(global_rot (..., J, 4), global_pos (..., J, 3))``.
     """
     local_rot = np.asarray(local_rot)
-    local_pos = np.broadcast_to(local_pos, local_rot.shape[:-1] + (3,))
+    parents = np.asarray(parents)
+    J = len(parents)
+    if local_rot.ndim < 2 or local_rot.shape[-2:] != (J, 4):
+        raise ValueError(f"local_rot: expected shape (..., {J}, 4) for {J} parents, got {local_rot.shape}")
+    if J and (parents[0] != -1 or np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, J))):
+        raise ValueError(f"parents: the root (index 0) must have parent -1 and every other joint "
+                         f"a parent before it, got {parents.tolist()}")
+    try:
+        local_pos = np.broadcast_to(local_pos, local_rot.shape[:-1] + (3,))
+    except ValueError:
+        raise ValueError(f"local_pos: expected shape (..., {J}, 3) matching local_rot {local_rot.shape}, "
+                         f"got {np.shape(local_pos)}") from None
     g_rot = [local_rot[..., 0, :]]
     g_pos = [local_pos[..., 0, :]]
     for j in range(1, len(parents)):

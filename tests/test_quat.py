@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from qtg_runtime import quat
 
 ORDERS = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx", "xyx", "xzx", "yxy", "yzy", "zxz", "zyz"]
-SETTINGS = settings(max_examples=50, deadline=None)
 
 unit = st.floats(-1.0, 1.0, allow_nan=False)
 raw_quats = st.tuples(unit, unit, unit, unit).map(np.array).filter(lambda q: np.linalg.norm(q) > 1e-3)
@@ -54,14 +53,12 @@ def random_quats(n, seed=0):
 
 # -- products and inverses ---------------------------------------------------------------
 
-@SETTINGS
 @given(raw_quats)
 def test_q_times_inverse_is_identity(q):
     for r in (quat.mul(q, quat.inv(q)), quat.mul(quat.inv(q), q)):
         np.testing.assert_allclose(r, [1, 0, 0, 0], atol=1e-12)
 
 
-@SETTINGS
 @given(quats)
 def test_conj_is_inverse_of_unit_quaternion(q):
     np.testing.assert_allclose(quat.mul(q, quat.conj(q)), [1, 0, 0, 0], atol=1e-12)
@@ -69,7 +66,6 @@ def test_conj_is_inverse_of_unit_quaternion(q):
     np.testing.assert_allclose(quat.mul_inv(q, q), [1, 0, 0, 0], atol=1e-12)
 
 
-@SETTINGS
 @given(quats, quats, vectors)
 def test_mul_is_b_then_a(a, b, v):
     np.testing.assert_allclose(quat.rotate(quat.mul(a, b), v), quat.rotate(a, quat.rotate(b, v)), atol=1e-9)
@@ -88,14 +84,12 @@ def test_hamilton_units():
 
 # -- rotating vectors and matrices --------------------------------------------------------
 
-@SETTINGS
 @given(angles)
 def test_to_matrix_matches_hand_built_axis_rotations(a):
     for name, axis in quat.AXES.items():
         np.testing.assert_allclose(quat.to_matrix(quat.from_angle_axis(a, axis)), HAND[name](a), atol=1e-12)
 
 
-@SETTINGS
 @given(quats, vectors)
 def test_rotate_equals_matrix_times_vector(q, v):
     np.testing.assert_allclose(quat.rotate(q, v), quat.to_matrix(q) @ v, atol=1e-9)
@@ -108,7 +102,6 @@ def test_rotate_quarter_turn_about_y():
     np.testing.assert_allclose(quat.rotate(q, [1.0, 0.0, 0.0]), [0.0, 0.0, -1.0], atol=1e-15)
 
 
-@SETTINGS
 @given(quats)
 def test_matrix_round_trip(q):
     m = quat.to_matrix(q)
@@ -145,13 +138,11 @@ def test_zero_norm_normalize_gives_identity(dtype):
     assert np.all(np.isfinite(quat.normalize(np.zeros(4))))
 
 
-@SETTINGS
 @given(raw_quats)
 def test_normalize_gives_unit_norm(q):
     np.testing.assert_allclose(np.linalg.norm(quat.normalize(q)), 1.0, atol=1e-12)
 
 
-@SETTINGS
 @given(st.integers(0, 2 ** 32 - 1), st.sampled_from([0, 1]))
 def test_unroll_keeps_rotations_and_makes_neighbours_agree(seed, axis):
     rng = np.random.default_rng(seed)
@@ -179,14 +170,12 @@ def test_abs_takes_w_non_negative():
 
 # -- slerp --------------------------------------------------------------------------------
 
-@SETTINGS
 @given(quats, quats)
 def test_slerp_end_points(a, b):
     np.testing.assert_allclose(quat.slerp(a, b, 0.0), a, atol=1e-9)
     assert rotation_distance(quat.slerp(a, b, 1.0), b) < 1e-9
 
 
-@SETTINGS
 @given(quats, quats, st.floats(0.0, 1.0))
 def test_slerp_takes_the_shortest_path_at_constant_speed(a, b, t):
     total = angle_between(a, b)  # the shortest angle, in [0, pi]
@@ -215,7 +204,6 @@ def test_slerp_shortest_path_by_hand():
 # -- Euler angles -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("order", ORDERS)
-@SETTINGS
 @given(q=quats)
 def test_euler_round_trip_from_quaternion(order, q):
     e = quat.to_euler(q, order)
@@ -236,7 +224,6 @@ def _middle_angle(order, offset, end):
 
 
 @pytest.mark.parametrize("order", ORDERS)
-@SETTINGS
 @given(a=angles, c=angles, offset=st.sampled_from([0.0, 1e-12, 1e-9, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 1e-3]),
        end=st.sampled_from([0, 1]))
 def test_euler_round_trip_at_and_near_gimbal_lock(order, a, c, offset, end):
@@ -249,7 +236,6 @@ def test_euler_round_trip_at_and_near_gimbal_lock(order, a, c, offset, end):
 
 
 @pytest.mark.parametrize("order", ORDERS)
-@SETTINGS
 @given(a=st.floats(-3.1, 3.1), b=st.floats(0.01, 3.13), c=st.floats(-3.1, 3.1))
 def test_euler_angles_recovered_away_from_lock(order, a, b, c):
     """Inside the canonical ranges the angles are unique, so they come back exactly."""
@@ -269,7 +255,6 @@ def test_euler_batches_and_degrees_of_bvh(order):
     np.testing.assert_array_equal(quat.from_euler(e, order.upper()), quat.from_euler(e, order))
 
 
-@SETTINGS
 @given(angles, angles, angles)
 def test_from_euler_zxy_is_rz_rx_ry(z, x, y):
     """BVH semantics: channels 'Zrotation Xrotation Yrotation' mean R = Rz Rx Ry."""
@@ -298,7 +283,6 @@ def test_euler_rejects_unknown_order():
 
 # -- log / exp, angle-axis ----------------------------------------------------------------
 
-@SETTINGS
 @given(quats)
 def test_exp_of_log_is_identity_map(q):
     v = quat.log(q)
@@ -308,7 +292,6 @@ def test_exp_of_log_is_identity_map(q):
         np.testing.assert_allclose(quat.exp(v), q, atol=1e-9)
 
 
-@SETTINGS
 @given(directions, st.floats(0.0, np.pi - 1e-3))
 def test_log_of_exp_is_identity_map(axis, half_angle):
     v = axis * half_angle
@@ -324,7 +307,6 @@ def test_log_exp_by_hand():
     np.testing.assert_allclose(quat.to_scaled_angle_axis(q), [0.0, 0.0, np.pi / 2], atol=1e-15)
 
 
-@SETTINGS
 @given(directions, st.floats(1e-3, np.pi - 1e-3))
 def test_angle_axis_round_trip(axis, angle):
     q = quat.from_angle_axis(angle, axis)
@@ -337,7 +319,6 @@ def test_angle_axis_round_trip(axis, angle):
     np.testing.assert_allclose(quat.to_scaled_angle_axis(quat.from_scaled_angle_axis(v)), v, atol=1e-9)
 
 
-@SETTINGS
 @given(quats)
 def test_quaternion_to_angle_axis_and_back(q):
     a, ax = quat.to_angle_axis(q)
@@ -355,7 +336,6 @@ def test_angle_axis_of_identity():
 
 # -- between ------------------------------------------------------------------------------
 
-@SETTINGS
 @given(directions, directions)
 def test_between_takes_a_to_b(a, b):
     q = quat.between(a, b)
