@@ -16,6 +16,7 @@ used as the second validation set.
 """
 
 import dataclasses
+import gzip
 import hashlib
 import io
 import json
@@ -23,12 +24,16 @@ import os
 import re
 import tarfile
 import time
+import zipfile
 
 import numpy as np
 
 from qtg_runtime import bvh, quat, skeleton, space
 
 CACHE_VERSION = 1
+# Entries every cache of CACHE_VERSION has.
+REQUIRED = {"version", "config", "names", "kinds", "splits", "starts", "root_pos", "rot",
+            "joint_names", "parents", "offsets", "fps"}
 FPS = 30.0
 LICENSE = "CC BY-NC 4.0 (https://creativecommons.org/licenses/by-nc/4.0/)"
 ATTRIBUTION = ("Bandai Namco Research Motion Dataset, (c) Bandai Namco Research Inc., "
@@ -86,9 +91,13 @@ def iter_sources(source):
             yield os.path.basename(path), (lambda p=path: bvh.load(p))
     elif tarfile.is_tarfile(source):
         with tarfile.open(source) as tar:
-            members = sorted((m for m in tar.getmembers() if m.isfile() and m.name.endswith(".bvh")), key=lambda m: m.name)
+            members = sorted((m for m in tar.getmembers() if m.isfile() and m.name.endswith((".bvh", ".bvh.gz"))),
+                             key=lambda m: m.name)
             for m in members:
-                text = tar.extractfile(m).read().decode("utf-8")
+                raw = tar.extractfile(m).read()
+                if m.name.endswith(".gz"):
+                    raw = gzip.decompress(raw)
+                text = raw.decode("utf-8")
                 yield os.path.basename(m.name), (lambda t=text, n=f"{source}:{m.name}": bvh.loads(t, n))
     elif os.path.isfile(source) and source.endswith((".bvh", ".bvh.gz")):
         yield os.path.basename(source), (lambda: bvh.load(source))
@@ -99,15 +108,24 @@ def iter_sources(source):
 def resample(root_pos, rot, fps_in, fps_out):
     """Resample a clip ``(F, 3)``, ``(F, J, 4)`` from ``fps_in`` to ``fps_out``
     (linear for positions, slerp for rotations)."""
-    if abs(fps_in - fps_out) < 1e-3:
-        return root_pos, rot
     F = root_pos.shape[0]
+    if abs(fps_in - fps_out) < 1e-3 or F < 2:
+        return root_pos, rot
     t = np.arange(0.0, (F - 1) / fps_in + 1e-9, 1.0 / fps_out) * fps_in
     i0 = np.minimum(np.floor(t).astype(int), F - 2)
     a = t - i0
     pos = root_pos[i0] * (1 - a[:, None]) + root_pos[i0 + 1] * a[:, None]
     r = quat.slerp(rot[i0], rot[i0 + 1], np.broadcast_to(a[:, None], rot[i0].shape[:-1]))
     return pos, r
+
+
+def nominal_fps(frame_time):
+    """Frames per second of a BVH ``Frame Time``: the nearest whole rate where the
+    time was evidently rounded (``0.0166667`` is 60 fps, not 59.9999), so that a long
+    clip's resampled frames do not drift off the source frames."""
+    fps = 1.0 / float(frame_time)
+    whole = round(fps)
+    return float(whole) if whole > 0 and abs(fps - whole) <= 1e-5 * fps else fps
 
 
 def moving_joints(motion, tol=1e-6):
@@ -162,7 +180,7 @@ def prepare(source, out, config=None, progress=True):
             skel = (joints, parents, offsets)
         idx = [motion.index(j) for j in skel[0]]
         pos, rot = clip_arrays(motion, idx)
-        pos, rot = resample(pos, rot, motion.fps, config.fps)
+        pos, rot = resample(pos, rot, nominal_fps(motion.frame_time), config.fps)
         names.append(name)
         kinds.append(clip_kind(name))
         splits.append(clip_split(name, config))
@@ -310,10 +328,13 @@ def load(path):
     try:
         with np.load(os.fspath(path), allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise ValueError(f"{path}: not a QTG dataset cache ({e})") from None
     if "version" not in data:
         raise ValueError(f"{path}: not a QTG dataset cache (no 'version' entry)")
     if int(data["version"]) != CACHE_VERSION:
         raise ValueError(f"{path}: dataset cache version {int(data['version'])}, this code reads version {CACHE_VERSION}; run `qtg prepare` again")
+    missing = sorted(REQUIRED - set(data))
+    if missing:
+        raise ValueError(f"{path}: not a complete QTG dataset cache (missing {', '.join(missing)}); run `qtg prepare` again")
     return Dataset(data)
