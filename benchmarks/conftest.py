@@ -1,0 +1,76 @@
+"""Shared set-up of the pytest-benchmark files: the same engines and inputs as
+``qtg bench`` (export/bench.py), built once per session so quick CI runs stay cheap.
+
+Every benchmark is parametrised over the batch sizes ``BATCHES`` and, for the model
+engines, over ``THREADS`` ("1": every thread pool limited to one thread, as the
+runtime recommends at batch 1; "default": the engine's own threading). Benchmarks
+are grouped by batch size, so pytest-benchmark's table puts the engines side by
+side. They assert the outputs' shapes, never anything about time. Constants and
+helpers the benchmark files import are in ``benchutil.py`` (a unique module name:
+``tests/`` has a ``conftest.py`` too).
+
+Inputs are real context windows of the shipped sample clips (prepared in a
+fraction of a second), repeated up to the largest batch.
+"""
+
+import os
+
+import pytest
+
+from benchutil import BATCHES, THREADS
+from qtg_export import bench
+
+
+@pytest.fixture(scope="session")
+def inputs():
+    """:class:`qtg_export.bench.Inputs` of the sample clips."""
+    return bench.load_inputs(max(BATCHES), data="sample")
+
+
+@pytest.fixture(scope="session")
+def feeds(inputs):
+    """``{batch: arrays}`` of contiguous inputs for every batch size (prepared once)."""
+    return {b: inputs.batch(b) for b in BATCHES}
+
+
+@pytest.fixture(scope="session")
+def runtime_model():
+    """The shipped NumPy runtime model; skips when it is not there."""
+    if not os.path.exists(bench.SHIPPED_NPZ):
+        pytest.skip(f"no shipped model at {bench.SHIPPED_NPZ}")
+    model = bench.load_runtime(bench.SHIPPED_NPZ)
+    if model is None:
+        pytest.skip("qtg_runtime.load_model is not available")
+    return model
+
+
+@pytest.fixture(scope="session")
+def torch_qtg():
+    """``(model, how it was obtained)``: the torch QTG for the shipped weights (or of
+    its sizes, randomly initialised, when the weights cannot be rebuilt)."""
+    pytest.importorskip("torch")
+    return bench.torch_model(bench.SHIPPED_NPZ)
+
+
+@pytest.fixture(scope="session")
+def onnx_path(tmp_path_factory):
+    """The shipped ONNX graph, or the torch model exported to a temporary file."""
+    path = os.path.splitext(bench.SHIPPED_NPZ)[0] + ".onnx"
+    if os.path.exists(path):
+        return path
+    pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    model, _ = bench.torch_model(bench.SHIPPED_NPZ)
+    return bench.export_onnx(model, str(tmp_path_factory.mktemp("onnx") / "qtg.onnx"))
+
+
+@pytest.fixture(scope="session")
+def ort_sessions(onnx_path):
+    """``{"1": session, "default": session}`` of onnxruntime on the ONNX graph."""
+    pytest.importorskip("onnxruntime")
+    return {t: bench.ort_session(onnx_path, t == "1") for t in THREADS}
+
+
+@pytest.fixture(scope="session")
+def pose_size(inputs):
+    return inputs.past.shape[-1]

@@ -1,0 +1,56 @@
+"""``qtg bench`` itself: one short run end to end (not a timing benchmark)."""
+
+import json
+
+import pytest
+
+from benchutil import BATCHES  # noqa: F401  (the same module set-up as the benchmarks)
+from qtg_export import bench, cli
+
+pytest.importorskip("torch")
+pytest.importorskip("onnxruntime")
+
+
+def test_parse_batches():
+    assert bench.parse_batches("1,64, 256") == [1, 64, 256]
+    for bad in ("", "0", "1,x", "-3"):
+        with pytest.raises(ValueError, match="--batch"):
+            bench.parse_batches(bad)
+
+
+def test_time_calls_counts_rounds():
+    calls = []
+    t = bench.time_calls(lambda: calls.append(1), rounds=7, max_seconds=10, warmup_seconds=0)
+    assert t.shape == (7,) and (t >= 0).all()
+    assert len(calls) == 3 + 7  # 3 warm-up calls at least, then the timed ones
+
+
+def test_qtg_bench_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    rc = cli.main(["bench", "--batch", "1,3", "--rounds", "3", "--max-time", "0", "--data", "sample",
+                   "--engines", "onnxruntime,baselines", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "| engine |" in text and "blas" in text
+    doc = json.loads(out.read_text())
+    assert doc["version"] == bench.JSON_VERSION
+    rows = doc["rows"]
+    engines = {(r["engine"], r["threads"]) for r in rows}
+    assert {("onnxruntime", "1"), ("onnxruntime", "default")} <= engines
+    assert {r["batch"] for r in rows} == {1, 3}
+    macs = doc["model"]["macs_per_transition"]
+    for r in rows:
+        assert r["rounds"] >= 3
+        assert r["per_transition_us"] == pytest.approx(r["median_us"] / r["batch"])
+        assert r["budget_ratio"] == pytest.approx(r["median_us"] / r["batch"] / 330.0)
+        if r["engine"] == "onnxruntime":
+            assert r["vs_onnxruntime"] == 1.0
+            assert r["gflops"] == pytest.approx(2 * macs * r["batch"] / (r["median_us"] * 1e3))
+
+
+def test_qtg_bench_rejects_bad_arguments(capsys):
+    assert cli.main(["bench", "--batch", "0"]) == 2
+    assert "--batch" in capsys.readouterr().err
+    assert cli.main(["bench", "--engines", "gpu"]) == 2
+    assert "--engines" in capsys.readouterr().err
+    assert cli.main(["bench", "--model", "/nonexistent/x.npz"]) == 2

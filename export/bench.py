@@ -1,0 +1,518 @@
+"""``qtg bench``: every engine side by side, in one run, on the same model and inputs.
+
+    qtg bench [--model MODEL.npz] [--batch 1,64,256] [--json OUT.json] [--rounds N]
+
+Engines (each at every batch size):
+
+- ``numpy run``: the NumPy runtime, ``model.run(past, target)`` in model space;
+- ``numpy generate``: ``model.generate_transition(...)`` in world space, with the
+  conversions to and from model space;
+- ``onnxruntime``: the exported ONNX graph of the same model;
+- ``torch``: the PyTorch model, eager, under ``torch.inference_mode()``;
+- ``interpolation`` and ``inertialization``: the classical baselines
+  (:mod:`qtg_runtime.baselines`), for scale.
+
+Each model engine runs twice: on one thread (threadpoolctl limits every BLAS and
+OpenMP pool to 1, torch gets ``set_num_threads(1)``, onnxruntime a session with one
+intra-op and one inter-op thread) and with the engine's default threading.
+
+What is timed is the call alone: sessions are created, models loaded and inputs
+prepared (real context windows of the dataset cache, or of the shipped sample
+clips) before the timed region. Each row is warmed up, then timed call by call
+with ``time.perf_counter_ns``; the table gives the median and the 99th percentile
+per call, the median per transition and transitions per second, the model's MACs
+per transition (``qtg ops``: forward hooks on the torch model) and the achieved
+GFLOP/s (``2 * MACs * batch / median``), the median per transition over the
+0.33 ms budget, and the time per call over onnxruntime's at the same batch and
+threading (below 1: faster than onnxruntime).
+
+Top level imports only numpy, the standard library and ``qtg_runtime``; torch,
+onnxruntime and threadpoolctl are imported inside functions.
+"""
+
+import contextlib
+import dataclasses
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from qtg_runtime import bvh, space
+
+BUDGET_US = 330.0  # the paper's 0.33 ms per 30-frame transition
+JSON_VERSION = 1
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHIPPED_NPZ = os.path.join(REPO, "qtg_runtime", "models", "qtg.npz")
+DEFAULT_CACHE = os.path.join(REPO, "cache", "bandai.npz")
+SAMPLE_DIR = os.path.join(REPO, "qtg_runtime", "data", "sample")
+
+
+# --- inputs --------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Inputs:
+    """Context windows for every engine, one row per transition.
+
+    ``past``, ``target``: model-space pose vectors ``(N, 2, D)`` float32;
+    ``past_root`` ``(N, 2, 3)``, ``past_rot`` ``(N, 2, J, 4)``, ``target_root``,
+    ``target_rot``: the same windows in world space, float32 (what a game passes);
+    ``source``: where they came from."""
+
+    past: np.ndarray
+    target: np.ndarray
+    past_root: np.ndarray
+    past_rot: np.ndarray
+    target_root: np.ndarray
+    target_rot: np.ndarray
+    source: str
+
+    def batch(self, b):
+        """The first ``b`` windows (repeated when there are fewer), as contiguous arrays."""
+        idx = np.arange(b) % len(self.past)
+        return {k: np.ascontiguousarray(getattr(self, k)[idx])
+                for k in ("past", "target", "past_root", "past_rot", "target_root", "target_rot")}
+
+
+def load_inputs(n, data=None, split="test", stride=10):
+    """Up to ``n`` real context windows (see :class:`Inputs`).
+
+    ``data``: a dataset cache (``qtg prepare``); default ``cache/bandai.npz`` when
+    present, else (or with ``data="sample"``) the shipped sample clips prepared
+    into a temporary cache (a fraction of a second). Windows of ``split`` are used
+    when it has any, else of every split."""
+    from . import dataset
+
+    if data is None and os.path.exists(DEFAULT_CACHE):
+        data = DEFAULT_CACHE
+    if data is None or data == "sample":
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "sample.npz")
+            dataset.prepare(SAMPLE_DIR, path, dataset.Config(), progress=False)
+            ds = dataset.load(path)
+            source = "shipped sample clips"
+            return _windows(ds, n, split, stride, source)
+    if not os.path.exists(data):
+        raise ValueError(f"--data: no dataset cache at {data}")
+    return _windows(dataset.load(data), n, split, stride, os.path.relpath(data))
+
+
+def _windows(ds, n, split, stride, source):
+    index = ds.window_index(split, stride)
+    if len(index) == 0:
+        index, split = ds.window_index(None, stride), "all"
+    if len(index) == 0:
+        raise ValueError(f"{source}: no windows of {ds.window_length} frames")
+    # spread the chosen windows over the whole split
+    index = index[np.linspace(0, len(index) - 1, min(n, len(index))).astype(int)]
+    root, rot = ds.world_windows(index)
+    model_space = ds.windows(index=index)
+    P, T = space.PAST, space.TARGET
+    return Inputs(
+        past=np.ascontiguousarray(model_space[:, :P]), target=np.ascontiguousarray(model_space[:, -T:]),
+        past_root=root[:, :P].astype(np.float32), past_rot=rot[:, :P].astype(np.float32),
+        target_root=root[:, -T:].astype(np.float32), target_rot=rot[:, -T:].astype(np.float32),
+        source=f"{source}, {len(index)} {split} windows")
+
+
+# --- threads -------------------------------------------------------------------
+
+_TORCH_DEFAULT_THREADS = None
+
+
+@contextlib.contextmanager
+def threads(single, torch_too=False):
+    """Run the body on one thread (``single``) or with the default threading.
+
+    One thread: threadpoolctl limits every BLAS and OpenMP pool of the process to 1
+    (how the runtime is meant to run at batch 1), and torch's intra-op pool too when
+    ``torch_too``. Default: nothing is limited and torch keeps its start-up count."""
+    global _TORCH_DEFAULT_THREADS
+    torch = None
+    if torch_too:
+        import torch
+        if _TORCH_DEFAULT_THREADS is None:
+            _TORCH_DEFAULT_THREADS = torch.get_num_threads()
+    with contextlib.ExitStack() as stack:
+        if single:
+            from threadpoolctl import threadpool_limits
+            stack.enter_context(threadpool_limits(limits=1))
+        if torch is not None:
+            before = torch.get_num_threads()
+            torch.set_num_threads(1 if single else _TORCH_DEFAULT_THREADS)
+            stack.callback(torch.set_num_threads, before)
+        yield
+
+
+def blas_info():
+    """What numpy's (and the process's) thread pools are: threadpoolctl's report."""
+    from threadpoolctl import threadpool_info
+
+    return threadpool_info()
+
+
+def describe_blas(info):
+    rows = []
+    for lib in info:
+        extra = ", ".join(f"{k} {lib[k]}" for k in ("architecture", "threading_layer") if lib.get(k))
+        rows.append(f"{lib['user_api']}: {lib['internal_api']} {lib.get('version') or ''} "
+                    f"({os.path.basename(lib['filepath'])}), {lib['num_threads']} threads"
+                    + (f", {extra}" if extra else ""))
+    return rows
+
+
+# --- the engines ---------------------------------------------------------------
+
+@dataclasses.dataclass
+class Engine:
+    """One row kind of the table: ``setup(batch_inputs) -> fn`` prepares a call
+    (outside the timed region) and returns the zero-argument function to time."""
+
+    name: str
+    single: bool          # one thread, or the default threading
+    setup: object
+    macs: int = None      # per transition; None for the baselines
+    torch: bool = False   # the engine is torch (threads() also pins torch's pool)
+
+    @property
+    def threads(self):
+        return "1" if self.single else "default"
+
+
+def numpy_engines(model, macs):
+    """``model.run`` and ``model.generate_transition`` of the NumPy runtime."""
+
+    def run(b):
+        past, target = b["past"], b["target"]
+        return lambda: model.run(past, target)
+
+    def generate(b):
+        args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
+        return lambda: model.generate_transition(*args)
+
+    return [Engine("numpy run", s, run, macs) for s in (True, False)] + \
+           [Engine("numpy generate", s, generate, macs) for s in (True, False)]
+
+
+def ort_session(path, single):
+    """An onnxruntime CPU session; one intra-op and one inter-op thread when ``single``."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    if single:
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    return ort.InferenceSession(path, sess_options=so, providers=["CPUExecutionProvider"])
+
+
+def ort_engines(path, macs):
+    engines = []
+    for single in (True, False):
+        sess = ort_session(path, single)
+        names = [i.name for i in sess.get_inputs()]
+        if len(names) != 2:
+            raise ValueError(f"{path}: expected an ONNX graph with 2 inputs (past, target), got {names}")
+
+        def setup(b, sess=sess, names=names):
+            feeds = {names[0]: b["past"], names[1]: b["target"]}
+            return lambda: sess.run(None, feeds)
+
+        engines.append(Engine("onnxruntime", single, setup, macs))
+    return engines
+
+
+def torch_engines(model, macs):
+    import torch
+
+    def setup(b):
+        past, target = torch.from_numpy(b["past"]), torch.from_numpy(b["target"])
+
+        def call():
+            with torch.inference_mode():
+                return model(past, target)
+        return call
+
+    return [Engine("torch", s, setup, macs, torch=True) for s in (True, False)]
+
+
+def baseline_engines():
+    """Interpolation and inertialization of :mod:`qtg_runtime.baselines` (world-space
+    context, like ``generate_transition``), one thread; empty when that module is not there."""
+    try:
+        from qtg_runtime import baselines
+    except ImportError:
+        return []
+    engines = []
+    for name in ("interpolation", "inertialization"):
+        fn = getattr(baselines, name, None)
+        if fn is None:
+            continue
+
+        def setup(b, fn=fn):
+            args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
+            return lambda: fn(*args)
+
+        engines.append(Engine(name, True, setup))
+    return engines
+
+
+# --- models ----------------------------------------------------------------------
+
+def torch_model(npz_path, checkpoint=None):
+    """The torch QTG for the weights of ``npz_path``, and how it was obtained.
+
+    In order: the exporter's rebuild from the .npz; ``checkpoint`` (a ``.pt``);
+    else a random-init QTG of the .npz's configuration (the timing does not depend
+    on the weights, only the sizes)."""
+    from . import ops
+    from .model import QTG
+
+    if npz_path and os.path.exists(npz_path):
+        try:
+            from . import exporter
+            rebuild = getattr(exporter, "torch_from_npz", None) or getattr(exporter, "load_torch", None)
+        except ImportError:
+            rebuild = None
+        if rebuild is not None:
+            return rebuild(npz_path).eval(), f"rebuilt from {os.path.relpath(npz_path)}"
+    if checkpoint:
+        from .train import load_checkpoint, model_from_checkpoint
+        return model_from_checkpoint(load_checkpoint(checkpoint)), f"checkpoint {os.path.relpath(checkpoint)}"
+    cfg, source = ops.qtg_config(path=npz_path)
+    import torch
+    torch.manual_seed(0)
+    return QTG(**cfg).eval(), f"random init, sizes from {source}"
+
+
+def export_onnx(model, path):
+    """Export a torch QTG to ONNX (dynamic batch) at ``path``."""
+    import warnings
+
+    import torch
+
+    from . import ops
+
+    past, target = ops.context(model.config["pose_size"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model, (past, target), path, input_names=["past", "target"], output_names=["transition"],
+                          dynamic_axes={n: {0: "batch"} for n in ("past", "target", "transition")}, dynamo=False)
+    return path
+
+
+def load_runtime(npz_path):
+    """The NumPy runtime model of ``npz_path``, or None when it cannot be loaded here."""
+    try:
+        import qtg_runtime
+        load = qtg_runtime.load_model
+    except (ImportError, AttributeError):
+        return None
+    return load(npz_path)
+
+
+# --- timing ----------------------------------------------------------------------
+
+def time_calls(fn, rounds, max_seconds=1.0, warmup_seconds=0.1, min_rounds=10):
+    """Per-call times in µs ``(n,)`` of ``fn()``: warm up (at least 3 calls, about
+    ``warmup_seconds``), then time up to ``rounds`` calls, stopping early after
+    ``max_seconds`` once ``min_rounds`` are in."""
+    t_end = time.perf_counter() + warmup_seconds
+    for i in range(1000):
+        fn()
+        if i >= 2 and time.perf_counter() > t_end:
+            break
+    times = []
+    t_end = time.perf_counter() + max_seconds
+    clock = time.perf_counter_ns
+    while len(times) < rounds:
+        t0 = clock()
+        fn()
+        times.append(clock() - t0)
+        if len(times) >= min_rounds and time.perf_counter() > t_end:
+            break
+    return np.array(times, dtype=np.float64) / 1e3
+
+
+def sgemm_gflops(n=512, seconds=0.5):
+    """This machine's single-thread float32 matrix-product rate in GFLOP/s (numpy
+    ``A @ B`` of ``n x n``, BLAS limited to 1 thread with threadpoolctl; median)."""
+    rng = np.random.default_rng(0)
+    a, b = (rng.standard_normal((n, n)).astype(np.float32) for _ in range(2))
+    out = np.empty_like(a)
+    with threads(True):
+        t = time_calls(lambda: np.matmul(a, b, out=out), rounds=1000, max_seconds=seconds, min_rounds=5)
+    return 2.0 * n ** 3 / (np.median(t) * 1e3)
+
+
+def measure(engines, inputs, batches, rounds, max_seconds, progress=None):
+    """One row per engine and batch: a dict with the timing figures (µs)."""
+    rows = []
+    for b in batches:
+        feed = inputs.batch(b)
+        for e in engines:
+            with threads(e.single, torch_too=e.torch):
+                fn = e.setup(feed)
+                t = time_calls(fn, rounds, max_seconds)
+            med = float(np.median(t))
+            row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t),
+                       median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
+                       per_transition_us=med / b, transitions_per_s=b / med * 1e6,
+                       macs_per_transition=e.macs,
+                       gflops=(2.0 * e.macs * b / (med * 1e3)) if e.macs else None,
+                       budget_ratio=med / b / BUDGET_US)
+            rows.append(row)
+            if progress:
+                progress(row)
+    for r in rows:
+        ort = [o for o in rows if o["engine"] == "onnxruntime" and o["batch"] == r["batch"]
+               and o["threads"] == r["threads"]]
+        r["vs_onnxruntime"] = r["median_us"] / ort[0]["median_us"] if ort else None
+    return rows
+
+
+# --- the table -------------------------------------------------------------------
+
+COLUMNS = [  # (header, key, format)
+    ("engine", "engine", "{:16s}"), ("threads", "threads", "{:>7s}"), ("batch", "batch", "{:>5d}"),
+    ("rounds", "rounds", "{:>6d}"), ("median µs", "median_us", "{:>10.1f}"), ("p99 µs", "p99_us", "{:>10.1f}"),
+    ("µs/trans", "per_transition_us", "{:>9.2f}"), ("trans/s", "transitions_per_s", "{:>10,.0f}"),
+    ("MACs/trans", "macs_per_transition", "{:>11,d}"), ("GFLOP/s", "gflops", "{:>7.2f}"),
+    ("×budget", "budget_ratio", "{:>7.3f}"), ("×ORT", "vs_onnxruntime", "{:>5.2f}"),
+]
+
+
+def format_table(rows):
+    """The rows as a Markdown table."""
+    head = "| " + " | ".join(h for h, _, _ in COLUMNS) + " |"
+    sep = "|" + "|".join("---" if i < 2 else "---:" for i in range(len(COLUMNS))) + "|"
+    lines = [head, sep]
+    for r in rows:
+        cells = []
+        for _, key, fmt in COLUMNS:
+            v = r.get(key)
+            cells.append("-" if v is None else fmt.format(v).strip())
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def parse_batches(text):
+    try:
+        batches = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--batch: expected comma-separated positive integers like 1,64,256, got {text!r}") from None
+    if not batches or min(batches) < 1:
+        raise ValueError(f"--batch: expected comma-separated positive integers like 1,64,256, got {text!r}")
+    return batches
+
+
+def add_bench_arguments(p):
+    p.add_argument("--model", help="exported NumPy model .npz (default: the shipped qtg_runtime/models/qtg.npz)")
+    p.add_argument("--onnx", help="ONNX graph of the same model (default: MODEL with .onnx)")
+    p.add_argument("--checkpoint", help="torch checkpoint of the same model, when the .npz cannot be turned back into torch")
+    p.add_argument("--data", help="dataset cache for the input windows, or 'sample' (default: cache/bandai.npz, else the sample clips)")
+    p.add_argument("--batch", default="1,64,256", help="batch sizes, comma-separated (default 1,64,256)")
+    p.add_argument("--rounds", type=int, default=300, help="timed calls per row, at most (default 300)")
+    p.add_argument("--max-time", dest="max_time", type=float, default=1.0,
+                   help="seconds per row after which timing stops (with at least 10 calls; default 1)")
+    p.add_argument("--engines", help="comma-separated subset: numpy,onnxruntime,torch,baselines (default all)")
+    p.add_argument("--json", help="also write the rows and the machine description to this JSON file")
+
+
+def run_bench(a):
+    batches = parse_batches(a.batch)
+    if a.rounds < 1:
+        raise ValueError(f"--rounds must be at least 1, got {a.rounds}")
+    wanted = set((a.engines or "numpy,onnxruntime,torch,baselines").split(","))
+    unknown = wanted - {"numpy", "onnxruntime", "torch", "baselines"}
+    if unknown:
+        raise ValueError(f"--engines: unknown {sorted(unknown)}; use numpy, onnxruntime, torch, baselines")
+    npz = a.model or SHIPPED_NPZ
+    if a.model and not os.path.exists(a.model):
+        raise ValueError(f"--model: no file {a.model}")
+    notes = []
+
+    from . import ops
+
+    model_t, torch_source = torch_model(npz, a.checkpoint)
+    macs, _ = ops.macs_per_transition(model_t)
+    config = model_t.config
+    inputs = load_inputs(max(batches), a.data)
+    D = inputs.past.shape[-1]
+    if D != config["pose_size"]:
+        raise ValueError(f"the input windows have pose size {D}, the model {config['pose_size']}")
+
+    engines = []
+    runtime = load_runtime(npz) if os.path.exists(npz) else None
+    if "numpy" in wanted:
+        if runtime is None:
+            notes.append(f"numpy rows skipped: no NumPy model at {os.path.relpath(npz)} or no qtg_runtime.load_model")
+        else:
+            engines += numpy_engines(runtime, macs)
+    tmp = tempfile.TemporaryDirectory()
+    if "onnxruntime" in wanted:
+        onnx_path = a.onnx or os.path.splitext(npz)[0] + ".onnx"
+        if not os.path.exists(onnx_path):
+            if a.onnx:
+                raise ValueError(f"--onnx: no file {a.onnx}")
+            onnx_path = export_onnx(model_t, os.path.join(tmp.name, "qtg.onnx"))
+            notes.append(f"onnx: exported from the torch model ({torch_source}) to a temporary file")
+        engines += ort_engines(onnx_path, macs)
+    else:
+        onnx_path = None
+    if "torch" in wanted:
+        engines += torch_engines(model_t, macs)
+    if "baselines" in wanted:
+        base = baseline_engines()
+        if not base:
+            notes.append("baseline rows skipped: qtg_runtime.baselines not available")
+        engines += base
+
+    info = blas_info()
+    sgemm = sgemm_gflops()
+    floor_us = 2.0 * macs / (sgemm * 1e3)
+    print(f"qtg bench: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}, numpy {np.__version__}")
+    for line in describe_blas(info):
+        print(f"  {line}")
+    env = {k: os.environ[k] for k in sorted(os.environ) if k.startswith(("OPENBLAS", "OMP_", "MKL_"))}
+    if env:
+        print("  environment: " + ", ".join(f"{k}={v}" for k, v in env.items()))
+    print(f"model: pose {config['pose_size']}, latent {config['latent']}, hidden {config['hidden']}, gru {config['gru']}; "
+          f"{macs:,d} MACs per transition; numpy {os.path.relpath(npz) if runtime else '-'}, "
+          f"onnx {os.path.relpath(onnx_path) if onnx_path and not onnx_path.startswith(tmp.name) else ('temporary' if onnx_path else '-')}, "
+          f"torch {torch_source}")
+    print(f"inputs: {inputs.source}")
+    print(f"single-thread sgemm (numpy, 512^3 float32): {sgemm:.1f} GFLOP/s -> arithmetic floor "
+          f"{floor_us:.1f} µs per transition")
+    for n in notes:
+        print(f"note: {n}")
+    print(f"timing {len(engines)} engines x {len(batches)} batches ({a.rounds} rounds at most, {a.max_time:g} s per row)...",
+          file=sys.stderr)
+    rows = measure(engines, inputs, batches, a.rounds, a.max_time)
+    tmp.cleanup()
+    print()
+    print(format_table(rows))
+    print(f"\n×budget: median µs per transition / {BUDGET_US:g} µs; ×ORT: median per call / onnxruntime's at the "
+          f"same batch and threading; GFLOP/s: 2 x MACs x batch / median.")
+    if a.json:
+        doc = dict(version=JSON_VERSION, command=" ".join(["qtg"] + sys.argv[1:]) if sys.argv else "qtg bench",
+                   time=time.strftime("%Y-%m-%dT%H:%M:%S%z"), machine=dict(
+                       processor=platform.processor(), machine=platform.machine(), cpus=os.cpu_count(),
+                       load_average=os.getloadavg(), python=platform.python_version(), numpy=np.__version__,
+                       threadpool_info=info, environment=env),
+                   model=dict(config=config, macs_per_transition=macs, npz=npz if runtime else None, torch=torch_source),
+                   inputs=inputs.source, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
+                   budget_us=BUDGET_US, notes=notes, rows=rows)
+        bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
+        print(f"wrote {a.json}")
+    return 0
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
