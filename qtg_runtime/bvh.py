@@ -11,6 +11,7 @@ import gzip
 import io
 import os
 import tempfile
+import zlib
 
 import numpy as np
 
@@ -83,17 +84,21 @@ def _read_lines(path):
             return f.read().splitlines()
     except UnicodeDecodeError as e:
         raise BVHError(path, 0, f"not a text file ({e})") from None
-    except (OSError, EOFError) as e:
-        if isinstance(e, FileNotFoundError):
+    except (OSError, EOFError, zlib.error) as e:
+        if isinstance(e, (FileNotFoundError, IsADirectoryError, PermissionError)):
             raise
         raise BVHError(path, 0, f"cannot read: {e}") from None
 
 
 def _floats(path, lineno, tokens, what):
+    """The finite numbers ``tokens`` (strings) of line ``lineno``, or a BVHError."""
     try:
-        return [float(t) for t in tokens]
+        values = [float(t) for t in tokens]
     except ValueError:
         raise BVHError(path, lineno, f"{what}: expected numbers, got {' '.join(tokens)!r}") from None
+    if not all(np.isfinite(values)):
+        raise BVHError(path, lineno, f"{what}: a value that is not finite in {' '.join(tokens)!r}")
+    return values
 
 
 def _parse_hierarchy(path, lines):
@@ -114,6 +119,9 @@ def _parse_hierarchy(path, lines):
         if not tokens:
             continue
         key = tokens[0]
+        if pending is not None and key != "{":
+            what = "End Site" if pending == -2 else repr(names[pending])
+            raise BVHError(path, lineno, f"expected '{{' after {what}, got {key!r}")
         if key in ("ROOT", "JOINT"):
             if key == "ROOT" and (stack or names):
                 raise BVHError(path, lineno, "a second ROOT, or a ROOT inside a joint (only one skeleton per file)")
@@ -129,11 +137,17 @@ def _parse_hierarchy(path, lines):
             channels.append([])
             pending = len(names) - 1
         elif key == "End":
+            if tokens[1:] != ["Site"]:
+                raise BVHError(path, lineno, f"expected 'End Site', got {' '.join(tokens)!r}")
             if not stack:
                 raise BVHError(path, lineno, "End Site outside of any joint")
+            if stack[-1] == -2:
+                raise BVHError(path, lineno, "End Site inside an End Site")
             end_sites.append([stack[-1], None])
             pending = -2
         elif key == "{":
+            if len(tokens) > 1:
+                raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after '{{'")
             if pending is None:
                 raise BVHError(path, lineno, "'{' without a ROOT, JOINT or End Site before it")
             stack.append(pending)
@@ -141,9 +155,13 @@ def _parse_hierarchy(path, lines):
         elif key == "}":
             if not stack:
                 raise BVHError(path, lineno, "unbalanced braces: '}' without a matching '{'")
+            if len(tokens) > 1:
+                raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after '}}'")
             closed = stack.pop()
             if closed >= 0 and offsets[closed] is None:
                 raise BVHError(path, lineno, f"joint {names[closed]!r} has no OFFSET")
+            if closed == -2 and end_sites[-1][1] is None:
+                raise BVHError(path, lineno, "End Site has no OFFSET")
         elif key == "OFFSET":
             if not stack:
                 raise BVHError(path, lineno, "OFFSET outside of any joint")
@@ -173,6 +191,8 @@ def _parse_hierarchy(path, lines):
                 raise BVHError(path, lineno, f"a joint needs 0 or 3 rotation channels, got {n_rot}")
             channels[stack[-1]] = chans
         elif key == "MOTION":
+            if len(tokens) > 1:
+                raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after MOTION")
             if stack:
                 raise BVHError(path, lineno, f"unbalanced braces: {len(stack)} '{{' not closed before MOTION")
             if not names:
@@ -283,11 +303,20 @@ def _default_channels(motion):
 
 
 def dumps(motion, precision=6):
-    """The BVH text of ``motion``."""
-    channels = motion.channels or _default_channels(motion)
+    """The BVH text of ``motion``: rotations as Euler angles in degrees in each joint's
+    channel order (``motion.channels``, or position + ZXY on the root and ZXY elsewhere),
+    ``precision`` decimals. Joints are written depth first, the order a reader sees them."""
+    parents = np.asarray(motion.parents)
     J = len(motion.names)
+    channels = motion.channels or _default_channels(motion)
+    roots = np.flatnonzero(parents < 0)
+    if len(roots) != 1 or parents[0] >= 0:
+        raise ValueError(f"motion: a BVH file holds one skeleton whose root is joint 0; parents are {parents.tolist()}")
+    if len(channels) != J or motion.rotations.shape[1:] != (J, 4) or motion.positions.shape[1:] != (J, 3):
+        raise ValueError(f"motion: {J} names but channels for {len(channels)} joints, rotations "
+                         f"{motion.rotations.shape} and positions {motion.positions.shape} (expected (F, {J}, 4/3))")
     children = [[] for _ in range(J)]
-    for j, p in enumerate(motion.parents):
+    for j, p in enumerate(parents):
         if p >= 0:
             children[p].append(j)
     sites = [[] for _ in range(J)]
@@ -295,10 +324,12 @@ def dumps(motion, precision=6):
         sites[p].append(o)
     fmt = f"%.{precision}f"
     out = ["HIERARCHY"]
+    order = []  # joints in the order the file lists them: its column order
 
     def write(j, depth):
+        order.append(j)
         tab = "\t" * depth
-        out.append(f"{tab}{'ROOT' if motion.parents[j] < 0 else 'JOINT'} {motion.names[j]}")
+        out.append(f"{tab}{'ROOT' if parents[j] < 0 else 'JOINT'} {motion.names[j]}")
         out.append(f"{tab}{{")
         out.append(f"{tab}\tOFFSET " + " ".join(fmt % v for v in motion.offsets[j]))
         out.append(f"{tab}\tCHANNELS {len(channels[j])} " + " ".join(channels[j]))
@@ -311,11 +342,11 @@ def dumps(motion, precision=6):
             out.append(f"{tab}\t}}")
         out.append(f"{tab}}}")
 
-    for root in np.flatnonzero(np.asarray(motion.parents) < 0):
-        write(int(root), 0)
+    write(int(roots[0]), 0)
     F = motion.rotations.shape[0]
     columns = []
-    for j, chans in enumerate(channels):
+    for j in order:
+        chans = channels[j]
         rot_order = "".join(c[0].lower() for c in chans if c.endswith("rotation"))
         euler = np.degrees(quat.to_euler(motion.rotations[:, j], rot_order)) if rot_order else None
         r = 0
@@ -328,7 +359,7 @@ def dumps(motion, precision=6):
     table = np.stack(columns, axis=1) if columns else np.zeros((F, 0))
     out.append("MOTION")
     out.append(f"Frames: {F}")
-    out.append(f"Frame Time: {motion.frame_time:.7f}")
+    out.append(f"Frame Time: {motion.frame_time:.10g}")
     buf = io.StringIO()
     np.savetxt(buf, table, fmt=fmt, delimiter=" ")
     return "\n".join(out) + "\n" + buf.getvalue()

@@ -1,0 +1,389 @@
+"""BVH reading and writing: round trips, any channel layout, and clear errors for malformed files."""
+
+import gzip
+import re
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from qtg_runtime import bvh, quat
+
+X, Y, Z = np.eye(3)
+
+
+def rotation_distance(p, q):
+    """Sign-agnostic distance of unit quaternions, per element."""
+    return np.minimum(np.abs(p - q).max(axis=-1), np.abs(p + q).max(axis=-1))
+
+
+def hand_matrix(axis, degrees):
+    """Rotation matrices ``(F, 3, 3)`` about a coordinate axis, written out by hand."""
+    a = np.radians(degrees)
+    c, s, o, l = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    m = {"X": [[l, o, o], [o, c, -s], [o, s, c]],
+         "Y": [[c, o, s], [o, l, o], [-s, o, c]],
+         "Z": [[c, -s, o], [s, c, o], [o, o, l]]}[axis]
+    return np.moveaxis(np.array(m), -1, 0)
+
+
+def assert_same_motion(a, b, rot_tol=1e-6, pos_tol=1e-4):
+    assert a.names == b.names
+    np.testing.assert_array_equal(a.parents, b.parents)
+    np.testing.assert_allclose(a.offsets, b.offsets, atol=pos_tol)
+    assert a.rotations.shape == b.rotations.shape and a.positions.shape == b.positions.shape
+    assert rotation_distance(a.rotations, b.rotations).max() < rot_tol
+    np.testing.assert_allclose(a.positions, b.positions, atol=pos_tol)
+    np.testing.assert_allclose(a.frame_time, b.frame_time, rtol=1e-6)
+    assert [p for p, _ in a.end_sites] == [p for p, _ in b.end_sites]
+    for (_, oa), (_, ob) in zip(a.end_sites, b.end_sites):
+        np.testing.assert_allclose(oa, ob, atol=pos_tol)
+
+
+# -- a synthetic file with unusual layouts ------------------------------------------------
+
+# (name, depth, offset, channels); "End" rows are End Sites. Nested four deep, channels in
+# XYZ, YXZ, ZYX and interleaved orders, position channels on a non-root joint, a joint
+# without channels, two End Sites on one joint.
+LAYOUT = [
+    ("Pelvis", 0, (1.0, 90.0, -2.0), "Xposition Yposition Zposition Xrotation Yrotation Zrotation"),
+    ("Spine", 1, (0.0, 10.0, 0.0), "Yrotation Xrotation Zrotation"),
+    ("Neck", 2, (0.0, 20.5, 1.25), "Zrotation Yposition Xrotation Xposition Yrotation Zposition"),
+    ("Head", 3, (0.0, 8.0, 0.0), "Zrotation Yrotation Xrotation"),
+    ("End", 4, (0.0, 12.0, 0.0), None),
+    ("End", 3, (3.0, 1.0, 0.0), None),
+    ("End", 3, (-3.0, 1.0, 0.0), None),
+    ("Prop", 1, (5.0, 0.0, 0.0), ""),
+    ("Leg", 1, (-8.0, -4.0, 0.0), "Xrotation Zrotation Yrotation"),
+    ("End", 2, (0.0, -40.0, 0.0), None),
+]
+
+
+def synthetic_text(frames=5, frame_time=1 / 24, seed=0):
+    """BVH text of LAYOUT with random channel values, and the values ``(F, C)``."""
+    rng = np.random.default_rng(seed)
+    lines = ["HIERARCHY"]
+    depth_open = []
+    n_channels = 0
+    for name, depth, offset, chans in LAYOUT:
+        while depth_open and depth_open[-1] >= depth:
+            lines.append("\t" * depth_open.pop() + "}")
+        tab = "\t" * depth
+        lines.append(tab + ("End Site" if name == "End" else ("ROOT " if depth == 0 else "JOINT ") + name))
+        lines.append(tab + "{")
+        lines.append(tab + "\tOFFSET " + " ".join(f"{v:.6f}" for v in offset))
+        if chans is not None:
+            c = chans.split()
+            lines.append(tab + f"\tCHANNELS {len(c)} " + " ".join(c))
+            n_channels += len(c)
+        depth_open.append(depth)
+    while depth_open:
+        lines.append("\t" * depth_open.pop() + "}")
+    values = rng.uniform(-170.0, 170.0, size=(frames, n_channels)).round(4)
+    lines += ["MOTION", f"Frames: {frames}", f"Frame Time: {frame_time:.8f}"]
+    lines += [" ".join(f"{v:.4f}" for v in row) for row in values]
+    return "\n".join(lines) + "\n", values
+
+
+def test_synthetic_layout_is_read_as_written():
+    text, values = synthetic_text()
+    m = bvh.loads(text)
+    assert m.names == ["Pelvis", "Spine", "Neck", "Head", "Prop", "Leg"]
+    np.testing.assert_array_equal(m.parents, [-1, 0, 1, 2, 0, 0])
+    np.testing.assert_allclose(m.offsets[2], [0.0, 20.5, 1.25])
+    assert [p for p, _ in m.end_sites] == [3, 2, 2, 5]
+    np.testing.assert_allclose(m.end_sites[0][1], [0.0, 12.0, 0.0])
+    np.testing.assert_allclose(m.frame_time, 1 / 24, rtol=1e-7)
+    assert m.rotations.shape == (5, 6, 4) and m.positions.shape == (5, 6, 3)
+    # Columns, counted by hand from LAYOUT: Pelvis 0-5, Spine 6-8, Neck 9-14, Head 15-17, Leg 18-20.
+    v = values
+    np.testing.assert_allclose(m.positions[:, 0], v[:, 0:3])
+    np.testing.assert_allclose(m.positions[:, 2], np.stack([v[:, 12], v[:, 10], v[:, 14]], -1))  # X, Y, Z
+    np.testing.assert_allclose(m.positions[:, 1], np.broadcast_to([0.0, 10.0, 0.0], (5, 3)))
+    np.testing.assert_allclose(m.positions[:, 4], np.broadcast_to([5.0, 0.0, 0.0], (5, 3)))
+    expected = {
+        0: hand_matrix("X", v[:, 3]) @ hand_matrix("Y", v[:, 4]) @ hand_matrix("Z", v[:, 5]),
+        1: hand_matrix("Y", v[:, 6]) @ hand_matrix("X", v[:, 7]) @ hand_matrix("Z", v[:, 8]),
+        2: hand_matrix("Z", v[:, 9]) @ hand_matrix("X", v[:, 11]) @ hand_matrix("Y", v[:, 13]),
+        3: hand_matrix("Z", v[:, 15]) @ hand_matrix("Y", v[:, 16]) @ hand_matrix("X", v[:, 17]),
+        5: hand_matrix("X", v[:, 18]) @ hand_matrix("Z", v[:, 19]) @ hand_matrix("Y", v[:, 20]),
+    }
+    for j, mat in expected.items():
+        np.testing.assert_allclose(quat.to_matrix(m.rotations[:, j]), mat, atol=1e-12, err_msg=m.names[j])
+    np.testing.assert_allclose(m.rotations[:, 4], np.broadcast_to([1.0, 0.0, 0.0, 0.0], (5, 4)))
+    np.testing.assert_allclose(np.linalg.norm(m.rotations, axis=-1), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("suffix", [".bvh", ".bvh.gz"])
+def test_synthetic_round_trip(tmp_path, suffix):
+    text, _ = synthetic_text(frames=40, seed=3)
+    m = bvh.loads(text)
+    path = tmp_path / f"synthetic{suffix}"
+    bvh.save(path, m)
+    if suffix == ".bvh.gz":
+        assert gzip.decompress(path.read_bytes()).startswith(b"HIERARCHY")
+    else:
+        assert path.read_text().startswith("HIERARCHY")
+    m2 = bvh.load(path)
+    assert_same_motion(m, m2)
+    assert m2.channels == m.channels
+    # And a second generation is identical to the first.
+    bvh.save(tmp_path / f"again{suffix}", m2)
+    assert_same_motion(m2, bvh.load(tmp_path / f"again{suffix}"))
+
+
+@pytest.mark.parametrize("order", ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx"])
+def test_round_trip_in_every_channel_order(tmp_path, order):
+    """A motion re-saved with another rotation-channel order keeps its rotations, even near gimbal lock."""
+    m = bvh.loads(synthetic_text(frames=30, seed=5)[0])
+    rng = np.random.default_rng(7)
+    q = rng.normal(size=m.rotations.shape)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    # Some frames at and next to gimbal lock of the order (middle angle +-90 degrees).
+    lock = quat.from_euler(np.array([[0.3, np.pi / 2, -1.1], [2.0, -np.pi / 2 + 1e-6, 0.5]]), order)
+    q[:2] = lock[:, None]
+    m.rotations = q
+    m.channels = [[c for c in chans if c.endswith("position")] + [a.upper() + "rotation" for a in order]
+                  if chans else [] for chans in m.channels]
+    m.channels[4] = []  # Prop keeps no channels
+    m.rotations[:, 4] = [1.0, 0.0, 0.0, 0.0]
+    path = tmp_path / f"{order}.bvh"
+    bvh.save(path, m)
+    assert f"CHANNELS 3 {' '.join(a.upper() + 'rotation' for a in order)}" in path.read_text()
+    assert_same_motion(m, bvh.load(path))
+
+
+def test_motion_in_non_depth_first_order_is_saved_readably(tmp_path):
+    """Joints listed (0, 1, 2, 3) with 3 a child of 1: the file lists them depth first (0, 1, 3, 2)."""
+    F = 6
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(F, 4, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    offsets = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    positions = np.repeat(offsets[None], F, axis=0)
+    positions[:, 0] = rng.normal(size=(F, 3))
+    m = bvh.Motion(names=["r", "a", "b", "c"], parents=np.array([-1, 0, 0, 1]), offsets=offsets,
+                   positions=positions, rotations=q, frame_time=1 / 30)
+    path = tmp_path / "dfs.bvh"
+    bvh.save(path, m)
+    m2 = bvh.load(path)
+    assert m2.names == ["r", "a", "c", "b"]
+    np.testing.assert_array_equal(m2.parents, [-1, 0, 1, 0])
+    perm = [0, 1, 3, 2]
+    assert rotation_distance(m2.rotations, q[:, perm]).max() < 1e-6
+    np.testing.assert_allclose(m2.positions, positions[:, perm], atol=1e-4)
+
+
+def test_every_sample_clip_round_trips(tmp_path, sample_clips):
+    for path in sample_clips:
+        m = bvh.load(path)
+        assert len(m.names) == 22 and m.frames >= 60
+        assert abs(m.fps - 30.0) < 1e-3
+        assert m.parents[0] == -1 and np.all(m.parents[1:] < np.arange(1, len(m.parents)))
+        out = tmp_path / path.name
+        bvh.save(out, m)
+        assert_same_motion(m, bvh.load(out))
+        plain = tmp_path / path.name.replace(".bvh.gz", ".bvh")
+        bvh.save(plain, m)
+        assert_same_motion(m, bvh.load(plain))
+
+
+def test_sample_clip_values_match_the_text(sample_clips):
+    """Spot check against the raw file: the first frame's Hips position channels, and
+    a joint rotation rebuilt by hand from its three ZXY channel values."""
+    path = sample_clips[0]
+    lines = gzip.decompress(path.read_bytes()).decode().splitlines()
+    first = lines.index("MOTION") + 3
+    values = np.array(lines[first].split(), float)
+    m = bvh.load(path)
+    # Columns: joint_Root 0-5, Hips 6-11 (X Y Z position, Z X Y rotation), Spine 12-14.
+    assert m.names[:3] == ["joint_Root", "Hips", "Spine"]
+    np.testing.assert_allclose(m.positions[0, 1], values[6:9])
+    mat = hand_matrix("Z", values[12:13]) @ hand_matrix("X", values[13:14]) @ hand_matrix("Y", values[14:15])
+    np.testing.assert_allclose(quat.to_matrix(m.rotations[0, 2]), mat[0], atol=1e-12)
+
+
+def test_load_every_archive_clip(archive_source):
+    """All 647 clips of the shared archive: 22 joints, >= 60 frames, 30 fps."""
+    from qtg_export import dataset  # reads the folder or the .tar.xz alike
+
+    count = 0
+    for name, loader in dataset.iter_sources(archive_source):
+        m = loader()
+        assert len(m.names) == 22, name
+        assert m.frames >= 60, name
+        assert abs(m.fps - 30.0) < 1e-3, name
+        assert np.all(np.isfinite(m.rotations)), name
+        count += 1
+    assert count == 647
+
+
+def test_save_is_atomic_and_leaves_no_temporary_files(tmp_path, sample_clips):
+    m = bvh.load(sample_clips[0])
+    bvh.save(tmp_path / "a.bvh.gz", m)
+    bvh.save(tmp_path / "a.bvh.gz", m)  # overwrite
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bvh.gz"]
+    bvh.atomic_write_bytes(tmp_path / "b.bin", b"xyz")
+    assert (tmp_path / "b.bin").read_bytes() == b"xyz"
+
+
+# -- malformed files ----------------------------------------------------------------------
+
+SMALL = """HIERARCHY
+ROOT Hips
+{
+\tOFFSET 0 0 0
+\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+\tJOINT Leg
+\t{
+\t\tOFFSET 0 -10 0
+\t\tCHANNELS 3 Zrotation Xrotation Yrotation
+\t\tEnd Site
+\t\t{
+\t\t\tOFFSET 0 -40 0
+\t\t}
+\t}
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 90 0 0 0 0 10 0 0
+1 90 0 0 5 0 20 0 0
+2 90 0 0 10 0 30 0 0
+"""
+# 1-based line numbers in SMALL
+L_CHANNELS, L_JOINT, L_BRACE, L_END_CLOSE, L_MOTION, L_FRAMES, L_TIME, L_F0, L_F1, L_F2 = 5, 6, 7, 13, 16, 17, 18, 19, 20, 21
+
+
+def test_small_file_is_valid():
+    m = bvh.loads(SMALL)
+    assert m.frames == 3 and m.names == ["Hips", "Leg"]
+    np.testing.assert_allclose(m.positions[:, 0, 0], [0, 1, 2])
+    assert SMALL.splitlines()[L_MOTION - 1] == "MOTION"
+    assert SMALL.splitlines()[L_F2 - 1].startswith("2 90")
+
+
+def edit(line, new):
+    """SMALL with 1-based ``line`` replaced (``None`` deletes it; a list inserts lines)."""
+    lines = SMALL.splitlines()
+    lines[line - 1:line] = [] if new is None else ([new] if isinstance(new, str) else new)
+    return "\n".join(lines) + "\n"
+
+
+MALFORMED = [
+    # (what, text, line, words the message must contain)
+    ("truncated motion", edit(L_F2, None), L_F1, "truncated"),
+    ("frame cut in the middle", SMALL[:SMALL.rindex("30 0 0")] + "3", L_F2, "values"),
+    ("too few values in a frame", edit(L_F1, "1 90 0 0 5 0 20 0"), L_F1, "8 values"),
+    ("too many values in a frame", edit(L_F0, "0 90 0 0 0 0 10 0 0 7"), L_F0, "10 values"),
+    ("blank line inside the motion", edit(L_F1, ""), L_F1, "0 values"),
+    ("more frames than declared", SMALL + "3 90 0 0 0 0 0 0 0\n", L_F2 + 1, "more frame"),
+    ("unknown channel", edit(L_CHANNELS, "\tCHANNELS 6 Xposition Yposition Zposition Zrotation Wrotation Yrotation"),
+     L_CHANNELS, "Wrotation"),
+    ("channel count disagrees", edit(L_CHANNELS, "\tCHANNELS 5 Xposition Yposition Zposition Zrotation Xrotation Yrotation"),
+     L_CHANNELS, "5"),
+    ("two rotation channels", edit(L_CHANNELS, "\tCHANNELS 2 Zrotation Xrotation"), L_CHANNELS, "rotation"),
+    ("not a number", edit(L_F1, "1 90 0 0 five 0 20 0 0"), L_F1, "five"),
+    ("not finite", edit(L_F2, "2 90 0 0 nan 0 30 0 0"), L_F2, "finite"),
+    ("offset not a number", edit(4, "\tOFFSET 0 zero 0"), 4, "zero"),
+    ("offset with two values", edit(4, "\tOFFSET 0 0"), 4, "3 values"),
+    # one '}' more after the End Site: lines 14 and 15 close Leg and Hips, line 16 is the extra one
+    ("unbalanced: extra }", edit(L_END_CLOSE, ["\t\t}", "\t}"]), 16, "unbalanced"),
+    ("unbalanced: missing }", edit(15, None), L_MOTION - 1, "unbalanced"),
+    ("no MOTION section", SMALL[:SMALL.index("MOTION")], 15, "MOTION"),
+    ("no frame count", edit(L_FRAMES, "Frame: 3"), L_FRAMES, "Frames:"),
+    ("negative frame count", edit(L_FRAMES, "Frames: -3"), L_FRAMES, "-3"),
+    ("frame time not a number", edit(L_TIME, "Frame Time: fast"), L_TIME, "fast"),
+    ("zero frame time", edit(L_TIME, "Frame Time: 0"), L_TIME, "positive"),
+    ("JOINT without a brace", edit(L_BRACE, None), L_BRACE, "'{'"),
+    ("JOINT without a name", edit(L_JOINT, "\tJOINT"), L_JOINT, "name"),
+    ("no HIERARCHY", SMALL.replace("HIERARCHY", "HIERARCH"), 1, "HIERARCHY"),
+    ("unexpected keyword", edit(L_CHANNELS, "\tCHANELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"),
+     L_CHANNELS, "CHANELS"),
+    ("joint without OFFSET", edit(8, None), 13, "OFFSET"),
+    ("End Site without OFFSET", edit(12, None), 12, "OFFSET"),
+    ("a second ROOT", edit(L_MOTION, ["ROOT Other", "{", "OFFSET 0 0 0", "}", "MOTION"]), L_MOTION, "ROOT"),
+]
+
+
+@pytest.mark.parametrize("what,text,line,words", MALFORMED, ids=[m[0] for m in MALFORMED])
+def test_malformed_file_names_file_line_and_problem(tmp_path, what, text, line, words):
+    path = tmp_path / "broken.bvh"
+    path.write_text(text)
+    with pytest.raises(bvh.BVHError) as info:
+        bvh.load(path)
+    err = info.value
+    assert isinstance(err, ValueError)
+    message = str(err)
+    assert str(path) in message
+    assert re.search(rf"\bline {line}\b", message), f"{what}: expected line {line} in {message!r}"
+    assert err.line == line
+    assert words.lower() in message.lower(), f"{what}: {message!r} does not say {words!r}"
+    # The same from a string and from a gzipped file.
+    with pytest.raises(bvh.BVHError, match=rf"clip\.txt, line {line}\b"):
+        bvh.loads(text, "clip.txt")
+    gz = tmp_path / "broken.bvh.gz"
+    gz.write_bytes(gzip.compress(text.encode()))
+    with pytest.raises(bvh.BVHError, match=rf"broken\.bvh\.gz, line {line}\b"):
+        bvh.load(gz)
+
+
+def test_damaged_gzip_and_binary_files_are_bvh_errors(tmp_path, sample_clips):
+    data = sample_clips[0].read_bytes()
+    cut = tmp_path / "cut.bvh.gz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(bvh.BVHError, match="cut.bvh.gz"):
+        bvh.load(cut)
+    corrupt = tmp_path / "corrupt.bvh.gz"
+    corrupt.write_bytes(data[:20] + bytes(200) + data[220:])
+    with pytest.raises(bvh.BVHError, match="corrupt.bvh.gz"):
+        bvh.load(corrupt)
+    binary = tmp_path / "binary.bvh"
+    binary.write_bytes(b"\xff\xfe\x00" * 50)
+    with pytest.raises(bvh.BVHError, match="binary.bvh"):
+        bvh.load(binary)
+    empty = tmp_path / "empty.bvh"
+    empty.write_text("")
+    with pytest.raises(bvh.BVHError, match="empty.bvh"):
+        bvh.load(empty)
+    with pytest.raises(FileNotFoundError):
+        bvh.load(tmp_path / "missing.bvh")
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_mutated_files_load_or_raise_bvh_error(data):
+    """Delete, duplicate or garble any line or token: the reader either returns a complete
+    motion or raises BVHError, never IndexError, KeyError or a partial read."""
+    lines = SMALL.splitlines()
+    i = data.draw(st.integers(0, len(lines) - 1), label="line")
+    kind = data.draw(st.sampled_from(["delete", "duplicate", "garble", "cut"]), label="kind")
+    if kind == "delete":
+        del lines[i]
+    elif kind == "duplicate":
+        lines.insert(i, lines[i])
+    elif kind == "garble":
+        tokens = lines[i].split() or [""]
+        k = data.draw(st.integers(0, len(tokens) - 1), label="token")
+        tokens[k] = data.draw(st.sampled_from(["", "{", "}", "x", "1e999", "-", "End", "JOINT", "3.5.1", "MOTION"]))
+        lines[i] = " ".join(tokens)
+    else:
+        lines = lines[:i]
+    text = "\n".join(lines) + "\n"
+    try:
+        m = bvh.loads(text, "fuzz.bvh")
+    except bvh.BVHError as e:
+        assert str(e).startswith("fuzz.bvh")
+        return
+    n_channels = sum(len(c) for c in m.channels)
+    frames = [l for l in text.splitlines()[text.splitlines().index("MOTION") + 3:] if l.strip()]
+    assert len(frames) == m.frames and all(len(l.split()) == n_channels for l in frames)
+    assert np.all(np.isfinite(m.rotations)) and np.all(np.isfinite(m.positions))
+
+
+def test_dumps_rejects_inconsistent_motion():
+    m = bvh.loads(SMALL)
+    m.parents = np.array([-1, -1])
+    with pytest.raises(ValueError, match="root"):
+        bvh.dumps(m)
