@@ -1,0 +1,246 @@
+"""Pictures of transitions: a strip of stills (like Fig. 1 of the QTG paper) and an animation.
+
+Both take ``rows``: a list of ``(label, positions (F, J, 3))`` in world space (Y up,
+cm), the first row the generated transition and the others (the ground truth)
+drawn beside it in the same layout and scale; ``parents`` ``(J,)`` of those joints;
+and ``phases``: ``F`` labels 'past', 'generated' or 'target'.
+
+The views: the *side view* looks at the character from its right, with the
+horizontal axis along the path (from the first frame's root to the last's); the
+*top view* looks down, the same horizontal axis, the character's left up the page.
+matplotlib is imported inside the functions, with the Agg backend.
+"""
+
+import io
+import os
+
+import numpy as np
+
+from qtg_runtime.bvh import atomic_write_bytes
+
+COLOURS = {"past": "#2b8a3e", "generated": "#d6336c", "target": "#1c5fbf", "truth": "#868e96"}
+LABELS = {"past": "past context (A)", "generated": "generated", "target": "target context (B)", "truth": "ground truth transition"}
+UP = np.array([0.0, 1.0, 0.0])
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def path_axes(positions):
+    """Unit ground vectors ``(along (3,), left (3,))``: ``along`` from the root's first
+    position to its last (world +Z if they are closer than 10 cm), ``left = up x along``."""
+    d = positions[-1, 0] - positions[0, 0]
+    d[1] = 0.0
+    n = np.linalg.norm(d)
+    along = d / n if n > 10.0 else np.array([0.0, 0.0, 1.0])
+    return along, np.cross(UP, along)
+
+
+def project(positions, along, left, origin):
+    """Side-view ``(..., 2)`` (along, height) and top-view ``(..., 2)`` (along, left) coordinates."""
+    p = positions - origin
+    x = p @ along
+    return np.stack([x, p[..., 1]], -1), np.stack([x, p @ left], -1)
+
+
+def still_frames(phases, every):
+    """Frames drawn as stills: the last past frame, a generated frame every ``every``
+    frames (centred in the transition) and the first target frame."""
+    ph = list(phases)
+    gen = [i for i, p in enumerate(ph) if p == "generated"]
+    last_past = max(i for i, p in enumerate(ph) if p == "past")
+    first_target = min(i for i, p in enumerate(ph) if p == "target")
+    start = (len(gen) - 1 - every * ((len(gen) - 1) // every)) // 2
+    return [last_past] + gen[start::every] + [first_target]
+
+
+def _segments(points, parents):
+    """``(J - 1, 2, 2)`` bone segments of one pose's 2-D points ``(J, 2)``."""
+    j = np.arange(1, len(parents))
+    return np.stack([points[parents[j]], points[j]], axis=1)
+
+
+def _layout(rows):
+    """The shared projection and the axis limits of every panel."""
+    first = rows[0][1]
+    along, left = path_axes(first)
+    origin = first[0, 0] * np.array([1.0, 0.0, 1.0])
+    side, top = zip(*(project(p, along, left, origin) for _, p in rows))
+    side, top = np.concatenate([s.reshape(-1, 2) for s in side]), np.concatenate([t.reshape(-1, 2) for t in top])
+    pad = 15.0
+    x = (side[:, 0].min() - pad, side[:, 0].max() + pad)
+    y_side = (min(0.0, side[:, 1].min()) - 5.0, side[:, 1].max() + pad)
+    half = max(np.abs(top[:, 1]).max() + pad, 40.0)
+    return dict(along=along, left=left, origin=origin, x=x, side=y_side, top=(-half, half))
+
+
+def _colour(phase, truth_row):
+    return COLOURS["truth"] if (truth_row and phase == "generated") else COLOURS[phase]
+
+
+def _style(ax, lim_x, lim_y, ylabel, xlabel=None):
+    ax.set_xlim(*lim_x)
+    ax.set_ylim(*lim_y)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_ylabel(ylabel, fontsize=8)
+    if xlabel:
+        ax.set_xlabel(xlabel, fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(True, color="#e9ecef", linewidth=0.6)
+    ax.set_axisbelow(True)
+
+
+def _legend(fig, with_truth):
+    from matplotlib.lines import Line2D
+
+    keys = ["past", "generated", "target"] + (["truth"] if with_truth else [])
+    handles = [Line2D([], [], color=COLOURS[k], linewidth=2.5, label=LABELS[k]) for k in keys]
+    fig.legend(handles=handles, loc="upper center", ncol=len(keys), frameon=False, fontsize=9, bbox_to_anchor=(0.5, 0.955))
+
+
+def _grid(rows, L, max_w=14.0, max_h=11.0):
+    """Where each panel goes: ``(figsize, gridspec kwargs, [(row, view) -> (i, j)])``.
+    Long paths (over 2.2 m) stack each row's side view above its top view; shorter
+    ones put them side by side. Panels keep equal aspect at one scale for all."""
+    span = L["x"][1] - L["x"][0]
+    hs, ht = L["side"][1] - L["side"][0], L["top"][1] - L["top"][0]
+    n = len(rows)
+    stacked = span > 220.0
+    if stacked:
+        w_cm, h_cm, heights, widths = span, n * (hs + ht), [hs, ht] * n, [1.0]
+        where = {(r, k): (2 * r + k, 0) for r in range(n) for k in range(2)}
+    else:
+        w_cm, h_cm, heights, widths = 2 * span, n * max(hs, ht), [max(hs, ht)] * n, [1.0, 1.0]
+        where = {(r, k): (r, k) for r in range(n) for k in range(2)}
+    scale = min(max_w / w_cm, max_h / h_cm)  # inches per cm
+    extra_w = 1.0 + (0.0 if stacked else 0.8)
+    extra_h = 1.4 + 0.55 * len(heights)
+    size = (w_cm * scale + extra_w, h_cm * scale + extra_h)
+    return size, dict(height_ratios=heights, width_ratios=widths), where
+
+
+def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
+    """Write a PNG strip: for each row a side view and a top view, stills every
+    ``every`` generated frames (see :func:`still_frames`) and the root's path over
+    all frames, coloured by phase. Written atomically. Returns ``path``."""
+    plt = _pyplot()
+    from matplotlib.collections import LineCollection
+
+    parents = np.asarray(parents)
+    L = _layout(rows)
+    frames = still_frames(phases, every)
+    size, gs_kw, where = _grid(rows, L)
+    fig = plt.figure(figsize=size)
+    gs = fig.add_gridspec(len(gs_kw["height_ratios"]), len(gs_kw["width_ratios"]), **gs_kw)
+    for r, (label, pos) in enumerate(rows):
+        truth_row = r > 0
+        side, top = project(pos, L["along"], L["left"], L["origin"])
+        for k, (pts, lim, name) in enumerate(((side, L["side"], "height (cm)"), (top, L["top"], "left (cm)"))):
+            ax = fig.add_subplot(gs[where[(r, k)]])
+            view = "side view" if k == 0 else "top view (from above)"
+            _style(ax, L["x"], lim, name, "along the path (cm)")
+            ax.set_title(f"{label}: {view}", fontsize=9, loc="left")
+            if k == 0:
+                ax.axhline(0.0, color="#adb5bd", linewidth=0.8)
+            # Root path, every frame, coloured by phase.
+            root = pts[:, 0]
+            segs = np.stack([root[:-1], root[1:]], axis=1)
+            ax.add_collection(LineCollection(segs, colors=[_colour(p, truth_row) for p in phases[1:]],
+                                             linewidths=1.0, alpha=0.8, linestyles="dotted"))
+            for f in frames:
+                c = _colour(phases[f], truth_row)
+                ax.add_collection(LineCollection(_segments(pts[f], parents), colors=c, linewidths=1.6,
+                                                 alpha=0.95, capstyle="round"))
+                ax.plot(*pts[f, 0], "o", color=c, markersize=2.5)
+            if k == 0:
+                for f in frames:
+                    ax.text(pts[f, 0, 0], lim[1] - 3.0, str(f), fontsize=6, ha="center", va="top", color="#495057")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    _legend(fig, len(rows) > 1)
+    fig.text(0.99, 0.005, f"stills: frames {', '.join(map(str, frames))} of 0-{len(phases) - 1}; dotted: the root's path",
+             ha="right", va="bottom", fontsize=7, color="#495057")
+    fig.tight_layout(rect=(0, 0.015, 1, 1.0 - 1.0 / size[1]))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def animate(path, rows, parents, phases, fps=30.0, title=None, hold=0.4, dpi=72):
+    """Write the transition played back as a looping GIF (pillow): the first row's
+    skeleton coloured by phase, the other rows (the ground truth) as grey ghosts,
+    side view above top view; the first and last frames are held ``hold`` seconds
+    longer. The axes are drawn once and the skeletons blitted over them, so it is
+    quick. Written atomically. Returns ``path``."""
+    plt = _pyplot()
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+    from PIL import Image
+
+    parents = np.asarray(parents)
+    L = _layout(rows)
+    proj = [project(p, L["along"], L["left"], L["origin"]) for _, p in rows]
+    span = L["x"][1] - L["x"][0]
+    hs = [L["side"][1] - L["side"][0], L["top"][1] - L["top"][0]]
+    width = 7.0
+    fig, axes = plt.subplots(2, 1, figsize=(width, (width - 0.8) * sum(hs) / span + 1.9),
+                             gridspec_kw=dict(height_ratios=hs))
+    for ax, lim, name, view in ((axes[0], L["side"], "height (cm)", "side view"),
+                                (axes[1], L["top"], "left (cm)", "top view (from above)")):
+        _style(ax, L["x"], lim, name, "along the path (cm)" if ax is axes[1] else None)
+        ax.set_title(view, fontsize=8, loc="left")
+    axes[0].axhline(0.0, color="#adb5bd", linewidth=0.8)
+    for r, (side, top) in enumerate(proj):
+        for ax, pts in ((axes[0], side), (axes[1], top)):
+            ax.plot(pts[:, 0, 0], pts[:, 0, 1], ":", color=COLOURS["truth"] if r else COLOURS["generated"], linewidth=0.8)
+    ghosts = [[ax.add_collection(LineCollection([], colors=COLOURS["truth"], linewidths=1.4, alpha=0.7, animated=True))
+               for ax in axes] for _ in proj[1:]]
+    bones = [ax.add_collection(LineCollection([], linewidths=2.0, animated=True)) for ax in axes]
+    text = axes[0].text(0.01, 0.97, "", transform=axes[0].transAxes, fontsize=9, va="top", animated=True)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    keys = ["past", "generated", "target"] + (["truth"] if len(rows) > 1 else [])
+    fig.legend(handles=[Line2D([], [], color=COLOURS[k], linewidth=2.5, label=LABELS[k]) for k in keys],
+               loc="lower center", ncol=len(keys), frameon=False, fontsize=7)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+
+    images = []
+    for f in range(len(phases)):
+        fig.canvas.restore_region(background)
+        c = COLOURS[phases[f]]
+        for g, (side, top) in zip(ghosts, proj[1:]):
+            g[0].set_segments(_segments(side[f], parents))
+            g[1].set_segments(_segments(top[f], parents))
+            for art in g:
+                art.axes.draw_artist(art)
+        for ax_i, bone in enumerate(bones):
+            bone.set_segments(_segments(proj[0][ax_i][f], parents))
+            bone.set_color(c)
+            bone.axes.draw_artist(bone)
+        text.set_text(f"frame {f:2d}: {phases[f]}")
+        text.set_color(c)
+        axes[0].draw_artist(text)
+        images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+    plt.close(fig)
+    # One palette for all frames (from the first, middle and last), no dithering.
+    sample = Image.fromarray(np.concatenate([images[0], images[len(images) // 2], images[-1]], axis=0))
+    palette = sample.quantize(colors=64, method=Image.Quantize.MEDIANCUT)
+    images = [Image.fromarray(im).quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
+    step = 1000.0 / fps
+    durations = [int(round(step))] * len(images)
+    durations[0] += int(hold * 1000)
+    durations[-1] += int(hold * 1000)
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=durations, loop=0)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
