@@ -56,7 +56,7 @@ def heading(root_rot, forward=FORWARD):
 
 def heading_angle(root_rot, forward=FORWARD):
     """The heading of :func:`heading` as an angle about the up axis, ``(...)``."""
-    f = quat.rotate(root_rot, np.broadcast_to(forward, np.shape(root_rot)[:-1] + (3,)))
+    f = quat.rotate(quat.normalize(root_rot), np.broadcast_to(forward, np.shape(root_rot)[:-1] + (3,)))
     return np.arctan2(f[..., 0], f[..., 2]) - np.arctan2(forward[0], forward[2])
 
 

@@ -96,8 +96,9 @@ def relativise(root_pos, rot, forward=skeleton.FORWARD):
     with the frames in model space and the reference to undo it with
     :func:`to_world`.
     """
+    rot = quat.normalize(rot)  # before the heading: rotate() assumes unit quaternions
     origin, heading = reference(root_pos[..., 0, :], rot[..., 0, 0, :], forward)
-    pos, rot = to_local(root_pos, quat.normalize(rot), origin, heading)
+    pos, rot = to_local(root_pos, rot, origin, heading)
     return pos, sign_window(rot), origin, heading
 
 

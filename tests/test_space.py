@@ -160,3 +160,30 @@ def test_global_positions_by_hand():
     rot = np.stack([root_rot, quat.identity()])
     got = space.global_positions(np.array([1.0, 2.0, 3.0]), rot, np.array([[0.0, 0, 0], [0, 0, 10.0]]), np.array([-1, 0]))
     np.testing.assert_allclose(got, [[1.0, 2.0, 3.0], [11.0, 2.0, 3.0]], atol=1e-12)
+
+
+def test_cache_windows_back_in_the_world_match_full_skeleton_fk(sample_cache, sample_clips):
+    """Windows of the prepared cache (float32, 21 model joints) relativised, put back with
+    to_world and posed on the cache's model skeleton give the joint positions of forward
+    kinematics on the full 22-joint BVH skeleton, within 1e-4 cm, for every window of
+    every sample clip."""
+    from qtg_export import dataset
+
+    ds = dataset.load(sample_cache)
+    by_name = {p.name: p for p in sample_clips}
+    assert sorted(ds.names) == sorted(by_name)
+    every = ds.window_index(None, stride=1)
+    for i, name in enumerate(ds.names):
+        m = bvh.load(by_name[name])
+        _, full = skeleton.forward_kinematics(m.rotations, m.positions, m.parents)  # (F, 22, 3)
+        idx = [m.index(n) for n in ds.joint_names]
+        index = every[every[:, 0] == i]
+        assert len(index) == m.frames - L + 1
+        pos_w, rot_w = ds.world_windows(index)
+        pos, rot, origin, heading = space.relativise(pos_w, rot_w)
+        np.testing.assert_allclose(pos[:, 0, [0, 2]], 0.0, atol=1e-9)
+        np.testing.assert_allclose(skeleton.heading_angle(rot[:, 0, 0]), 0.0, atol=1e-9)
+        back_pos, back_rot = space.to_world(pos, rot, origin, heading)
+        got = space.global_positions(back_pos, back_rot, ds.offsets, ds.parents)
+        expect = full[index[:, 1][:, None] + np.arange(L)][:, :, idx]
+        np.testing.assert_allclose(got, expect, atol=1e-4, err_msg=name)
