@@ -1,0 +1,235 @@
+"""The classical baselines on hand-made motions whose transitions are known exactly."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from qtg_runtime import baselines, quat
+
+L = 30
+T = L + 1  # frames from the last past frame to the first target frame
+
+
+def smootherstep(u):
+    return 6 * u ** 5 - 15 * u ** 4 + 10 * u ** 3
+
+
+def rotation_about(axis, angle):
+    """Unit quaternions ``(..., 4)`` of ``angle`` ``(...)`` radians about a fixed ``axis`` (3,)."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    angle = np.asarray(angle, float)
+    return np.concatenate([np.cos(angle / 2)[..., None], np.sin(angle / 2)[..., None] * axis], axis=-1)
+
+
+def constant_motion(v, speeds, axes, start_rot, p0=(10.0, 90.0, -5.0)):
+    """Frames t = -1 .. L + 2 of a root moving at velocity ``v`` per frame and joints
+    turning at constant angular speeds about fixed axes (applied after ``start_rot``)."""
+    t = np.arange(-1, L + 3, dtype=float)
+    root = np.asarray(p0) + t[:, None] * np.asarray(v, float)
+    rot = np.stack([quat.mul(rotation_about(a, s * t), np.broadcast_to(q, (len(t), 4)))
+                    for s, a, q in zip(speeds, axes, start_rot)], axis=1)
+    return root, rot  # (L + 4, 3), (L + 4, J, 4)
+
+
+def split(root, rot):
+    return (root[:2], rot[:2], root[-2:], rot[-2:]), (root[2:-2], rot[2:-2])
+
+
+def same_rotation(a, b, atol=1e-9):
+    """|dot| == 1 for every pair of unit quaternions."""
+    return np.allclose(np.abs(np.sum(a * b, axis=-1)), 1.0, atol=atol)
+
+
+def fixed_motion():
+    axes = [(0, 1, 0), (1, 0, 0), (0.3, -0.5, 0.8)]
+    start = [quat.from_angle_axis(0.4, np.array([0.0, 0.0, 1.0])), quat.identity(), rotation_about((1, 1, 0), 2.0)]
+    return constant_motion((1.5, 0.0, 3.0), (0.05, -0.08, 0.09), axes, start)
+
+
+METHODS = {
+    "interpolation": baselines.interpolation,
+    "quintic": lambda *a: baselines.inertialization(*a, method="quintic"),
+    "spring": lambda *a: baselines.inertialization(*a, method="spring"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_constant_motion_is_reproduced_exactly(name):
+    context, (true_root, true_rot) = split(*fixed_motion())
+    root, rot = METHODS[name](*context)
+    assert root.shape == (L, 3) and rot.shape == (L, 3, 4)
+    np.testing.assert_allclose(root, true_root, atol=1e-9)
+    assert same_rotation(rot, true_rot)
+
+
+unit_axis = st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda a: np.linalg.norm(a) > 0.1)
+
+
+@given(v=st.tuples(*[st.floats(-5, 5)] * 3), speeds=st.lists(st.floats(-0.09, 0.09), min_size=2, max_size=2),
+       axes=st.lists(unit_axis, min_size=2, max_size=2), start=st.lists(unit_axis, min_size=2, max_size=2),
+       angle=st.floats(-3, 3))
+def test_constant_motion_property(v, speeds, axes, start, angle):
+    # Under pi of rotation from the last past frame to the first target frame, the
+    # shortest path is the motion's own: every method reproduces it.
+    start_rot = [rotation_about(a, angle) for a in start]
+    context, (true_root, true_rot) = split(*constant_motion(v, speeds, axes, start_rot))
+    for fn in METHODS.values():
+        root, rot = fn(*context)
+        np.testing.assert_allclose(root, true_root, atol=1e-7)
+        assert same_rotation(rot, true_rot, atol=1e-7)
+
+
+def rest_to_rest(d=12.0, theta=1.2):
+    """Past at rest at the origin with identity rotations, target at rest at (d, 0, 0)
+    with one joint turned ``theta`` about Y."""
+    root = np.zeros((L + 4, 3))
+    root[-2:, 0] = d
+    rot = np.zeros((L + 4, 2, 4))
+    rot[..., 0] = 1.0
+    rot[-2:, 1] = rotation_about((0, 1, 0), theta)
+    return split(root, rot)[0]
+
+
+def test_rest_to_rest_quintic_is_smootherstep():
+    # x0 = -d, v0 = 0: the offset is -d (1 - smootherstep(t / T)), so the root goes d * smootherstep.
+    d, theta = 12.0, 1.2
+    root, rot = baselines.inertialization(*rest_to_rest(d, theta))
+    s = smootherstep(np.arange(1, L + 1) / T)
+    np.testing.assert_allclose(root[:, 0], d * s, atol=1e-9)
+    np.testing.assert_allclose(root[:, 1:], 0.0, atol=1e-12)
+    assert same_rotation(rot[:, 1], rotation_about((0, 1, 0), theta * s))
+    assert same_rotation(rot[:, 0], quat.identity((L,)))
+
+
+def test_rest_to_rest_interpolation_is_linear():
+    d, theta = 12.0, 1.2
+    root, rot = baselines.interpolation(*rest_to_rest(d, theta))
+    s = np.arange(1, L + 1) / T
+    np.testing.assert_allclose(root[:, 0], d * s, atol=1e-12)
+    assert same_rotation(rot[:, 1], rotation_about((0, 1, 0), theta * s))
+
+
+def test_rest_to_rest_spring():
+    # x0 = -d, v0 = 0: offset -d (1 + y t) exp(-y t) (1 - smootherstep(t / T)), y = 2 ln 2 / halflife.
+    d, h = 12.0, 5.0
+    root, _ = baselines.inertialization(*rest_to_rest(d), method="spring", halflife=h)
+    t = np.arange(1, L + 1)
+    y = 2 * math.log(2) / h
+    np.testing.assert_allclose(root[:, 0], d - d * (1 + y * t) * np.exp(-y * t) * (1 - smootherstep(t / T)), atol=1e-9)
+
+
+def test_zero_velocity_holds_the_last_past_frame():
+    (pr, pq, tr, tq), _ = split(*fixed_motion())
+    root, rot = baselines.zero_velocity(pr, pq, tr, tq)
+    np.testing.assert_array_equal(root, np.broadcast_to(pr[1], (L, 3)))
+    np.testing.assert_allclose(rot, np.broadcast_to(pq[1], (L, 3, 4)), atol=1e-12)
+
+
+def derivative(f, t, h=1e-3):
+    return (f(t + h) - f(t - h)) / (2 * h)
+
+
+@pytest.mark.parametrize("x0,v0", [(-3.0, 0.7), (2.0, 0.0), (0.0, -1.5)])
+def test_quintic_offset_boundary_conditions(x0, v0):
+    D = 31.0
+    # Six samples inside [0, D) determine the quintic; its derivatives come from the fit.
+    t = np.linspace(0.0, D - 1.0, 6)
+    poly = np.poly1d(np.polyfit(t, baselines.quintic_offset(x0, v0, t, D), 5))
+    d1, d2 = poly.deriv(1), poly.deriv(2)
+    assert poly(0.0) == pytest.approx(x0, abs=1e-9)
+    assert d1(0.0) == pytest.approx(v0, abs=1e-9)
+    assert d2(0.0) == pytest.approx(0.0, abs=1e-9)
+    assert poly(D) == pytest.approx(0.0, abs=1e-9)
+    assert d1(D) == pytest.approx(0.0, abs=1e-9)
+    assert d2(D) == pytest.approx(0.0, abs=1e-9)
+    assert np.all(baselines.quintic_offset(x0, v0, np.array([D, D + 5]), D) == 0.0)
+
+
+@pytest.mark.parametrize("x0,v0", [(-3.0, 0.7), (2.0, 0.0)])
+def test_spring_offset_boundary_conditions(x0, v0):
+    D = 31.0
+    f = lambda t: baselines.spring_offset(x0, v0, t, D, halflife=6.0)  # noqa: E731
+    assert f(0.0) == pytest.approx(x0, abs=1e-12)
+    assert derivative(f, 0.0) == pytest.approx(v0, abs=1e-5)
+    assert f(D) == pytest.approx(0.0, abs=1e-12)
+    assert derivative(f, D - 1e-3, 1e-3) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_seams_match_value_and_velocity():
+    # A past moving at 2 cm/frame, a still target: the quintic output leaves the last past
+    # frame with the past's velocity and arrives at the target with zero velocity.
+    root = np.zeros((L + 4, 3))
+    root[:2, 2] = [-2.0, 0.0]
+    root[-2:, 2] = 40.0
+    rot = np.tile(quat.identity(), (L + 4, 1, 1))
+    (pr, pq, tr, tq), _ = split(root, rot)
+    out, _ = baselines.inertialization(pr, pq, tr, tq)
+    # x0 = -40, v0 = 2: by the quintic's coefficients the first step is 2 + C + B + A = 2.0008.
+    assert out[0, 2] == pytest.approx(2.0, abs=2e-3)
+    long_out, _ = baselines.inertialization(pr, pq, tr, tq, length=300)
+    assert long_out[0, 2] == pytest.approx(2.0, abs=0.05)  # velocity kept at the start
+    assert 40.0 - long_out[-1, 2] == pytest.approx(0.0, abs=1e-3)  # arrives at rest
+
+
+def test_batches_broadcast_and_match_single_calls():
+    context, _ = split(*fixed_motion())
+    other, _ = split(*constant_motion((0, 1, -2), (0.01, 0.02, -0.03), [(1, 0, 0)] * 3, [quat.identity()] * 3))
+    batch = [np.stack([a, b]) for a, b in zip(context, other)]
+    for fn in METHODS.values():
+        root, rot = fn(*batch)
+        assert root.shape == (2, L, 3) and rot.shape == (2, L, 3, 4)
+        for i, ctx in enumerate((context, other)):
+            r, q = fn(*ctx)
+            np.testing.assert_allclose(root[i], r, atol=1e-12)
+            np.testing.assert_allclose(rot[i], q, atol=1e-12)
+    # A single target broadcast against two pasts.
+    root, _ = baselines.interpolation(batch[0], batch[1], context[2], context[3])
+    assert root.shape == (2, L, 3)
+
+
+def test_outputs_are_unit_and_sign_continuous_with_the_past():
+    (pr, pq, tr, tq), _ = split(*fixed_motion())
+    tq = -tq  # the other sign of the same target rotations
+    for fn in METHODS.values():
+        _, rot = fn(pr, pq, tr, tq)
+        np.testing.assert_allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-9)
+        seq = np.concatenate([pq[1:], rot])
+        assert np.all(np.sum(seq[1:] * seq[:-1], axis=-1) > 0)
+
+
+def test_dtype_and_length():
+    context, _ = split(*fixed_motion())
+    root, rot = baselines.interpolation(*[c.astype(np.float32) for c in context], length=10)
+    assert root.dtype == np.float32 and rot.dtype == np.float32
+    assert root.shape == (10, 3) and rot.shape == (10, 3, 4)
+
+
+@pytest.mark.parametrize("bad,match", [
+    (lambda c: (c[0][..., :2], *c[1:]), "past_root"),
+    (lambda c: (c[0], c[1][..., :3], *c[2:]), "past_rot"),
+    (lambda c: (*c[:3], c[3][:, :2]), "joints"),
+    (lambda c: (c[0][:1], *c[1:]), "frames"),
+    (lambda c: (np.stack([c[0]] * 2), np.stack([c[1]] * 3), *c[2:]), "broadcast"),
+    (lambda c: (c[0], c[1].astype(str), *c[2:]), "past_rot"),
+])
+def test_bad_shapes_raise_clear_errors(bad, match):
+    context, _ = split(*fixed_motion())
+    with pytest.raises(ValueError, match=match):
+        baselines.inertialization(*bad(context))
+
+
+def test_bad_options_raise():
+    context, _ = split(*fixed_motion())
+    with pytest.raises(ValueError, match="method"):
+        baselines.inertialization(*context, method="cubic")
+    with pytest.raises(ValueError, match="length"):
+        baselines.interpolation(*context, length=0)
+    with pytest.raises(ValueError, match="halflife"):
+        baselines.inertialization(*context, method="spring", halflife=0.0)
+    with pytest.raises(ValueError, match="at least 2"):
+        baselines.inertialization(context[0][1:], context[1][1:], *context[2:])
+    # Interpolation needs only the last past and the first target frame.
+    root, _ = baselines.interpolation(context[0][1:], context[1][1:], context[2][:1], context[3][:1])
+    assert root.shape == (L, 3)
