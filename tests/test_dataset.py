@@ -280,3 +280,31 @@ def test_every_archive_clip_loads(archive_source):
         first = first or joints
         assert joints == first and len(joints) == 21 and joints[0] == "Hips", name
     assert n == 647
+
+
+def test_cli_prepare_on_the_archive(archive, tmp_path, capsys):
+    """``qtg prepare`` straight from the shared .tar.xz: the printed rows agree with frame
+    counts read from the archive's BVH headers as text (no timing asserted)."""
+    frames = {}
+    with tarfile.open(archive) as tar:
+        for m in tar.getmembers():
+            if m.isfile() and m.name.endswith(".bvh"):
+                head = tar.extractfile(m).read()
+                frames[m.name.rsplit("/", 1)[-1]] = int(re.search(rb"^Frames:\s*(\d+)", head, re.M).group(1))
+    assert len(frames) == 647
+    out = tmp_path / "bandai.npz"
+    assert cli.main(["prepare", "--data", str(archive), "--out", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    ds = dataset.load(out)
+    assert sorted(ds.names) == sorted(frames)
+    total = 0
+    for split in ("train", "val", "test", "holdout"):
+        lengths = [frames[n] for n, s in zip(ds.names, ds.splits) if s == split]
+        row = re.search(rf"^{split}\s+(\d+)\s+(\d+)\s+(\d+)\s*$", text, re.M)
+        assert row, f"no summary row for {split}:\n{text}"
+        assert [int(v) for v in row.groups()] == [len(lengths), sum(lengths), windows_expected(lengths, 10)]
+        assert len(lengths) > 0
+        total += len(lengths)
+    assert total == 647
+    assert "21 model joints" in text
+    assert re.search(r"clips loaded in [0-9.]+ s, [0-9.]+ s in all", text)
