@@ -150,6 +150,25 @@ def model_skeleton(motion, joints):
     return idx, np.array(parents), motion.offsets[idx]
 
 
+def _same_skeleton(motion, name, skel, tol=1e-3):
+    """Indices of the model joints in clip ``name``, checking that its model skeleton
+    (parents, and offsets of every joint but the root) is the first clip's: the cache
+    stores one skeleton for all clips."""
+    joints, parents, offsets, first = skel
+    try:
+        idx, p, o = model_skeleton(motion, joints)
+    except (KeyError, ValueError) as e:
+        raise ValueError(f"{name}: {e.args[0] if e.args else e}") from None
+    if not np.array_equal(p, parents):
+        raise ValueError(f"{name}: its joint hierarchy differs from that of {first}")
+    bad = np.flatnonzero(np.abs(o[1:] - offsets[1:]).max(axis=-1) > tol)
+    if bad.size:
+        j = int(bad[0]) + 1
+        raise ValueError(f"{name}: joint {joints[j]!r} has offset {o[j].tolist()}, but {offsets[j].tolist()} "
+                         f"in {first}; one cache holds one skeleton")
+    return idx
+
+
 def clip_arrays(motion, idx):
     """World-space root position ``(F, 3)``, and rotations ``(F, J, 4)`` whose root entry
     is the root's global rotation and the rest local, of the model joints ``idx``."""
@@ -176,9 +195,12 @@ def prepare(source, out, config=None, progress=True):
         motion = loader()
         if skel is None:
             joints = config.joints or moving_joints(motion)
-            idx, parents, offsets = model_skeleton(motion, joints)
-            skel = (joints, parents, offsets)
-        idx = [motion.index(j) for j in skel[0]]
+            try:
+                _, parents, offsets = model_skeleton(motion, joints)
+            except (KeyError, ValueError) as e:
+                raise ValueError(f"{name}: {e.args[0] if e.args else e}") from None
+            skel = (joints, parents, offsets, name)
+        idx = _same_skeleton(motion, name, skel)
         pos, rot = clip_arrays(motion, idx)
         pos, rot = resample(pos, rot, nominal_fps(motion.frame_time), config.fps)
         names.append(name)
@@ -189,7 +211,7 @@ def prepare(source, out, config=None, progress=True):
         pos_all.append(pos)
         rot_all.append(rot)
     load_seconds = time.perf_counter() - t0
-    joints, parents, offsets = skel
+    joints, parents, offsets, _ = skel
     data = dict(
         version=np.array(CACHE_VERSION),
         config=np.array(config.to_json()),

@@ -308,3 +308,18 @@ def test_cli_prepare_on_the_archive(archive, tmp_path, capsys):
     assert total == 647
     assert "21 model joints" in text
     assert re.search(r"clips loaded in [0-9.]+ s, [0-9.]+ s in all", text)
+
+
+def test_prepare_rejects_mixed_skeletons_and_unknown_joints(sample_clips, tmp_path):
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    shutil.copy(sample_clips[0], folder / sample_clips[0].name)
+    m = bvh.load(sample_clips[1])
+    m.offsets = m.offsets.copy()
+    m.offsets[m.index("LowerLeg_L")] *= 1.5  # a longer thigh: another skeleton
+    bvh.save(folder / sample_clips[1].name, m)
+    with pytest.raises(ValueError, match=rf"{re.escape(sample_clips[1].name)}: joint 'LowerLeg_L' has offset"):
+        dataset.prepare(folder, tmp_path / "x.npz", progress=False)
+    with pytest.raises(ValueError, match="no joint 'Tail'"):
+        dataset.prepare(sample_clips[0], tmp_path / "y.npz", dataset.Config(joints=["Hips", "Tail"]), progress=False)
+    assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
