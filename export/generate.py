@@ -231,7 +231,8 @@ def transition(model, a, a_frame, b, b_frame, place_mode="align", method="qtg", 
     a, b: :class:`~qtg_runtime.bvh.Motion`; ``a_frame``: A's last past frame;
     ``b_frame``: B's first target frame (resampled frame numbers). Returns a dict:
     ``motion`` (the ``2 + T + 2`` frames on A's skeleton), ``idx`` (the model joints in
-    it), ``turn`` / ``shift`` (B's move), ``seconds`` (time in the generator)."""
+    it), ``turn`` / ``shift`` (B's move), ``seconds`` (time in the generator) and
+    ``context``: the ``(past_root, past_rot, target_root, target_rot)`` it was given."""
     T = model.transition_length
     a_idx = a_idx if a_idx is not None else model_indices(a, model.joint_names, "A")
     b_idx = b_idx if b_idx is not None else model_indices(b, model.joint_names, "B")
@@ -277,7 +278,8 @@ def transition(model, a, a_frame, b, b_frame, place_mode="align", method="qtg", 
     out_pos[:PAST] = a.positions[past]
     motion = bvh.Motion(names=list(a.names), parents=a.parents, offsets=a.offsets, positions=out_pos,
                         rotations=out_rot, frame_time=1.0 / model.fps, channels=a.channels, end_sites=a.end_sites)
-    return dict(motion=motion, idx=a_idx, turn=turn, shift=shift, seconds=seconds)
+    return dict(motion=motion, idx=a_idx, turn=turn, shift=shift, seconds=seconds,
+                context=(past_root, past_rot, target_root, target_rot))
 
 
 def joint_positions(motion, idx):

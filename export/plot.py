@@ -96,33 +96,39 @@ def _style(ax, lim_x, lim_y, ylabel, xlabel=None):
     ax.set_axisbelow(True)
 
 
-def _legend(fig, with_truth):
+def _legend(fig, with_truth, y=0.955):
     from matplotlib.lines import Line2D
 
     keys = ["past", "generated", "target"] + (["truth"] if with_truth else [])
     handles = [Line2D([], [], color=COLOURS[k], linewidth=2.5, label=LABELS[k]) for k in keys]
-    fig.legend(handles=handles, loc="upper center", ncol=len(keys), frameon=False, fontsize=9, bbox_to_anchor=(0.5, 0.955))
+    fig.legend(handles=handles, loc="upper center", ncol=len(keys), frameon=False, fontsize=9, bbox_to_anchor=(0.5, y))
 
 
-def _grid(rows, L, max_w=14.0, max_h=11.0):
-    """Where each panel goes: ``(figsize, gridspec kwargs, [(row, view) -> (i, j)])``.
-    Long paths (over 2.2 m) stack each row's side view above its top view; shorter
-    ones put them side by side. Panels keep equal aspect at one scale for all."""
+def _panels(n_rows, L, max_w=14.0, max_h=11.0):
+    """Figure size (inches) and each panel's rectangle (figure fractions), keyed by
+    ``(row, view)`` with view 0 the side view and 1 the top view. Long paths (over
+    2.2 m) stack each row's side view above its top view; shorter ones put them side
+    by side. Every panel has the same scale (inches per cm), so equal aspect holds."""
     span = L["x"][1] - L["x"][0]
     hs, ht = L["side"][1] - L["side"][0], L["top"][1] - L["top"][0]
-    n = len(rows)
     stacked = span > 220.0
-    if stacked:
-        w_cm, h_cm, heights, widths = span, n * (hs + ht), [hs, ht] * n, [1.0]
-        where = {(r, k): (2 * r + k, 0) for r in range(n) for k in range(2)}
-    else:
-        w_cm, h_cm, heights, widths = 2 * span, n * max(hs, ht), [max(hs, ht)] * n, [1.0, 1.0]
-        where = {(r, k): (r, k) for r in range(n) for k in range(2)}
-    scale = min(max_w / w_cm, max_h / h_cm)  # inches per cm
-    extra_w = 1.0 + (0.0 if stacked else 0.8)
-    extra_h = 1.4 + 0.55 * len(heights)
-    size = (w_cm * scale + extra_w, h_cm * scale + extra_h)
-    return size, dict(height_ratios=heights, width_ratios=widths), where
+    left, right, top, bottom, gap_x, gap_y = 0.8, 0.25, 0.95, 0.6, 0.9, 0.8
+    cols = 1 if stacked else 2
+    bands = [hs, ht] * n_rows if stacked else [max(hs, ht)] * n_rows
+    scale = min((max_w - left - right - (cols - 1) * gap_x) / (cols * span),
+                (max_h - top - bottom - (len(bands) - 1) * gap_y) / sum(bands))
+    W = left + right + (cols - 1) * gap_x + cols * span * scale
+    H = top + bottom + (len(bands) - 1) * gap_y + sum(bands) * scale
+    rects = {}
+    y = H - top
+    for b, band in enumerate(bands):
+        for k in range(2) if not stacked else [b % 2]:
+            r = b // 2 if stacked else b
+            h = (hs if k == 0 else ht) * scale
+            x = left + (0 if stacked else k * (span * scale + gap_x))
+            rects[(r, k)] = (x / W, (y - h) / H, span * scale / W, h / H)
+        y -= band * scale + gap_y
+    return (W, H), rects, stacked
 
 
 def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
@@ -135,16 +141,15 @@ def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
     parents = np.asarray(parents)
     L = _layout(rows)
     frames = still_frames(phases, every)
-    size, gs_kw, where = _grid(rows, L)
+    size, rects, stacked = _panels(len(rows), L)
     fig = plt.figure(figsize=size)
-    gs = fig.add_gridspec(len(gs_kw["height_ratios"]), len(gs_kw["width_ratios"]), **gs_kw)
     for r, (label, pos) in enumerate(rows):
         truth_row = r > 0
         side, top = project(pos, L["along"], L["left"], L["origin"])
         for k, (pts, lim, name) in enumerate(((side, L["side"], "height (cm)"), (top, L["top"], "left (cm)"))):
-            ax = fig.add_subplot(gs[where[(r, k)]])
+            ax = fig.add_axes(rects[(r, k)])
             view = "side view" if k == 0 else "top view (from above)"
-            _style(ax, L["x"], lim, name, "along the path (cm)")
+            _style(ax, L["x"], lim, name, None if (stacked and k == 0) else "along the path (cm)")
             ax.set_title(f"{label}: {view}", fontsize=9, loc="left")
             if k == 0:
                 ax.axhline(0.0, color="#adb5bd", linewidth=0.8)
@@ -161,12 +166,12 @@ def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
             if k == 0:
                 for f in frames:
                     ax.text(pts[f, 0, 0], lim[1] - 3.0, str(f), fontsize=6, ha="center", va="top", color="#495057")
+    W, H = size
     if title:
-        fig.suptitle(title, fontsize=11)
-    _legend(fig, len(rows) > 1)
-    fig.text(0.99, 0.005, f"stills: frames {', '.join(map(str, frames))} of 0-{len(phases) - 1}; dotted: the root's path",
-             ha="right", va="bottom", fontsize=7, color="#495057")
-    fig.tight_layout(rect=(0, 0.015, 1, 1.0 - 1.0 / size[1]))
+        fig.text(0.5, 1.0 - 0.12 / H, title, fontsize=11, ha="center", va="top")
+    _legend(fig, len(rows) > 1, 1.0 - 0.42 / H)
+    fig.text(1.0 - 0.1 / W, 0.06 / H, f"stills: frames {', '.join(map(str, frames))} of 0-{len(phases) - 1}; "
+             "dotted: the root's path", ha="right", va="bottom", fontsize=7, color="#495057")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)

@@ -1,0 +1,232 @@
+"""``qtg demo``: the offline demo on the shipped sample clips and the shipped model.
+
+    qtg demo [--out demo-out] [--force] [--no-gif]
+
+Generates a few transitions with the NumPy runtime (no torch): walk to run, run to
+walk, walk into a turn (between clips, ``--place align``), and two transitions
+inside one clip where the ground truth exists (a right turn, a motion kind the
+model never trained on, and a run from the validation split). Writes to ``--out``:
+``<name>.bvh`` (and ``<name>.truth.bvh``), ``<name>.png`` strips, one ``.gif``,
+and ``report.md``: the error against the ground truth next to interpolation's and
+inertialization's, and the milliseconds per transition, measured here.
+
+Top level: numpy, the standard library and ``qtg_runtime`` only (matplotlib is
+imported by :mod:`qtg_export.plot` inside its functions).
+"""
+
+import os
+import platform
+import time
+
+import numpy as np
+
+from qtg_runtime import bvh
+
+from . import generate
+
+# name, what it shows, (clip A, last past frame), (clip B, first target frame) or None for
+# a transition inside clip A (ground truth).
+TRANSITIONS = [
+    ("walk-to-run", "walk to run", ("dataset-2_walk_normal_013", 100), ("dataset-2_run_normal_001", 20)),
+    ("run-to-walk", "run to walk", ("dataset-2_run_normal_005", 40), ("dataset-2_walk_normal_006", 100)),
+    ("walk-to-turn", "walk into a left turn", ("dataset-2_walk_normal_006", 80), ("dataset-2_walk-turn-left_normal_001", 40)),
+    ("turn-right-truth", "a right turn inside one clip (ground truth; a motion kind held out of training)",
+     ("dataset-2_walk-turn-right_normal_001", 28), None),
+    ("run-truth", "a run inside one clip (ground truth; validation split)", ("dataset-2_run_normal_001", 20), None),
+]
+GIF = "turn-right-truth"
+SPLITS = {"dataset-2_walk-turn-right_normal_001": "holdout: walk-turn-right, never trained on",
+          "dataset-2_run_normal_001": "val: model selection only, not trained on"}
+
+
+def sample_dir():
+    """The folder of the shipped sample clips (``qtg_runtime/data/sample``)."""
+    import qtg_runtime
+
+    return os.path.join(os.path.dirname(os.path.abspath(qtg_runtime.__file__)), "data", "sample")
+
+
+def sample_path(name, folder=None):
+    folder = folder or sample_dir()
+    for ext in (".bvh.gz", ".bvh"):
+        p = os.path.join(folder, name + ext)
+        if os.path.isfile(p):
+            return p
+    raise FileNotFoundError(f"sample clip {name}.bvh.gz not found in {folder}")
+
+
+def outputs(out, gif=True):
+    """Every file the demo writes, as ``(what, path)``."""
+    files = []
+    for name, _, _, b in TRANSITIONS:
+        files.append(("bvh", os.path.join(out, name + ".bvh")))
+        if b is None:
+            files.append(("ground truth", os.path.join(out, name + ".truth.bvh")))
+        files.append(("png", os.path.join(out, name + ".png")))
+    if gif:
+        files.append(("gif", os.path.join(out, GIF + ".gif")))
+    files.append(("report", os.path.join(out, "report.md")))
+    return files
+
+
+def time_method(fn, context, repeats=50, budget=2.0):
+    """Median milliseconds of ``fn(*context)`` over up to ``repeats`` calls (at most
+    ``budget`` seconds), after 2 warm-up calls. Returns ``(ms, calls)``."""
+    for _ in range(2):
+        fn(*context)
+    times = []
+    start = time.perf_counter()
+    while len(times) < repeats and (time.perf_counter() - start < budget or len(times) < 5):
+        t0 = time.perf_counter()
+        fn(*context)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times)), len(times)
+
+
+def timings(model, result, batch=64):
+    """ms per transition of QTG and the baselines on the context of ``result``: one
+    transition per call, and a batch of ``batch`` per call (ms divided by ``batch``)."""
+    from qtg_runtime import baselines
+
+    T = model.transition_length
+    ctx = result["context"]
+    batched = tuple(np.repeat(c[None], batch, axis=0) for c in ctx)
+    methods = [("QTG", model.generate_transition),
+               ("interpolation", lambda *c: baselines.interpolation(*c, length=T)),
+               ("inertialization", lambda *c: baselines.inertialization(*c, length=T))]
+    rows = []
+    for name, fn in methods:
+        one, n1 = time_method(fn, ctx)
+        many, n2 = time_method(fn, batched, repeats=20)
+        rows.append((name, one, n1, many / batch, n2))
+    return rows
+
+
+def _rel(path):
+    rel = os.path.relpath(path)
+    return path if rel.startswith("..") else rel
+
+
+def add_demo_arguments(p):
+    p.description = ("Offline demo: transitions between the shipped sample clips with the shipped model "
+                     "(NumPy runtime), with pictures and a report.")
+    p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
+    p.add_argument("--force", action="store_true", help="overwrite the demo's files in --out")
+    p.add_argument("--no-gif", dest="gif", action="store_false", help="skip the animated GIF")
+    p.add_argument("--model", metavar="MODEL.npz", help="NumPy model file (default: the shipped model)")
+
+
+def run_demo(a):
+    t_start = time.perf_counter()
+    out = a.out
+    files = outputs(out, a.gif)
+    if not a.force:
+        for what, path in files:
+            if os.path.exists(path):
+                raise ValueError(f"{path} exists (from an earlier demo?); pass --force to overwrite the demo's files, "
+                                 f"or choose another --out")
+    folder = sample_dir()
+    plan = []
+    for name, what, (a_name, a_frame), b in TRANSITIONS:
+        a_path = sample_path(a_name, folder)
+        b_path, b_frame = (sample_path(b[0], folder), b[1]) if b else (None, None)
+        plan.append((name, what, a_path, a_frame, b_path, b_frame))
+
+    model = generate.load_model(a.model)
+    T = model.transition_length
+    os.makedirs(out, exist_ok=True)
+    from . import plot
+
+    print(f"qtg demo: {len(plan)} transitions of {T} frames between the sample clips in {_rel(folder)}")
+    results = []
+    for name, what, a_path, a_frame, b_path, b_frame in plan:
+        within = b_path is None
+        r = generate.from_files(model, a_path, a_frame, b_path, b_frame, "align", "qtg", within,
+                                baselines=("interpolation", "inertialization"))
+        path = os.path.join(out, name + ".bvh")
+        bvh.save(path, r["motion"])
+        written = [path]
+        if within:
+            bvh.save(os.path.join(out, name + ".truth.bvh"), r["truth"])
+            written.append(os.path.join(out, name + ".truth.bvh"))
+        rows, parents = generate.picture_rows(r)
+        title = f"{what}: " + generate._title(a_path, r["a_frame"], b_path, r["b_frame"], within)
+        plot.strip(os.path.join(out, name + ".png"), rows, parents, generate.phases(T), title=title)
+        written.append(os.path.join(out, name + ".png"))
+        if a.gif and name == GIF:
+            plot.animate(os.path.join(out, name + ".gif"), rows, parents, generate.phases(T), fps=model.fps, title=title)
+            written.append(os.path.join(out, name + ".gif"))
+        errors = r["errors"]
+        print(f"  {name:17s} {what}")
+        if within:
+            print(f"  {'':17s} error vs the ground truth: QTG {errors['qtg']:.2f} cm, interpolation "
+                  f"{errors['interpolation']:.2f} cm, inertialization {errors['inertialization']:.2f} cm")
+        print(f"  {'':17s} " + "  ".join(_rel(p) for p in written))
+        results.append(dict(name=name, what=what, a_path=a_path, b_path=b_path, a_file_frame=a_frame,
+                            b_file_frame=b_frame, result=r, files=written))
+
+    speed = timings(model, results[0]["result"])
+    for name, one, n1, many, n2 in speed:
+        print(f"  speed: {name:16s} {one:7.3f} ms per transition one at a time, {many:7.4f} ms each in a batch of 64")
+    report = os.path.join(out, "report.md")
+    bvh.atomic_write_bytes(report, render_report(model, a.model, folder, results, speed, time.perf_counter() - t_start).encode())
+    print(f"report: {_rel(report)}")
+    print(f"done in {time.perf_counter() - t_start:.1f} s; open {_rel(os.path.join(out, results[0]['name'] + '.png'))} to see a transition")
+    return 0
+
+
+def render_report(model, model_path, folder, results, speed, seconds):
+    """The Markdown text of ``report.md``."""
+    T = model.transition_length
+    lines = ["# QTG demo", "",
+             f"Transitions of {T} frames at {model.fps:g} fps generated by the NumPy runtime with "
+             f"`{model_path or 'the shipped model (qtg_runtime/models/qtg.npz)'}` between the sample clips in "
+             f"`{_rel(folder)}` (Bandai Namco Research Motion Dataset, CC BY-NC 4.0; see ATTRIBUTION.md there).", "",
+             "Past context: 2 frames of clip A ending at its frame; target context: 2 frames of clip B starting at its "
+             "frame; `align` placement turns and moves B so that the character continues along A's path. "
+             "In the pictures: past frames green, generated frames red, target frames blue, ground truth grey.", "",
+             "| transition | past (A, frames) | target (B, frames) | files |", "| --- | --- | --- | --- |"]
+    for x in results:
+        r = x["result"]
+        a = f"{_base(x['a_path'])} {r['a_frame'] - 1}-{r['a_frame']}"
+        b = f"{_base(x['b_path'] or x['a_path'])} {r['b_frame']}-{r['b_frame'] + 1}"
+        files = ", ".join(f"[{os.path.basename(p)}]({os.path.basename(p)})" for p in x["files"])
+        lines.append(f"| {x['what']} | {a} | {b} | {files} |")
+    lines += ["", "## Error against the ground truth", "",
+              f"Mean per-joint position error (cm) over the {T} generated frames, {len(results[0]['result']['idx'])} joints, "
+              "for the transitions inside one clip, where the true in-between frames exist:", "",
+              "| transition | clip (split) | QTG | interpolation | inertialization |", "| --- | --- | ---: | ---: | ---: |"]
+    for x in results:
+        e = x["result"]["errors"]
+        if e:
+            split = SPLITS.get(_base(x["a_path"]), "")
+            lines.append(f"| {x['what'].split(' (')[0]} | {_base(x['a_path'])} ({split}) | {e['qtg']:.2f} | "
+                         f"{e['interpolation']:.2f} | {e['inertialization']:.2f} |")
+    lines += ["", "Two transitions are examples, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
+              "## Speed", "",
+              "Milliseconds per transition, measured by this run (median of the calls counted), on the first transition's "
+              "context:", "",
+              "| method | one transition per call (ms) | calls | per transition, batch of 64 (ms) | calls |",
+              "| --- | ---: | ---: | ---: | ---: |"]
+    for name, one, n1, many, n2 in speed:
+        lines.append(f"| {name} | {one:.3f} | {n1} | {many:.4f} | {n2} |")
+    lines += ["", f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, {platform.system()}, Python "
+              f"{platform.python_version()}, NumPy {np.__version__}. The demo took {seconds:.1f} s.", "",
+              "## The same with `qtg generate`", "", "```sh"]
+    for x in results:
+        r = x["result"]
+        if x["b_path"] is None:
+            lines.append(f"qtg generate --clip {_rel(x['a_path'])} --at {x['a_file_frame']} --out {x['name']}.bvh --png {x['name']}.png")
+        else:
+            lines.append(f"qtg generate --from {_rel(x['a_path'])}:{x['a_file_frame']} --to {_rel(x['b_path'])}:{x['b_file_frame']} "
+                         f"--out {x['name']}.bvh --png {x['name']}.png")
+    lines += ["```", ""]
+    return "\n".join(lines)
+
+
+def _base(path):
+    name = os.path.basename(path)
+    for ext in (".bvh.gz", ".bvh"):
+        if name.endswith(ext):
+            return name[: -len(ext)]
+    return name
