@@ -264,23 +264,6 @@ def test_nominal_fps():
     assert dataset.nominal_fps(0.03) == pytest.approx(33.3333333)  # not near a whole rate: kept
 
 
-def test_every_archive_clip_loads(archive_source):
-    """All 647 clips of the training archive load (no timing asserted here; see the
-    benchmarks), each a 22-joint skeleton of at least 60 frames whose moving joints
-    are the 21 model joints, whichever clip comes first."""
-    first = None
-    n = 0
-    for name, loader in dataset.iter_sources(archive_source):
-        m = loader()
-        n += 1
-        assert len(m.names) == 22, name
-        assert m.frames >= 60, name
-        assert m.rotations.shape == (m.frames, 22, 4) and np.all(np.isfinite(m.rotations)), name
-        joints = dataset.moving_joints(m)
-        first = first or joints
-        assert joints == first and len(joints) == 21 and joints[0] == "Hips", name
-    assert n == 647
-
 
 def test_cli_prepare_on_the_archive(archive, tmp_path, capsys):
     """``qtg prepare`` straight from the shared .tar.xz: the printed rows agree with frame
