@@ -250,9 +250,9 @@ class Windows:
     rotations (the truth's signed like the dataset's windows); gpos ``(N, F, J, 3)`` and
     grot ``(N, F, J, 4)``: global joint positions and rotations."""
 
-    def __init__(self, root, rot, origin, heading, offsets, parents):
+    def __init__(self, root, rot, origin, heading, offsets, parents, sign=True):
         self.root, rot = space.to_local(root, quat.normalize(rot), origin, heading)
-        self.rot = space.sign_window(rot)
+        self.rot = space.sign_window(rot) if sign else rot
         local = np.array(np.broadcast_to(offsets, self.rot.shape[:-1] + (3,)), dtype=np.float64)
         local[..., 0, :] = self.root
         self.grot, self.gpos = skeleton.forward_kinematics(self.rot, local, parents)
@@ -402,7 +402,7 @@ def evaluate(ds, index, methods, kinds, stats_windows=None, kind_pattern=KIND_PA
     else:
         r, q = stats_windows
         o, h = space.reference(r[:, 0], q[:, 0, 0])
-        stats_gpos = Windows(r, q, o, h, ds.offsets, ds.parents).gpos
+        stats_gpos = Windows(r, q, o, h, ds.offsets, ds.parents, sign=False).gpos
     pos_mean, pos_std = metrics.position_stats(stats_gpos)
     if root_stats is None:
         root_stats = dataset.root_stats(space.pack(truth.root, truth.rot))
@@ -545,15 +545,21 @@ def plot_error_per_frame(results, path):
     import matplotlib.pyplot as plt
 
     m = results["methods"]
+    names = [k for k in METHODS if k in m]
+    # Zero velocity grows far beyond the others: keep the scale of the rest (as Fig. 3 does).
+    others = [max(m[n]["mpjpe_cm_per_frame"]) for n in names if n != "zero_velocity"]
+    top = 1.4 * max(others) if others else None
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
-    for n in [k for k in METHODS if k in m]:
+    for n in names:
         f = m[n]["mpjpe_cm_per_frame"]
-        ax.plot(np.arange(1, len(f) + 1), f, marker="o", markersize=2.5, label=f"{LABELS.get(n, n)} ({m[n]['mpjpe_cm']:.2f} cm)")
+        off = ", off scale" if top is not None and max(f) > top else ""
+        ax.plot(np.arange(1, len(f) + 1), f, marker="o", markersize=2.5,
+                label=f"{LABELS.get(n, n)} ({m[n]['mpjpe_cm']:.2f} cm mean{off})")
     ax.set_xlabel(f"transition frame ({results['fps']:g} fps)")
     ax.set_ylabel("mean per-joint position error (cm)")
     ax.set_title(f"Error per frame, {results['windows']} windows ({results['split']})")
     ax.set_xlim(1, results["transition"])
-    ax.set_ylim(bottom=0)
+    ax.set_ylim(0, top)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
