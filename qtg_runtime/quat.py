@@ -211,14 +211,8 @@ def from_euler(angles, order="zxy"):
     return q
 
 
+# The 12 rotation orders: 6 Tait-Bryan, 6 proper Euler.
 ORDERS = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx", "xyx", "xzx", "yxy", "yzy", "zxz", "zyz")
-
-
-def _check_order(order):
-    order = str(order).lower()
-    if order not in ORDERS:
-        raise ValueError(f"Euler order {order!r}: expected one of {', '.join(ORDERS)}")
-    return order
 
 
 def to_euler(q, order="zxy", eps=1e-12):
