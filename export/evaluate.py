@@ -260,9 +260,10 @@ class Windows:
 
 # ----------------------------------------------------------------------------- methods
 
-def qtg_method(model_path=None, required=False, joint_names=None):
+def qtg_method(model_path=None, required=False, joint_names=None, transition=None, fps=None):
     """``(generate_transition, None)`` of the NumPy QTG model, or ``(None, reason)`` when it
-    cannot be used (``required``: raise ValueError instead)."""
+    cannot be used: no runtime model, another skeleton (``joint_names``), transition
+    length or frame rate than the data's (``required``: raise ValueError instead)."""
     load = getattr(qtg_runtime, "load_model", None)
     reason = None
     if load is None:
@@ -274,8 +275,14 @@ def qtg_method(model_path=None, required=False, joint_names=None):
             reason = f"no model ({e})"
         else:
             names = getattr(model, "joint_names", None) or getattr(model, "names", None)
+            T = getattr(model, "transition_length", None)
+            model_fps = getattr(model, "fps", None)
             if names is not None and joint_names is not None and list(names) != list(joint_names):
                 reason = f"the model's joints {list(names)} are not the data's {list(joint_names)}"
+            elif T is not None and transition is not None and int(T) != int(transition):
+                reason = f"the model generates {T} frames, the data's transitions have {transition}"
+            elif model_fps is not None and fps is not None and abs(float(model_fps) - float(fps)) > 1e-3:
+                reason = f"the model runs at {model_fps:g} fps, the data is at {fps:g} fps"
             else:
                 return model.generate_transition, None
     if required:
@@ -548,7 +555,7 @@ def plot_error_per_frame(results, path):
     names = [k for k in METHODS if k in m]
     # Zero velocity grows far beyond the others: keep the scale of the rest (as Fig. 3 does).
     others = [max(m[n]["mpjpe_cm_per_frame"]) for n in names if n != "zero_velocity"]
-    top = 1.4 * max(others) if others else None
+    top = 1.4 * max(others) if others and max(others) > 0 else None
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     for n in names:
         f = m[n]["mpjpe_cm_per_frame"]
@@ -620,7 +627,14 @@ def run_evaluate(a):
         raise ValueError(f"--methods: unknown {unknown}; choose from {', '.join(METHODS)}")
     qtg_required = "qtg" in wanted and (a.model is not None or a.methods is not None)
     joints = model_joint_names(a.model) if "qtg" in wanted and not is_cache(a.data) else None
-    ds, source = load_data(a.data, joints, progress=not a.quiet)
+    try:
+        ds, source = load_data(a.data, joints, progress=not a.quiet)
+    except (KeyError, ValueError):
+        if not joints or qtg_required:
+            raise
+        # The clips lack the model's joints: evaluate the baselines on their own joints
+        # (qtg is then reported unavailable, its skeleton not being the data's).
+        ds, source = load_data(a.data, None, progress=not a.quiet)
     split = a.split or ("test" if source == "cache" else "all")
     clips = ds.clips(None if split == "all" else split)
     if not clips:
@@ -633,7 +647,7 @@ def run_evaluate(a):
     methods, unavailable = {}, {}
     for name in wanted:
         if name == "qtg":
-            fn, why = qtg_method(a.model, qtg_required, ds.joint_names)
+            fn, why = qtg_method(a.model, qtg_required, ds.joint_names, ds.transition, ds.fps)
             if fn is None:
                 unavailable["qtg"] = why
                 continue

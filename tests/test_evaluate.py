@@ -191,3 +191,15 @@ def test_cache_uses_its_test_split(steady_folder, tmp_path):
     assert r["settings"]["stats"] == "evaluated windows"  # no train split to take L2P's statistics from
     code = cli.main(["evaluate", "--quiet", "--data", str(cache), "--out", str(tmp_path / "b"), "--split", "train"])
     assert code == 2
+
+
+class OtherSkeleton(FakeModel):
+    joint_names = ["Pelvis"]
+
+
+def test_qtg_model_of_another_skeleton_is_refused(steady_folder, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(qtg_runtime, "load_model", lambda path=None: OtherSkeleton(), raising=False)
+    run(["--data", steady_folder, "--out", tmp_path, "--no-plot"])
+    assert "Pelvis" in load(tmp_path)["unavailable"]["qtg"]
+    code = cli.main(["evaluate", "--quiet", "--data", str(steady_folder), "--out", str(tmp_path / "x"), "--methods", "qtg,interpolation"])
+    assert code == 2 and "joints" in capsys.readouterr().err
