@@ -69,7 +69,7 @@ def outputs(out, gif=True):
     return files
 
 
-def time_method(fn, context, repeats=50, budget=2.0):
+def time_method(fn, context, repeats=50, budget=1.0):
     """Median milliseconds of ``fn(*context)`` over up to ``repeats`` calls (at most
     ``budget`` seconds), after 2 warm-up calls. Returns ``(ms, calls)``."""
     for _ in range(2):

@@ -1,0 +1,78 @@
+"""`qtg demo`: the files it writes, its report's numbers, refusing to overwrite."""
+
+import re
+
+import numpy as np
+import pytest
+
+import qtg_runtime
+from qtg_export import cli, demo, generate
+from qtg_runtime import baselines, bvh, skeleton, space
+
+pytest.importorskip("matplotlib")
+PIL = pytest.importorskip("PIL")
+
+
+@pytest.fixture
+def model(sample_dir, monkeypatch):
+    """The shipped model, or a stand-in with its interface until one is shipped."""
+    try:
+        return qtg_runtime.load_model()
+    except (AttributeError, FileNotFoundError):
+        from test_generate import StandIn
+
+        m = StandIn(bvh.load(sample_dir / "dataset-2_walk_normal_013.bvh.gz"))
+        monkeypatch.setattr(generate, "load_model", lambda path=None: m)
+        return m
+
+
+def interpolation_error(path, at, names, T=30):
+    """Interpolation's mean joint error (cm) inside a clip, by hand."""
+    C = bvh.load(path)
+    g_rot, g_pos = skeleton.forward_kinematics(C.rotations, C.positions, C.parents)
+    idx = [C.names.index(n) for n in names]
+    rot = C.rotations[:, idx].copy()
+    rot[:, 0] = g_rot[:, idx[0]]
+    root = g_pos[:, idx[0]]
+    parents = np.array([-1] + [idx.index(C.parents[j]) for j in idx[1:]])
+    p, t = slice(at - 1, at + 1), slice(at + T + 1, at + T + 3)
+    r, q = baselines.interpolation(root[p], rot[p], root[t], rot[t])
+    pos = space.global_positions(r, q, C.offsets[idx], parents)
+    return np.linalg.norm(pos - g_pos[at + 1:at + T + 1][:, idx], axis=-1).mean()
+
+
+def test_demo_writes_everything_and_refuses_to_overwrite(model, sample_dir, tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "demo-out"
+    assert cli.main(["demo", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for _, path in demo.outputs(str(out)):
+        assert (out / path.split("/")[-1]).is_file(), path
+        assert path.split("/")[-1] in printed or path.endswith("report.md")
+    for name, _, _, b in demo.TRANSITIONS:
+        m = bvh.load(out / f"{name}.bvh")
+        assert m.frames == 34 and len(m.names) == 22
+        with Image.open(out / f"{name}.png") as im:
+            assert im.format == "PNG"
+    with Image.open(out / f"{demo.GIF}.gif") as im:
+        assert im.format == "GIF" and im.n_frames == 34
+
+    report = (out / "report.md").read_text()
+    assert "## Error against the ground truth" in report and "## Speed" in report
+    # The report's interpolation errors, checked by hand for both ground-truth transitions.
+    for name, what, (clip, at), b in demo.TRANSITIONS:
+        if b is None:
+            row = next(line for line in report.splitlines() if line.startswith(f"| {what.split(' (')[0]} |") and clip in line)
+            qtg_err, interp, inert = map(float, re.findall(r"\| ([0-9.]+) ", row + " ")[-3:])
+            expect = interpolation_error(sample_dir / f"{clip}.bvh.gz", at, model.joint_names)
+            assert abs(interp - expect) < 0.006
+    ms = re.findall(r"^\| (QTG|interpolation|inertialization) \| ([0-9.]+) \|", report, re.M)
+    assert [m for m, _ in ms] == ["QTG", "interpolation", "inertialization"] and all(float(v) > 0 for _, v in ms)
+
+    # Again: refused without --force (nothing changed), done with it.
+    before = (out / "report.md").read_bytes()
+    assert cli.main(["demo", "--out", str(out), "--no-gif"]) == 2
+    assert "pass --force" in capsys.readouterr().err
+    assert (out / "report.md").read_bytes() == before
+    assert cli.main(["demo", "--out", str(out), "--no-gif", "--force"]) == 0
