@@ -21,7 +21,9 @@ model root's global rotation and position are turned back into local values unde
 its parent chain, and the joints the model does not use keep their source values:
 A's in the past frames, B's in the target frames, and in the generated frames a
 blend from A's last past frame to B's first target frame (slerp of the local
-rotations, lerp of the local positions).
+rotations, lerp of the local positions). When B's skeleton differs from A's (other
+joints, another order), B's model joints are put on A's skeleton and A's other
+joints are held from A's last past frame.
 
 Placement (``--place``):
 

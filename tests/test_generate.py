@@ -285,3 +285,23 @@ def test_a_clip_of_the_archive_outside_the_sample(model, archive_source, sample_
     assert qtg("--from", f"{walk}:50", "--to", f"{run}:10", "--out", tmp_path / "a.bvh") == 0
     assert qtg("--clip", walk, "--at", 50, "--out", tmp_path / "b.bvh") == 0
     assert bvh.load(tmp_path / "a.bvh").frames == bvh.load(tmp_path / "b.truth.bvh").frames == 34
+
+
+def test_target_clip_with_another_skeleton(model, sample_dir, tmp_path):
+    # B has an extra joint (a finger) the model does not use: the output is on A's skeleton,
+    # its target frames have B's model joints.
+    B = bvh.load(sample_dir / RUN)
+    hand = B.names.index("Hand_L")
+    F = B.frames
+    extra = bvh.Motion(names=B.names + ["Finger_L"], parents=np.append(B.parents, hand),
+                       offsets=np.vstack([B.offsets, [5.0, 0.0, 0.0]]),
+                       positions=np.concatenate([B.positions, np.tile([5.0, 0.0, 0.0], (F, 1, 1))], 1),
+                       rotations=np.concatenate([B.rotations, np.tile([1.0, 0.0, 0.0, 0.0], (F, 1, 1))], 1),
+                       frame_time=B.frame_time, channels=B.channels + [["Zrotation", "Xrotation", "Yrotation"]])
+    bvh.save(tmp_path / "b.bvh", extra)
+    assert bvh.load(tmp_path / "b.bvh").names != B.names  # written depth first: another joint order
+    out = tmp_path / "o.bvh"
+    assert qtg("--from", f"{sample_dir / WALK}:60", "--to", f"{tmp_path / 'b.bvh'}:20", "--place", "keep", "--out", out) == 0
+    A, O = bvh.load(sample_dir / WALK), bvh.load(out)
+    assert O.names == A.names
+    assert np.allclose(fk(O)[1][32:, 1:], fk(B)[1][20:22, 1:], atol=1e-3)
