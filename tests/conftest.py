@@ -4,18 +4,22 @@ Fixture names are part of the test suite's interface (other test files use them)
 ``sample_dir``, ``sample_clips``, ``archive``, ``archive_source``, ``sample_cache``.
 """
 
+import os
 from pathlib import Path
 
 import pytest
 
 import qtg_runtime
 
-try:  # one hypothesis profile for the suite: no per-example deadline (the CPUs are shared), 50 examples
-    from hypothesis import settings
+# Property tests stay small so the suite is fast (50 examples, no per-example deadline:
+# the CPUs are shared); HYPOTHESIS_PROFILE=thorough runs a longer search.
+try:
+    from hypothesis import HealthCheck, settings
 
-    settings.register_profile("qtg", max_examples=50, deadline=None)
-    settings.load_profile("qtg")
-except ImportError:
+    settings.register_profile("qtg", max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    settings.register_profile("thorough", max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "qtg"))
+except ImportError:  # hypothesis is in the test extra; tests that need it importorskip
     pass
 
 REPO = Path(__file__).resolve().parent.parent
