@@ -34,34 +34,37 @@ def feeds(inputs):
 
 
 @pytest.fixture(scope="session")
-def runtime_model():
-    """The shipped NumPy runtime model; skips when it is not there."""
-    if not os.path.exists(bench.SHIPPED_NPZ):
-        pytest.skip(f"no shipped model at {bench.SHIPPED_NPZ}")
-    model = bench.load_runtime(bench.SHIPPED_NPZ)
-    if model is None:
-        pytest.skip("qtg_runtime.load_model is not available")
-    return model
-
-
-@pytest.fixture(scope="session")
-def torch_qtg():
-    """``(model, how it was obtained)``: the torch QTG for the shipped weights (or of
-    its sizes, randomly initialised, when the weights cannot be rebuilt)."""
+def model_npz(tmp_path_factory):
+    """The shipped NumPy weight file, or (before a model ships) a random-init QTG of
+    the default sizes written to a temporary file: time depends on the sizes only."""
+    if os.path.exists(bench.SHIPPED_NPZ):
+        return bench.SHIPPED_NPZ
     pytest.importorskip("torch")
-    return bench.torch_model(bench.SHIPPED_NPZ)
+    return bench.random_npz(str(tmp_path_factory.mktemp("model") / "random.npz"))
 
 
 @pytest.fixture(scope="session")
-def onnx_path(tmp_path_factory):
-    """The shipped ONNX graph, or the torch model exported to a temporary file."""
-    path = os.path.splitext(bench.SHIPPED_NPZ)[0] + ".onnx"
+def runtime_model(model_npz):
+    """The NumPy runtime model (``qtg_runtime.load_model``)."""
+    return bench.load_runtime(model_npz)
+
+
+@pytest.fixture(scope="session")
+def torch_qtg(model_npz):
+    """``(model, how it was obtained)``: the torch QTG with the same weights."""
+    pytest.importorskip("torch")
+    return bench.torch_model(model_npz)
+
+
+@pytest.fixture(scope="session")
+def onnx_path(model_npz, torch_qtg, tmp_path_factory):
+    """The shipped ONNX graph next to the weight file, or the torch model exported to
+    a temporary file."""
+    path = os.path.splitext(model_npz)[0] + ".onnx"
     if os.path.exists(path):
         return path
-    pytest.importorskip("torch")
     pytest.importorskip("onnx")
-    model, _ = bench.torch_model(bench.SHIPPED_NPZ)
-    return bench.export_onnx(model, str(tmp_path_factory.mktemp("onnx") / "qtg.onnx"))
+    return bench.export_onnx(torch_qtg[0], str(tmp_path_factory.mktemp("onnx") / "qtg.onnx"))
 
 
 @pytest.fixture(scope="session")

@@ -262,28 +262,73 @@ def baseline_engines():
 
 # --- models ----------------------------------------------------------------------
 
-def torch_model(npz_path, checkpoint=None):
-    """The torch QTG for the weights of ``npz_path``, and how it was obtained.
+def torch_from_npz(path):
+    """The torch QTG holding the weights of a NumPy weight file (its arrays are named
+    after the QTG's ``state_dict``), in eval mode."""
+    import inspect
 
-    In order: the exporter's rebuild from the .npz; ``checkpoint`` (a ``.pt``);
-    else a random-init QTG of the .npz's configuration (the timing does not depend
-    on the weights, only the sizes)."""
-    from . import ops
+    import torch
+
+    from qtg_runtime import model as runtime_model
+
+    from .model import QTG
+
+    weights, meta = runtime_model.read(path)
+    cfg = meta["model_config"]
+    params = set(inspect.signature(QTG).parameters)
+    norm = meta["normalisation"]
+    model = QTG(**{k: v for k, v in cfg.items() if k in params},
+                root_mean=np.array(norm["root_mean"]), root_std=np.array(norm["root_std"]))
+    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
+    return model.eval()
+
+
+def random_npz(path, ds=None, seed=0, **sizes):
+    """Write a randomly initialised QTG (default sizes, or ``sizes``) as a NumPy weight
+    file at ``path``, on the skeleton of the sample clips (or of dataset ``ds``), for
+    timing where no trained model exists: time depends on the sizes, not the weights.
+    The decoder's last layer gets random weights too (a trained one is not zero)."""
+    import torch
+
+    from qtg_runtime import model as runtime_model
+
+    from . import dataset, ops
+    from .model import QTG
+
+    if ds is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            cache = os.path.join(tmp, "sample.npz")
+            dataset.prepare(SAMPLE_DIR, cache, dataset.Config(), progress=False)
+            ds = dataset.load(cache)
+    cfg, _ = ops.qtg_config(pose_size=3 + 4 * len(ds.joint_names), path=None, **sizes)
+    torch.manual_seed(seed)
+    model = QTG(**cfg, root_mean=ds.root_mean, root_std=ds.root_std).eval()
+    with torch.no_grad():
+        torch.nn.init.normal_(model.decoder[-1].weight, std=0.01)
+    weights = {k: v.detach().numpy() for k, v in model.state_dict().items()}
+    meta = dict(kind="qtg", feedback="latent", model_config=model.config, transition_length=model.transition,
+                skeleton=dict(names=list(ds.joint_names), parents=[int(p) for p in ds.parents],
+                              offsets=np.asarray(ds.offsets, float).tolist()),
+                normalisation=dict(root_mean=[float(x) for x in ds.root_mean], root_std=[float(x) for x in ds.root_std]),
+                fps=float(ds.fps), license=dataset.LICENSE, note="random initialisation, for timing only")
+    runtime_model.save(path, weights, meta)
+    return path
+
+
+def torch_model(npz_path, checkpoint=None):
+    """``(model, how it was obtained)``: the torch QTG for the weights of ``npz_path``
+    (rebuilt from the file), else of ``checkpoint`` (a ``.pt``), else a random-init QTG
+    of the default sizes."""
     from .model import QTG
 
     if npz_path and os.path.exists(npz_path):
-        try:
-            from . import exporter
-            rebuild = getattr(exporter, "torch_from_npz", None) or getattr(exporter, "load_torch", None)
-        except ImportError:
-            rebuild = None
-        if rebuild is not None:
-            return rebuild(npz_path).eval(), f"rebuilt from {os.path.relpath(npz_path)}"
+        return torch_from_npz(npz_path), f"rebuilt from {os.path.relpath(npz_path)}"
     if checkpoint:
         from .train import load_checkpoint, model_from_checkpoint
         return model_from_checkpoint(load_checkpoint(checkpoint)), f"checkpoint {os.path.relpath(checkpoint)}"
-    cfg, source = ops.qtg_config(path=npz_path)
+    from . import ops
     import torch
+    cfg, source = ops.qtg_config(path=None)
     torch.manual_seed(0)
     return QTG(**cfg).eval(), f"random init, sizes from {source}"
 
@@ -305,12 +350,12 @@ def export_onnx(model, path):
 
 
 def load_runtime(npz_path):
-    """The NumPy runtime model of ``npz_path``, or None when it cannot be loaded here."""
-    try:
-        import qtg_runtime
-        load = qtg_runtime.load_model
-    except (ImportError, AttributeError):
-        return None
+    """The NumPy runtime model of ``npz_path`` (``qtg_runtime.load_model``)."""
+    import qtg_runtime
+
+    load = getattr(qtg_runtime, "load_model", None)
+    if load is None:
+        from qtg_runtime.model import load_model as load
     return load(npz_path)
 
 
@@ -412,7 +457,6 @@ def parse_batches(text):
 def add_bench_arguments(p):
     p.add_argument("--model", help="exported NumPy model .npz (default: the shipped qtg_runtime/models/qtg.npz)")
     p.add_argument("--onnx", help="ONNX graph of the same model (default: MODEL with .onnx)")
-    p.add_argument("--checkpoint", help="torch checkpoint of the same model, when the .npz cannot be turned back into torch")
     p.add_argument("--data", help="dataset cache for the input windows, or 'sample' (default: cache/bandai.npz, else the sample clips)")
     p.add_argument("--batch", default="1,64,256", help="batch sizes, comma-separated (default 1,64,256)")
     p.add_argument("--rounds", type=int, default=300, help="timed calls per row, at most (default 300)")
@@ -430,14 +474,22 @@ def run_bench(a):
     unknown = wanted - {"numpy", "onnxruntime", "torch", "baselines"}
     if unknown:
         raise ValueError(f"--engines: unknown {sorted(unknown)}; use numpy, onnxruntime, torch, baselines")
+    notes = []
+    tmp = tempfile.TemporaryDirectory()
     npz = a.model or SHIPPED_NPZ
     if a.model and not os.path.exists(a.model):
         raise ValueError(f"--model: no file {a.model}")
-    notes = []
+    random_weights = not os.path.exists(npz)
+    if random_weights:
+        npz = random_npz(os.path.join(tmp.name, "random.npz"))
+        notes.append(f"no shipped model at {os.path.relpath(SHIPPED_NPZ)}: timing a random-init QTG of the default "
+                     f"sizes (time depends on the sizes only)")
 
     from . import ops
 
-    model_t, torch_source = torch_model(npz, a.checkpoint)
+    model_t, torch_source = torch_model(npz)
+    if random_weights:
+        torch_source = "rebuilt from the same random-init weights"
     macs, _ = ops.macs_per_transition(model_t)
     config = model_t.config
     inputs = load_inputs(max(batches), a.data)
@@ -446,23 +498,18 @@ def run_bench(a):
         raise ValueError(f"the input windows have pose size {D}, the model {config['pose_size']}")
 
     engines = []
-    runtime = load_runtime(npz) if os.path.exists(npz) else None
     if "numpy" in wanted:
-        if runtime is None:
-            notes.append(f"numpy rows skipped: no NumPy model at {os.path.relpath(npz)} or no qtg_runtime.load_model")
-        else:
-            engines += numpy_engines(runtime, macs)
-    tmp = tempfile.TemporaryDirectory()
+        engines += numpy_engines(load_runtime(npz), macs)
+    onnx_path = None
     if "onnxruntime" in wanted:
         onnx_path = a.onnx or os.path.splitext(npz)[0] + ".onnx"
         if not os.path.exists(onnx_path):
             if a.onnx:
                 raise ValueError(f"--onnx: no file {a.onnx}")
             onnx_path = export_onnx(model_t, os.path.join(tmp.name, "qtg.onnx"))
-            notes.append(f"onnx: exported from the torch model ({torch_source}) to a temporary file")
+            notes.append(f"onnx: no {os.path.relpath(os.path.splitext(npz)[0] + '.onnx') if a.model else 'shipped .onnx'}; "
+                         f"exported the torch model ({torch_source}) to a temporary file")
         engines += ort_engines(onnx_path, macs)
-    else:
-        onnx_path = None
     if "torch" in wanted:
         engines += torch_engines(model_t, macs)
     if "baselines" in wanted:
@@ -481,9 +528,11 @@ def run_bench(a):
     env = {k: os.environ[k] for k in sorted(os.environ) if k.startswith(("OPENBLAS", "OMP_", "MKL_"))}
     if env:
         print("  environment: " + ", ".join(f"{k}={v}" for k, v in env.items()))
-    print(f"model: pose {config['pose_size']}, latent {config['latent']}, hidden {config['hidden']}, gru {config['gru']}; "
-          f"{macs:,d} MACs per transition; numpy {os.path.relpath(npz) if runtime else '-'}, "
-          f"onnx {os.path.relpath(onnx_path) if onnx_path and not onnx_path.startswith(tmp.name) else ('temporary' if onnx_path else '-')}, "
+    def shown(path):
+        return "-" if not path else ("temporary file" if path.startswith(tmp.name) else os.path.relpath(path))
+
+    print(f"model: pose {config['pose_size']}, latent {config['latent']}, hidden {config['hidden']}, gru {config['gru']}, "
+          f"base {config['base']}; {macs:,d} MACs per transition (qtg ops); numpy {shown(npz)}, onnx {shown(onnx_path)}, "
           f"torch {torch_source}")
     print(f"inputs: {inputs.source}")
     print(f"single-thread sgemm (numpy, 512^3 float32): {sgemm:.1f} GFLOP/s -> arithmetic floor "
@@ -504,7 +553,7 @@ def run_bench(a):
                        processor=platform.processor(), machine=platform.machine(), cpus=os.cpu_count(),
                        load_average=os.getloadavg(), python=platform.python_version(), numpy=np.__version__,
                        threadpool_info=info, environment=env),
-                   model=dict(config=config, macs_per_transition=macs, npz=npz if runtime else None, torch=torch_source),
+                   model=dict(config=config, macs_per_transition=macs, npz=shown(npz), onnx=shown(onnx_path), torch=torch_source),
                    inputs=inputs.source, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
                    budget_us=BUDGET_US, notes=notes, rows=rows)
         bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
