@@ -105,8 +105,12 @@ def _atomic_torch_save(obj, path):
 
 
 def load_checkpoint(path):
-    """Load a checkpoint safely (``weights_only=True``: no pickled code)."""
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    """Load a checkpoint safely (``weights_only=True``: no pickled code; NumPy
+    scalars, which older checkpoints carry in the optimiser's learning rate, are
+    the only extra type allowed)."""
+    numpy_scalars = [np._core.multiarray.scalar, np.dtype, type(np.dtype(np.float64))]
+    with torch.serialization.safe_globals(numpy_scalars):
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
     if ckpt.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: checkpoint version {ckpt.get('version')}, expected {CHECKPOINT_VERSION}")
     return ckpt
@@ -195,7 +199,7 @@ def train(data, out, resume=False, **overrides):
         sums, n = {}, 0
         lr = args["lr"]
         if args["lr_decay_epochs"]:
-            lr = args["lr"] * 0.5 * (1 + np.cos(np.pi * min(epoch / args["lr_decay_epochs"], 1.0)))
+            lr = float(args["lr"] * 0.5 * (1 + np.cos(np.pi * min(epoch / args["lr_decay_epochs"], 1.0))))
         for group in opt.param_groups:
             group["lr"] = lr
         while step_in_epoch < steps_per_epoch:
