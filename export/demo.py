@@ -4,8 +4,11 @@
 
 Generates a few transitions with the NumPy runtime (no torch): walk to run, run to
 walk, walk into a turn (between clips, ``--place align``), and two transitions
-inside one clip where the ground truth exists (a right turn, a motion kind the
-model never trained on, and a run from the validation split). Writes to ``--out``:
+inside one clip where the ground truth exists: in the right-turn clip (a motion
+kind the model never trained on) and in a run clip of the validation split. Every
+window of those two clips is generated and scored; the one drawn is the window of
+median QTG error (typical: neither the best nor the worst), chosen by that rule
+each run. Writes to ``--out``:
 ``<name>.bvh`` (and ``<name>.truth.bvh``), ``<name>.png`` strips, one ``.gif``,
 and ``report.md``: the error against the ground truth next to interpolation's and
 inertialization's, and the milliseconds per transition, measured here.
@@ -25,14 +28,13 @@ from qtg_runtime import bvh
 from . import generate
 
 # name, what it shows, (clip A, last past frame), (clip B, first target frame) or None for
-# a transition inside clip A (ground truth).
+# a transition inside clip A (ground truth) at the window of median QTG error.
 TRANSITIONS = [
     ("walk-to-run", "walk to run", ("dataset-2_walk_normal_013", 100), ("dataset-2_run_normal_001", 20)),
     ("run-to-walk", "run to walk", ("dataset-2_run_normal_005", 40), ("dataset-2_walk_normal_006", 100)),
     ("walk-to-turn", "walk into a left turn", ("dataset-2_walk_normal_006", 80), ("dataset-2_walk-turn-left_normal_001", 40)),
-    ("turn-right-truth", "a right turn inside one clip (ground truth; a motion kind held out of training)",
-     ("dataset-2_walk-turn-right_normal_001", 28), None),
-    ("run-truth", "a run inside one clip (ground truth; validation split)", ("dataset-2_run_normal_001", 20), None),
+    ("turn-right-truth", "inside the right-turn clip, with the ground truth", ("dataset-2_walk-turn-right_normal_001", None), None),
+    ("run-truth", "inside a run clip, with the ground truth", ("dataset-2_run_normal_001", None), None),
 ]
 GIF = "turn-right-truth"
 SPLITS = {"dataset-2_walk-turn-right_normal_001": "holdout: walk-turn-right, never trained on",
@@ -81,6 +83,32 @@ def time_method(fn, context, repeats=50, budget=1.0):
         fn(*context)
         times.append(time.perf_counter() - t0)
     return 1e3 * float(np.median(times)), len(times)
+
+
+def clip_errors(model, path):
+    """Mean joint position error (cm) against the ground truth of QTG, interpolation
+    and inertialization of every transition window inside the clip ``path`` (every
+    first frame, stride 1), one batch per method. Returns ``({method: (N,) cm},
+    last past frame (N,))``; frames at the model's rate."""
+    from qtg_runtime import baselines, metrics, space
+
+    A, _ = generate.load_clip(path, model.fps)
+    idx = generate.model_indices(A, model.joint_names, path)
+    root, rot = generate.model_arrays(A, idx)
+    T = model.transition_length
+    L = generate.PAST + T + generate.TARGET
+    frames = np.arange(A.frames - L + 1)[:, None] + np.arange(L)
+    wr, wq = root[frames], rot[frames]
+    true = generate.joint_positions(A, idx)[frames][:, generate.PAST:generate.PAST + T]
+    offsets, parents = A.offsets[idx], generate.model_parents(A, idx)
+    methods = [("qtg", model.generate_transition),
+               ("interpolation", lambda *c: baselines.interpolation(*c, length=T)),
+               ("inertialization", lambda *c: baselines.inertialization(*c, length=T))]
+    out = {}
+    for name, fn in methods:
+        r, q = fn(wr[:, :generate.PAST], wq[:, :generate.PAST], wr[:, -generate.TARGET:], wq[:, -generate.TARGET:])
+        out[name] = metrics.mpjpe_cm(space.global_positions(r, q, offsets, parents), true).mean(axis=-1)
+    return out, frames[:, generate.PAST - 1]
 
 
 def timings(model, result, batch=64):
@@ -141,6 +169,13 @@ def run_demo(a):
     results = []
     for name, what, a_path, a_frame, b_path, b_frame in plan:
         within = b_path is None
+        clip = None
+        if within:
+            errors, last_past = clip_errors(model, a_path)
+            k = int(np.argsort(errors["qtg"], kind="stable")[(len(last_past) - 1) // 2])
+            scale = generate.load_clip(a_path, model.fps)[1]
+            a_frame = int(round(last_past[k] / scale))
+            clip = dict(errors=errors, windows=len(last_past), chosen=int(last_past[k]))
         r = generate.from_files(model, a_path, a_frame, b_path, b_frame, "align", "qtg", within,
                                 baselines=("interpolation", "inertialization"))
         path = os.path.join(out, name + ".bvh")
@@ -159,11 +194,15 @@ def run_demo(a):
         errors = r["errors"]
         print(f"  {name:17s} {what}")
         if within:
-            print(f"  {'':17s} error vs the ground truth: QTG {errors['qtg']:.2f} cm, interpolation "
-                  f"{errors['interpolation']:.2f} cm, inertialization {errors['inertialization']:.2f} cm")
+            e = clip["errors"]
+            print(f"  {'':17s} mean joint error over its {clip['windows']} windows: QTG {e['qtg'].mean():.2f} cm, "
+                  f"interpolation {e['interpolation'].mean():.2f} cm, inertialization {e['inertialization'].mean():.2f} cm")
+            print(f"  {'':17s} drawn: the median-error window, frames {r['a_frame'] - 1}-{r['b_frame'] + 1}: QTG "
+                  f"{errors['qtg']:.2f} cm, interpolation {errors['interpolation']:.2f} cm, inertialization "
+                  f"{errors['inertialization']:.2f} cm")
         print(f"  {'':17s} " + "  ".join(_rel(p) for p in written))
         results.append(dict(name=name, what=what, a_path=a_path, b_path=b_path, a_file_frame=a_frame,
-                            b_file_frame=b_frame, result=r, files=written))
+                            b_file_frame=b_frame, result=r, files=written, clip=clip))
 
     speed = timings(model, results[0]["result"])
     for name, one, n1, many, n2 in speed:
@@ -179,9 +218,9 @@ def render_report(model, model_path, folder, results, speed, seconds):
     """The Markdown text of ``report.md``."""
     T = model.transition_length
     lines = ["# QTG demo", "",
-             f"Transitions of {T} frames at {model.fps:g} fps generated by the NumPy runtime with "
-             f"`{model_path or 'the shipped model (qtg_runtime/models/qtg.npz)'}` between the sample clips in "
+             f"Transitions of {T} frames at {model.fps:g} fps generated by the NumPy runtime between the sample clips in "
              f"`{_rel(folder)}` (Bandai Namco Research Motion Dataset, CC BY-NC 4.0; see ATTRIBUTION.md there).", "",
+             f"Model: `{_rel(getattr(model, 'path', None) or str(model_path))}`" + _model_note(model) + ".", "",
              "Past context: 2 frames of clip A ending at its frame; target context: 2 frames of clip B starting at its "
              "frame; `align` placement turns and moves B so that the character continues along A's path. "
              "In the pictures: past frames green, generated frames red, target frames blue, ground truth grey.", "",
@@ -194,15 +233,27 @@ def render_report(model, model_path, folder, results, speed, seconds):
         lines.append(f"| {x['what']} | {a} | {b} | {files} |")
     lines += ["", "## Error against the ground truth", "",
               f"Mean per-joint position error (cm) over the {T} generated frames, {len(results[0]['result']['idx'])} joints, "
-              "for the transitions inside one clip, where the true in-between frames exist:", "",
-              "| transition | clip (split) | QTG | interpolation | inertialization |", "| --- | --- | ---: | ---: | ---: |"]
+              "against the true in-between frames, for every window of 2 + 30 + 2 frames inside the two clips "
+              "(every first frame):", "",
+              "| clip (split) | windows | QTG mean | QTG best / median / worst | interpolation mean | inertialization mean |",
+              "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for x in results:
-        e = x["result"]["errors"]
-        if e:
+        if x["clip"]:
+            c, e = x["clip"], x["clip"]["errors"]
+            q = e["qtg"]
             split = SPLITS.get(_base(x["a_path"]), "")
-            lines.append(f"| {x['what'].split(' (')[0]} | {_base(x['a_path'])} ({split}) | {e['qtg']:.2f} | "
+            lines.append(f"| {_base(x['a_path'])} ({split}) | {c['windows']} | {q.mean():.2f} | "
+                         f"{q.min():.2f} / {np.sort(q)[(len(q) - 1) // 2]:.2f} / {q.max():.2f} | {e['interpolation'].mean():.2f} | "
+                         f"{e['inertialization'].mean():.2f} |")
+    lines += ["", "The window drawn for each clip is its median-QTG-error window (picked by that rule, so the picture "
+              "is typical, neither the best nor the worst):", "",
+              "| clip | frames | QTG | interpolation | inertialization |", "| --- | --- | ---: | ---: | ---: |"]
+    for x in results:
+        if x["clip"]:
+            r, e = x["result"], x["result"]["errors"]
+            lines.append(f"| {_base(x['a_path'])} | {r['a_frame'] - 1}-{r['b_frame'] + 1} | {e['qtg']:.2f} | "
                          f"{e['interpolation']:.2f} | {e['inertialization']:.2f} |")
-    lines += ["", "Two transitions are examples, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
+    lines += ["", "These are two clips, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
               "## Speed", "",
               "Milliseconds per transition, measured by this run (median of the calls counted), on the first transition's "
               "context:", "",
@@ -222,6 +273,21 @@ def render_report(model, model_path, folder, results, speed, seconds):
                          f"--out {x['name']}.bvh --png {x['name']}.png")
     lines += ["```", ""]
     return "\n".join(lines)
+
+
+def _model_note(model):
+    """A few facts about the model, where it has them."""
+    bits = []
+    if getattr(model, "kind", None):
+        bits.append(str(model.kind))
+    if getattr(model, "sha256", None):
+        bits.append(f"weights sha256 {model.sha256[:12]}")
+    t = getattr(model, "training", None) or {}
+    if "epoch" in t:
+        bits.append(f"trained {t['epoch']} epochs")
+    if "best" in t and "best_metric" in t:
+        bits.append(f"{t['best_metric']} {t['best']:.2f}")
+    return f" ({', '.join(bits)})" if bits else ""
 
 
 def _base(path):

@@ -60,13 +60,25 @@ def test_demo_writes_everything_and_refuses_to_overwrite(model, sample_dir, tmp_
 
     report = (out / "report.md").read_text()
     assert "## Error against the ground truth" in report and "## Speed" in report
-    # The report's interpolation errors, checked by hand for both ground-truth transitions.
+    # The report's interpolation errors, by hand: over every window of each clip, and at the
+    # window drawn (the one of median QTG error, whose frames the report gives).
     for name, what, (clip, at), b in demo.TRANSITIONS:
-        if b is None:
-            row = next(line for line in report.splitlines() if line.startswith(f"| {what.split(' (')[0]} |") and clip in line)
-            qtg_err, interp, inert = map(float, re.findall(r"\| ([0-9.]+) ", row + " ")[-3:])
-            expect = interpolation_error(sample_dir / f"{clip}.bvh.gz", at, model.joint_names)
-            assert abs(interp - expect) < 0.006
+        if b is not None:
+            continue
+        path = sample_dir / f"{clip}.bvh.gz"
+        frames = bvh.load(path).frames
+        every = [interpolation_error(path, k, model.joint_names) for k in range(1, frames - 32)]
+        row = next(line for line in report.splitlines() if line.startswith(f"| {clip} (")).split("|")
+        assert int(row[2]) == len(every)
+        assert abs(float(row[5]) - np.mean(every)) < 0.006
+        qtg_mean, (best, median, worst) = float(row[3]), map(float, row[4].split("/"))
+        assert best <= median <= worst and best <= qtg_mean <= worst
+        row = next(line for line in report.splitlines() if line.startswith(f"| {clip} | ")).split("|")
+        first, last = map(int, row[2].split("-"))
+        assert last - first == 33
+        assert abs(float(row[3]) - median) < 0.006
+        assert abs(float(row[4]) - interpolation_error(path, first + 1, model.joint_names)) < 0.006
+        assert f"--at {first + 1} --out {name}.bvh" in report
     ms = re.findall(r"^\| (QTG|interpolation|inertialization) \| ([0-9.]+) \|", report, re.M)
     assert [m for m, _ in ms] == ["QTG", "interpolation", "inertialization"] and all(float(v) > 0 for _, v in ms)
 
