@@ -28,6 +28,11 @@ Output form (``base``):
   which meets both seams with the context's own velocity (no jitter at the
   start), and training learns only what to add.
 - ``"lerp"``: the same with straight linear interpolation as the blend.
+
+Seam window (``window="sine"``): the correction of frame ``t`` is scaled by
+``sin(pi t / (T + 1))``, small next to the seams and 1 in the middle, so that by
+default the first and last generated frames stay on the blend, which continues
+the context's velocity; the network can still learn to correct them.
 """
 
 import numpy as np
@@ -61,6 +66,15 @@ def blend_matrix(kind, T):
     elif kind != "none":
         raise ValueError(f"unknown blend {kind!r}: use 'hermite', 'lerp' or 'none'")
     return W
+
+
+def seam_window(kind, T):
+    """``(T,)`` scale of the correction per transition frame: ``"sine"`` or ``"none"`` (ones)."""
+    if kind == "none":
+        return np.ones(T)
+    if kind == "sine":
+        return np.sin(np.pi * np.arange(1, T + 1) / (T + 1))
+    raise ValueError(f"unknown seam window {kind!r}: use 'sine' or 'none'")
 
 
 def normalize_quats(pose):
@@ -110,9 +124,10 @@ class QTG(nn.Module):
     kind = "qtg"
 
     def __init__(self, pose_size, latent=48, hidden=192, gru=96, base="hermite", transition=30,
-                 root_mean=None, root_std=None):
+                 root_mean=None, root_std=None, window="none"):
         super().__init__()
-        self.config = dict(pose_size=pose_size, latent=latent, hidden=hidden, gru=gru, base=base, transition=transition)
+        self.config = dict(pose_size=pose_size, latent=latent, hidden=hidden, gru=gru, base=base, transition=transition,
+                           window=window)
         self.transition = transition
         self.base = base
         self.norm = Normalizer(pose_size, root_mean, root_std)
@@ -121,6 +136,7 @@ class QTG(nn.Module):
         self.gru = nn.GRUCell(3 * latent + 1, gru)
         self.out = nn.Linear(gru, latent)
         self.register_buffer("blend", torch.tensor(blend_matrix(base, transition), dtype=torch.float32))
+        self.register_buffer("window", torch.tensor(seam_window(window, transition), dtype=torch.float32))
 
     def latents(self, past, target):
         """Latent trajectory ``(B, T, L)`` from normalised context ``(B, 2, D)`` each."""
@@ -143,7 +159,7 @@ class QTG(nn.Module):
         y = self.decoder(self.latents(p, g))
         if self.base != "none":
             context = torch.cat([p, g], dim=1)  # (B, 4, D)
-            y = y + torch.einsum("tk,bkd->btd", self.blend, context)
+            y = y * self.window[:, None] + torch.einsum("tk,bkd->btd", self.blend, context)
         return normalize_quats(self.norm.inverse(y))
 
     def reconstruct(self, poses):
