@@ -13,6 +13,7 @@ matplotlib is imported inside the functions, with the Agg backend.
 
 import io
 import os
+import textwrap
 
 import numpy as np
 
@@ -104,7 +105,7 @@ def _legend(fig, with_truth, y=0.955):
     fig.legend(handles=handles, loc="upper center", ncol=len(keys), frameon=False, fontsize=9, bbox_to_anchor=(0.5, y))
 
 
-def _panels(n_rows, L, max_w=14.0, max_h=11.0):
+def _panels(n_rows, L, max_w=14.0, max_h=11.0, title_lines=1):
     """Figure size (inches) and each panel's rectangle (figure fractions), keyed by
     ``(row, view)`` with view 0 the side view and 1 the top view. Long paths (over
     2.2 m) stack each row's side view above its top view; shorter ones put them side
@@ -112,7 +113,7 @@ def _panels(n_rows, L, max_w=14.0, max_h=11.0):
     span = L["x"][1] - L["x"][0]
     hs, ht = L["side"][1] - L["side"][0], L["top"][1] - L["top"][0]
     stacked = span > 220.0
-    left, right, top, bottom, gap_x, gap_y = 0.8, 0.25, 0.95, 0.6, 0.9, 0.8
+    left, right, top, bottom, gap_x, gap_y = 0.8, 0.25, 0.95 + 0.22 * (title_lines - 1), 0.6, 0.9, 0.8
     cols = 1 if stacked else 2
     bands = [hs, ht] * n_rows if stacked else [max(hs, ht)] * n_rows
     scale = min((max_w - left - right - (cols - 1) * gap_x) / (cols * span),
@@ -142,6 +143,9 @@ def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
     L = _layout(rows)
     frames = still_frames(phases, every)
     size, rects, stacked = _panels(len(rows), L)
+    if title:
+        title = textwrap.fill(title, width=max(40, int(size[0] * 8.5)), break_on_hyphens=False)
+        size, rects, stacked = _panels(len(rows), L, title_lines=title.count("\n") + 1)
     fig = plt.figure(figsize=size)
     for r, (label, pos) in enumerate(rows):
         truth_row = r > 0
@@ -169,7 +173,7 @@ def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
     W, H = size
     if title:
         fig.text(0.5, 1.0 - 0.12 / H, title, fontsize=11, ha="center", va="top")
-    _legend(fig, len(rows) > 1, 1.0 - 0.42 / H)
+    _legend(fig, len(rows) > 1, 1.0 - (0.42 + 0.22 * (title.count("\n") if title else 0)) / H)
     fig.text(1.0 - 0.1 / W, 0.06 / H, f"stills: frames {', '.join(map(str, frames))} of 0-{len(phases) - 1}; "
              "dotted: the root's path", ha="right", va="bottom", fontsize=7, color="#495057")
     buf = io.BytesIO()
@@ -211,7 +215,7 @@ def animate(path, rows, parents, phases, fps=30.0, title=None, hold=0.4, dpi=72)
     bones = [ax.add_collection(LineCollection([], linewidths=2.0, animated=True)) for ax in axes]
     text = axes[0].text(0.01, 0.97, "", transform=axes[0].transAxes, fontsize=9, va="top", animated=True)
     if title:
-        fig.suptitle(title, fontsize=9)
+        fig.suptitle(textwrap.fill(title, width=int(width * 10.5), break_on_hyphens=False), fontsize=9)
     keys = ["past", "generated", "target"] + (["truth"] if len(rows) > 1 else [])
     fig.legend(handles=[Line2D([], [], color=COLOURS[k], linewidth=2.5, label=LABELS[k]) for k in keys],
                loc="lower center", ncol=len(keys), frameon=False, fontsize=7)
