@@ -25,7 +25,11 @@ UP = np.array([0.0, 1.0, 0.0])
 
 
 def _pyplot():
-    import matplotlib
+    try:
+        import matplotlib
+        import PIL  # noqa: F401  (the GIF writer, and matplotlib's PNG support)
+    except ImportError as e:
+        raise ValueError(f"pictures need matplotlib and pillow ({e}); install them with pip install 'qtg[plot]'") from None
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
