@@ -54,3 +54,24 @@ def test_qtg_bench_rejects_bad_arguments(capsys):
     assert cli.main(["bench", "--engines", "gpu"]) == 2
     assert "--engines" in capsys.readouterr().err
     assert cli.main(["bench", "--model", "/nonexistent/x.npz"]) == 2
+
+
+def test_profile_script_stages_and_call_counts(runtime_model, feeds):
+    """benchmarks/profile_runtime.py still fits the runtime's stage functions."""
+    import profile_runtime
+
+    f = feeds[1]
+    gen = lambda: runtime_model.generate_transition(f["past_root"], f["past_rot"], f["target_root"], f["target_rot"])  # noqa: E731
+    med, arrays = profile_runtime.profile_stages(runtime_model, gen, rounds=3)
+    assert {"total", "_to_model_space", "_run_fast", "_recurrence", "_to_world", "_workspace"} <= set(med)
+    for k in ("_to_model_space", "_run_fast", "_to_world"):
+        assert (arrays[k] <= arrays["total"]).all()
+    assert (arrays["_recurrence"] <= arrays["_run_fast"]).all()
+    counts, loop = profile_runtime.count_numpy_calls(runtime_model, gen)
+    T = runtime_model.transition_length
+    assert loop["matmul"] + loop["dot"] >= T - 1 and sum(counts.values()) > sum(loop.values())
+    # the wrappers are gone again
+    import numpy as np
+    from qtg_runtime import model as rt
+    assert isinstance(np.add, np.ufunc) and rt._recurrence.__name__ == "_recurrence"
+    assert "_context" not in vars(runtime_model)

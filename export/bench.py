@@ -279,7 +279,11 @@ def torch_from_npz(path):
     norm = meta["normalisation"]
     model = QTG(**{k: v for k, v in cfg.items() if k in params},
                 root_mean=np.array(norm["root_mean"]), root_std=np.array(norm["root_std"]))
-    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()}, strict=True)
+    res = model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()}, strict=False)
+    params = {k for k, _ in model.named_parameters()}
+    missing = [k for k in res.missing_keys if k in params]  # buffers made from the config may be absent
+    if res.unexpected_keys or missing:
+        raise ValueError(f"{path}: weights do not fit the torch QTG (unexpected {res.unexpected_keys}, missing {missing})")
     return model.eval()
 
 
@@ -305,7 +309,8 @@ def random_npz(path, ds=None, seed=0, **sizes):
     model = QTG(**cfg, root_mean=ds.root_mean, root_std=ds.root_std).eval()
     with torch.no_grad():
         torch.nn.init.normal_(model.decoder[-1].weight, std=0.01)
-    weights = {k: v.detach().numpy() for k, v in model.state_dict().items()}
+    names = runtime_model.weight_shapes(model.config)
+    weights = {k: v.detach().numpy() for k, v in model.state_dict().items() if k in names}
     meta = dict(kind="qtg", feedback="latent", model_config=model.config, transition_length=model.transition,
                 skeleton=dict(names=list(ds.joint_names), parents=[int(p) for p in ds.parents],
                               offsets=np.asarray(ds.offsets, float).tolist()),
