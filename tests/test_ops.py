@@ -126,3 +126,18 @@ def test_cli_rejects_bad_size(capsys):
 
     assert cli.main(["ops", "--gru", "0"]) == 2
     assert "--gru" in capsys.readouterr().err
+
+
+def test_sizes_come_from_the_weight_file(tmp_path, capsys):
+    """Default sizes are the exported model's (its metadata), the options override them."""
+    from qtg_export import bench, cli
+
+    path = bench.random_npz(str(tmp_path / "small.npz"), latent=8, hidden=16, gru=12)
+    cfg, source = ops.qtg_config(path=path)
+    assert (cfg["pose_size"], cfg["latent"], cfg["hidden"], cfg["gru"]) == (87, 8, 16, 12)
+    assert source.endswith("small.npz")
+    assert ops.qtg_config(gru=20, path=path)[0]["gru"] == 20
+    assert cli.main(["ops", "--json", "--model", path]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["qtg"] == qtg_by_hand(87, 8, 16, 12) and out["pose_size"] == 87
+    assert ops.qtg_config(path=str(tmp_path / "missing.npz"))[1] == "export.model defaults"
