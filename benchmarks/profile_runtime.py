@@ -199,9 +199,13 @@ def op_rows(cfg, B):
 
     s, M, q = arr(B, G + L), arr(G + L, Q), np.empty((B, Q), np.float32)
     ru, ru2, g, g2, g3 = arr(B, 2 * G), arr(B, 2 * G), arr(B, G), arr(B, G), arr(B, G)
+    slab, slab2 = arr(B, Q) * 0.1, arr(B, Q) * 0.1
+    slab_ru, slab_ru2 = slab[:, :2 * G], slab2[:, :2 * G]
     rows = [
         ("step product `s @ M` (`np.dot` with `out`)", f"({B}, {G + L}) @ ({G + L}, {Q})", median_us(lambda: np.dot(s, M, q)), T - 1),
         ("element-wise ufunc on the gates (`exp`, `add`)", f"({B}, {2 * G})", median_us(lambda: np.exp(ru, ru2)), 2 * T),
+        ("the same on a column slice of a (B, 4G + L) slab, as the loop works", f"({B}, {2 * G}) of ({B}, {Q})",
+         median_us(lambda: np.exp(slab_ru, slab_ru2)), 0),
         ("element-wise ufunc on the state (`add`, `divide`, `subtract`)", f"({B}, {G})", median_us(lambda: np.add(g, g2, g3)), 6 * T),
         ("`tanh` on the state", f"({B}, {G})", median_us(lambda: np.tanh(g, g)), T),
     ]

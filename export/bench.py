@@ -339,7 +339,14 @@ def torch_model(npz_path, checkpoint=None):
 
 
 def export_onnx(model, path):
-    """Export a torch QTG to ONNX (dynamic batch) at ``path``."""
+    """Export a torch QTG to ONNX (dynamic batch) at ``path``: the exporter's
+    ``export_onnx`` (the graph ``qtg export`` ships) when there is one."""
+    try:
+        from .exporter import export_onnx as shipped_export
+    except ImportError:
+        shipped_export = None
+    if shipped_export is not None:
+        return shipped_export(model, path)
     import warnings
 
     import torch
