@@ -371,6 +371,23 @@ def load_runtime(npz_path):
     return load(npz_path)
 
 
+def engines_agree(engines, feed):
+    """Largest absolute differences of the model-space transitions of the model engines
+    against the first one (root translation in cm, quaternions), on the same inputs: a
+    check that every row runs the same model. ``generate_transition`` (world space) is
+    left out. Returns ``{"a - b": float}``."""
+    outs = {}
+    for e in engines:
+        if e.macs is None or e.name == "numpy generate" or e.name in outs:
+            continue
+        with threads(e.single, torch_too=e.torch):
+            y = e.setup(feed)()
+        y = y[0] if isinstance(y, (list, tuple)) else y
+        outs[e.name] = np.asarray(y.numpy() if hasattr(y, "numpy") else y, np.float64)
+    names = list(outs)
+    return {f"{names[0]} - {n}": float(np.abs(outs[names[0]] - outs[n]).max()) for n in names[1:]}
+
+
 # --- timing ----------------------------------------------------------------------
 
 def time_calls(fn, rounds, max_seconds=1.0, warmup_seconds=0.1, min_rounds=10):
@@ -530,6 +547,7 @@ def run_bench(a):
             notes.append("baseline rows skipped: qtg_runtime.baselines not available")
         engines += base
 
+    agreement = engines_agree(engines, inputs.batch(min(8, len(inputs.past))))
     info = blas_info()
     sgemm = sgemm_gflops()
     floor_us = 2.0 * macs / (sgemm * 1e3)
@@ -549,6 +567,8 @@ def run_bench(a):
     print(f"inputs: {inputs.source}")
     print(f"single-thread sgemm (numpy, 512^3 float32): {sgemm:.1f} GFLOP/s -> arithmetic floor "
           f"{floor_us:.1f} µs per transition")
+    if agreement:
+        print("same outputs: " + ", ".join(f"max |{k}| = {v:.1e}" for k, v in agreement.items()))
     for n in notes:
         print(f"note: {n}")
     print(f"timing {len(engines)} engines x {len(batches)} batches ({a.rounds} rounds at most, {a.max_time:g} s per row)...",
@@ -566,7 +586,7 @@ def run_bench(a):
                        load_average=os.getloadavg(), python=platform.python_version(), numpy=np.__version__,
                        threadpool_info=info, environment=env),
                    model=dict(config=config, macs_per_transition=macs, npz=shown(npz), onnx=shown(onnx_path), torch=torch_source),
-                   inputs=inputs.source, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
+                   inputs=inputs.source, max_differences=agreement, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
                    budget_us=BUDGET_US, notes=notes, rows=rows)
         bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
         print(f"wrote {a.json}")
