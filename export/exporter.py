@@ -1,0 +1,358 @@
+"""``qtg export`` and ``qtg check``: a QTG checkpoint to the NumPy weight file and to ONNX,
+and the three-way comparison of an exported pair.
+
+``qtg export CHECKPOINT --onnx OUT.onnx --npz OUT.npz`` (either or both):
+
+- the ``.npz`` is the flat weight file of :mod:`qtg_runtime.model` (every weight a
+  named float32 array, plus JSON metadata with the sizes, the normalisation, the
+  skeleton, fps, licence, attribution and the sha256 of the weights);
+- the ``.onnx`` (opset 17) is one graph for the whole transition: the 30 decode
+  steps unrolled, normalisation inside, inputs ``past`` ``(B, 2, D)`` and
+  ``target`` ``(B, 2, D)``, output ``transition`` ``(B, 30, D)``, dynamic batch. It is
+  traced from the torch model itself (``torch.onnx.export(dynamo=False)``) and
+  checked with ``onnx.checker``.
+
+``qtg check MODEL.npz MODEL.onnx [--checkpoint CKPT]`` runs the NumPy runtime,
+onnxruntime and (when a checkpoint is given, or torch is there to rebuild the model
+from the .npz) torch on the same inputs, random and real windows of the sample
+clips, batch 1 and 64, and prints the largest differences of the pose vectors and
+of the global joint positions after forward kinematics.
+
+The top level imports only numpy, the standard library and ``qtg_runtime``.
+"""
+
+import json
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+from qtg_runtime import model as runtime_model
+from qtg_runtime import space
+
+OPSET = 17
+POSE_TOL = 1e-4  # largest absolute difference of pose vectors between engines
+POS_TOL_CM = 0.01  # largest difference of global joint positions (cm)
+SAMPLE_DIR = os.path.join(os.path.dirname(os.path.abspath(runtime_model.__file__)), "data", "sample")
+
+
+# ----------------------------------------------------------------------------- checkpoint
+
+def load_checkpoint(path):
+    """A training checkpoint, loaded safely.
+
+    ``torch.load(weights_only=True)`` (no pickled code), also accepting the numpy
+    scalars that some checkpoints carry in their optimiser state. The file is copied
+    first, since a running training job may replace it while we read."""
+    import torch
+
+    from .train import CHECKPOINT_VERSION
+
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = os.path.join(tmp, "checkpoint.pt")
+        shutil.copyfile(path, copy)
+        safe = [np.dtype, type(np.dtype(np.float64)), type(np.dtype(np.float32)), type(np.dtype(np.int64))]
+        try:
+            from numpy._core.multiarray import scalar
+            safe.append(scalar)
+        except ImportError:  # numpy < 2
+            from numpy.core.multiarray import scalar
+            safe.append(scalar)
+        try:
+            with torch.serialization.safe_globals(safe):
+                ckpt = torch.load(copy, map_location="cpu", weights_only=True)
+        except Exception as e:  # unpickling errors come in several types
+            raise ValueError(f"{path}: cannot load the checkpoint safely: {str(e).splitlines()[0]}") from None
+    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: checkpoint version {ckpt.get('version') if isinstance(ckpt, dict) else None!r}, "
+                         f"expected {CHECKPOINT_VERSION}")
+    if ckpt.get("kind") != "qtg":
+        raise ValueError(f"{path}: a {ckpt.get('kind')!r} checkpoint; only QTG models are exported")
+    return ckpt
+
+
+def torch_from_checkpoint(ckpt):
+    """The torch QTG of a checkpoint, eval mode. Buffers that a checkpoint written
+    before they existed lacks (``window``) are made from the configuration."""
+    import inspect
+
+    import torch
+
+    from .model import QTG
+
+    cfg = dict(ckpt["model_config"])
+    params = set(inspect.signature(QTG).parameters)
+    unknown = sorted(set(cfg) - params)
+    if unknown:
+        raise ValueError(f"checkpoint model_config has options this QTG does not know: {unknown}")
+    stats = ckpt["stats"]
+    model = QTG(**cfg, root_mean=np.array(stats["root_mean"]), root_std=np.array(stats["root_std"]))
+    state = {k: torch.as_tensor(v) for k, v in ckpt["model"].items()}
+    res = model.load_state_dict(state, strict=False)
+    derived = {"window", "blend", "norm.mean", "norm.std"}
+    bad = [k for k in res.missing_keys if k not in derived]
+    if res.unexpected_keys or bad:
+        raise ValueError(f"checkpoint weights do not fit the QTG (unexpected {res.unexpected_keys}, missing {bad})")
+    return model.eval()
+
+
+def weights_and_meta(ckpt, source=None):
+    """``(weights {name: float32 array}, meta)`` of a QTG checkpoint, in the format of
+    :mod:`qtg_runtime.model`."""
+    model = torch_from_checkpoint(ckpt)
+    weights = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
+    shapes = runtime_model.weight_shapes(model.config)
+    if set(weights) != set(shapes):
+        raise ValueError(f"checkpoint weights {sorted(weights)} are not the QTG's {sorted(shapes)}")
+    skel = ckpt["skeleton"]
+    stats = ckpt["stats"]
+    args = ckpt.get("args") or {}
+    training = {k: ckpt.get(k) for k in ("epoch", "global_step", "best", "data") if ckpt.get(k) is not None}
+    training["best_metric"] = "mean of val and holdout MPJPE (cm)"
+    training["args"] = {k: v for k, v in args.items() if isinstance(v, (int, float, str, bool)) or v is None}
+    if source:
+        training["checkpoint"] = os.path.basename(os.fspath(source))
+    meta = dict(
+        kind="qtg",
+        model_config=dict(model.config),
+        feedback="latent",
+        base_blend=model.config["base"],
+        leaky_relu_slope=0.2,
+        normalisation=dict(root_mean=[float(x) for x in np.float32(stats["root_mean"])],
+                           root_std=[float(x) for x in np.float32(stats["root_std"])]),
+        skeleton=dict(names=[str(n) for n in skel["names"]], parents=[int(p) for p in skel["parents"]],
+                      offsets=[[float(x) for x in row] for row in np.asarray(skel["offsets"], np.float64)]),
+        fps=float(ckpt["fps"]),
+        transition_length=int(model.config["transition"]),
+        context=dict(past=space.PAST, target=space.TARGET),
+        inputs="model space of qtg_runtime.space: root translation (cm) + one (w, x, y, z) quaternion per joint",
+        license=ckpt.get("license"),
+        attribution=ckpt.get("attribution"),
+        training=_jsonable(training),
+    )
+    return weights, meta
+
+
+def _jsonable(x):
+    return json.loads(json.dumps(x, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+
+
+def torch_from_npz(path):
+    """The torch QTG (eval mode) holding the weights of an exported ``.npz``."""
+    import torch
+
+    from .model import QTG
+
+    weights, meta = runtime_model.read(path)
+    cfg = meta["model_config"]
+    norm = meta["normalisation"]
+    model = QTG(**cfg, root_mean=np.array(norm["root_mean"]), root_std=np.array(norm["root_std"]))
+    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()})
+    return model.eval()
+
+
+# ----------------------------------------------------------------------------- export
+
+def export_npz(ckpt, out, source=None):
+    """Write the NumPy weight file of a checkpoint; returns its metadata."""
+    weights, meta = weights_and_meta(ckpt, source)
+    meta = runtime_model.save(out, weights, meta)
+    runtime_model.load_model(out)  # read back: every check the runtime makes
+    return meta
+
+
+def export_onnx(model, out, opset=OPSET):
+    """Trace a torch QTG into one ONNX graph at ``out`` (atomically) and check it."""
+    import warnings
+
+    import onnx
+    import torch
+
+    from qtg_runtime import bvh
+
+    D = model.config["pose_size"]
+    past, target = torch.zeros(2, space.PAST, D), torch.zeros(2, space.TARGET, D)
+    past[..., 3::4] = target[..., 3::4] = 1.0  # identity quaternions
+    model = model.eval()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "model.onnx")
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+            torch.onnx.export(model, (past, target), path, dynamo=False, opset_version=opset,
+                              input_names=["past", "target"], output_names=["transition"],
+                              dynamic_axes={n: {0: "batch"} for n in ("past", "target", "transition")},
+                              do_constant_folding=True)
+        graph = onnx.load(path)
+    onnx.checker.check_model(graph, full_check=True)
+    graph.doc_string = (f"QTG transition generator: past (B, {space.PAST}, {D}) and target (B, {space.TARGET}, {D}) "
+                        f"model-space pose vectors -> transition (B, {model.config['transition']}, {D}).")
+    bvh.atomic_write_bytes(out, graph.SerializeToString())
+    return out
+
+
+def add_export_arguments(p):
+    p.add_argument("checkpoint", help="a QTG checkpoint (.pt) from `qtg train`")
+    p.add_argument("--npz", help="write the NumPy weight file here (e.g. qtg_runtime/models/qtg.npz)")
+    p.add_argument("--onnx", help="write the ONNX graph here (e.g. qtg_runtime/models/qtg.onnx)")
+    p.add_argument("--no-check", dest="check", action="store_false",
+                   help="skip the comparison of the written files (done when both are written)")
+
+
+def run_export(a):
+    if not a.npz and not a.onnx:
+        raise ValueError("give --npz OUT.npz and/or --onnx OUT.onnx")
+    ckpt = load_checkpoint(a.checkpoint)
+    if a.npz:
+        meta = export_npz(ckpt, a.npz, source=a.checkpoint)
+        print(f"wrote {a.npz} ({os.path.getsize(a.npz) / 1e6:.2f} MB, sha256 {meta['weights_sha256'][:16]}...)")
+    if a.onnx:
+        export_onnx(torch_from_checkpoint(ckpt), a.onnx)
+        print(f"wrote {a.onnx} ({os.path.getsize(a.onnx) / 1e6:.2f} MB, opset {OPSET})")
+    if a.npz and a.onnx and a.check:
+        report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint)
+        print(format_report(report))
+        if not report["ok"]:
+            return 1
+    return 0
+
+
+# ----------------------------------------------------------------------------- cross-check
+
+def sample_windows(n=64, seed=0):
+    """``(past (n, 2, D), target (n, 2, D))`` real context windows of the sample clips
+    (the first ``n`` windows of the prepared sample at stride 10, repeated if fewer)."""
+    from . import dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "sample.npz")
+        dataset.prepare(SAMPLE_DIR, out, dataset.Config(), progress=False)
+        ds = dataset.load(out)
+    w = ds.windows(None, stride=10)
+    rng = np.random.default_rng(seed)
+    w = w[rng.permutation(len(w))[:n]] if len(w) >= n else w[np.arange(n) % len(w)]
+    return np.ascontiguousarray(w[:, :space.PAST]), np.ascontiguousarray(w[:, -space.TARGET:])
+
+
+def random_windows(n, D, seed=0):
+    """Random model-space context: root translation of tens of cm, unit quaternions
+    near the identity, so the inputs look like poses but are not any real one."""
+    rng = np.random.default_rng(seed)
+    J = (D - 3) // 4
+    ctx = np.empty((n, 4, D), np.float32)
+    ctx[..., :3] = rng.normal([0.0, 90.0, 0.0], [20.0, 5.0, 40.0], size=(n, 4, 3))
+    q = rng.normal(size=(n, 4, J, 4)) * 0.3
+    q[..., 0] += 1.0
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    ctx[..., 3:] = q.reshape(n, 4, 4 * J)
+    return ctx[:, :2].copy(), ctx[:, 2:].copy()
+
+
+def global_positions(pose, offsets, parents):
+    """Global joint positions ``(..., J, 3)`` of model-space pose vectors ``(..., D)``."""
+    root, rot = space.unpack(np.asarray(pose, np.float64))
+    return space.global_positions(root, rot, offsets, parents)
+
+
+def pose_difference(a, b, root_std):
+    """Largest absolute difference of two pose-vector arrays ``(..., D)`` in the model's
+    own units: quaternions as they are, the root translation divided by the
+    normaliser's ``root_std`` ``(3,)`` (the scale the network computes it in; in cm,
+    1e-4 would be a couple of float32 steps at the 4 m a transition can span).
+    Returns ``(pose, root_cm)``: that difference, and the root's in cm."""
+    d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
+    root_cm = float(d[..., :3].max(initial=0.0))
+    pose = max(float(d[..., 3:].max(initial=0.0)), float((d[..., :3] / np.asarray(root_std)).max(initial=0.0)))
+    return pose, root_cm
+
+
+def compare(outputs, offsets, parents, root_std):
+    """Largest pairwise differences of ``{engine: (B, T, D)}``. Returns
+    ``{"a vs b": (pose, root_cm, positions_cm)}``: see :func:`pose_difference`; the
+    last is the largest distance between global joint positions after forward kinematics."""
+    names = list(outputs)
+    pos = {k: global_positions(v, offsets, parents) for k, v in outputs.items()}
+    res = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            dp, dr = pose_difference(outputs[a], outputs[b], root_std)
+            dg = float(np.linalg.norm(pos[a] - pos[b], axis=-1).max())
+            res[f"{a} vs {b}"] = (dp, dr, dg)
+    return res
+
+
+def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
+    """Run every available engine on random and real windows; returns a report dict
+    with ``rows`` (case, pair, pose diff, position diff), ``engines``, ``skipped``, ``ok``."""
+    model = runtime_model.load_model(npz)
+    D = model.pose_size
+    engines = {"numpy": model.run}
+    skipped = {}
+    try:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        sess = ort.InferenceSession(os.fspath(onnx_path), opts, providers=["CPUExecutionProvider"])
+        engines["onnxruntime"] = lambda p, t: sess.run(None, {"past": p, "target": t})[0]
+    except ImportError:
+        skipped["onnxruntime"] = "onnxruntime is not installed"
+    try:
+        import torch
+
+        if checkpoint:
+            tm = torch_from_checkpoint(load_checkpoint(checkpoint))
+        else:
+            tm = torch_from_npz(npz)
+
+        def run_torch(p, t):
+            with torch.inference_mode():
+                return tm(torch.from_numpy(p), torch.from_numpy(t)).numpy()
+
+        engines["torch"] = run_torch
+    except ImportError:
+        skipped["torch"] = "torch is not installed"
+    rows = []
+    for kind in ("random", "real"):
+        if kind == "real":
+            past_all, target_all = sample_windows(max(batches), seed)
+        else:
+            past_all, target_all = random_windows(max(batches), D, seed)
+        for B in batches:
+            past, target = np.ascontiguousarray(past_all[:B]), np.ascontiguousarray(target_all[:B])
+            outs = {k: np.asarray(f(past, target)) for k, f in engines.items()}
+            root_std = model.meta["normalisation"]["root_std"]
+            for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
+                rows.append((f"{kind} B={B}", pair) + diffs)
+    ok = all(dp <= POSE_TOL and dg <= POS_TOL_CM for _, _, dp, _, dg in rows)
+    return dict(rows=rows, engines=list(engines), skipped=skipped, ok=ok, npz=os.fspath(npz), onnx=os.fspath(onnx_path))
+
+
+def format_report(report):
+    lines = [f"{'inputs':14s} {'engines':24s} {'pose (model units)':>18s} {'root (cm)':>10s} {'joints (cm)':>12s}"]
+    for case, pair, dp, dr, dg in report["rows"]:
+        lines.append(f"{case:14s} {pair:24s} {dp:18.2e} {dr:10.2e} {dg:12.2e}")
+    for k, why in report["skipped"].items():
+        lines.append(f"skipped {k}: {why}")
+    verdict = "OK" if report["ok"] else "FAILED"
+    lines.append(f"{verdict}: largest differences; tolerance {POSE_TOL:g} on pose vectors (quaternions, and the root "
+                 f"translation over root_std), {POS_TOL_CM:g} cm on global joint positions")
+    return "\n".join(lines)
+
+
+def add_check_arguments(p):
+    p.add_argument("npz", help="exported NumPy weight file")
+    p.add_argument("onnx", help="exported ONNX graph")
+    p.add_argument("--checkpoint", help="the checkpoint they came from (else torch is rebuilt from the .npz)")
+
+
+def run_check(a):
+    for path in (a.npz, a.onnx):
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"{path}: no such file")
+    report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint)
+    print(format_report(report))
+    return 0 if report["ok"] else 1

@@ -1,0 +1,728 @@
+"""The QTG model in NumPy: the weight file, the forward pass, world-space transitions.
+
+The weight file is a flat ``.npz`` (no pickle): every weight a named float32 array
+(the PyTorch ``state_dict`` names of :class:`qtg_export.model.QTG`) plus one JSON
+entry ``meta`` (format version, model kind and sizes, the feedback choice, the
+normalisation statistics, the skeleton, fps, transition length, the data's licence
+and attribution, and the sha256 of the weights). :func:`load_model` checks all of
+it; :func:`save` writes it.
+
+The forward pass exists twice:
+
+* :meth:`Model.run_reference`: a plain transcription of ``QTG.forward`` in float64,
+  step by step, as the torch code reads. It is there to be obviously right.
+* :meth:`Model.run`: the fast path, float32. With latent feedback the GRU input of
+  a step, ``[z - z_prev, z_target - z, target_vel, tau]``, is affine in the state
+  ``(h, o)`` (``o = z_target - z``, the latent offset to the target): the latent
+  velocity is ``v = W_o h + b_o`` and the offset changes by ``-v`` each step. So one
+  matrix product per step, ``[h, o] @ M``, gives every gate pre-activation of the
+  next step *and* the next offset; the encoder, the output layer and the
+  normalisation fold into constant matrices and per-call biases, and all ``T``
+  frames are decoded with one product after the loop. Each step is 10 NumPy calls
+  on preallocated, per-thread buffers (see :func:`_fold` and :func:`_recurrence`).
+
+Shapes: ``B`` batch, ``D = 3 + 4 J`` pose size, ``T`` transition length, ``L``
+latent, ``H`` MLP hidden, ``G`` GRU state.
+"""
+
+import hashlib
+import io
+import json
+import math
+import os
+import threading
+
+import numpy as np
+
+from . import bvh, space
+
+FORMAT = "qtg-weights"
+FORMAT_VERSION = 1
+LEAKY_SLOPE = 0.2
+META_KEY = "meta"
+
+# Batches run in chunks of at most _CHUNK windows; each thread keeps the buffers
+# of its last _CACHED_SIZES chunk sizes.
+_CHUNK = 64
+_CACHED_SIZES = 4
+
+
+# ----------------------------------------------------------------------------- file format
+
+def weight_shapes(config):
+    """``{name: shape}`` of every array a QTG weight file holds, from ``model_config``."""
+    D, L, H, G, T = (int(config[k]) for k in ("pose_size", "latent", "hidden", "gru", "transition"))
+    return {
+        "encoder.0.weight": (H, D), "encoder.0.bias": (H,),
+        "encoder.2.weight": (L, H), "encoder.2.bias": (L,),
+        "decoder.0.weight": (H, L), "decoder.0.bias": (H,),
+        "decoder.2.weight": (D, H), "decoder.2.bias": (D,),
+        "gru.weight_ih": (3 * G, 3 * L + 1), "gru.weight_hh": (3 * G, G),
+        "gru.bias_ih": (3 * G,), "gru.bias_hh": (3 * G,),
+        "out.weight": (L, G), "out.bias": (L,),
+        "norm.mean": (D,), "norm.std": (D,),
+        "blend": (T, space.PAST + space.TARGET),
+        "window": (T,),
+    }
+
+
+def weights_hash(weights):
+    """sha256 (hex) of named float32 arrays: name, shape and little-endian bytes of
+    each, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(weights):
+        a = np.ascontiguousarray(weights[name], dtype="<f4")
+        h.update(name.encode())
+        h.update(repr(tuple(a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save(path, weights, meta):
+    """Write a weight file atomically: ``weights`` ``{name: array}`` (stored float32),
+    ``meta`` a JSON-able dict (``format``, ``format_version`` and ``weights_sha256``
+    are filled in). Returns the metadata written."""
+    arrays = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in weights.items()}
+    if META_KEY in arrays:
+        raise ValueError(f"a weight may not be named {META_KEY!r}")
+    meta = dict(meta, format=FORMAT, format_version=FORMAT_VERSION, weights_sha256=weights_hash(arrays))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays, **{META_KEY: np.array(json.dumps(meta, sort_keys=True))})
+    bvh.atomic_write_bytes(path, buf.getvalue())
+    return meta
+
+
+def read(path):
+    """``(weights, meta)`` of a weight file, every part validated; raises ValueError
+    (or FileNotFoundError) naming the file and what is wrong."""
+    path = os.fspath(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such model file") from None
+    except (OSError, ValueError, EOFError) as e:
+        raise ValueError(f"{path}: not a QTG weight file (.npz): {e}") from None
+    if META_KEY not in data:
+        raise ValueError(f"{path}: not a QTG weight file: no {META_KEY!r} entry")
+    try:
+        meta = json.loads(str(data.pop(META_KEY)))
+    except ValueError as e:
+        raise ValueError(f"{path}: the {META_KEY!r} entry is not JSON: {e}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a QTG weight file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: weight file format version {meta.get('format_version')!r}; "
+                         f"this runtime reads version {FORMAT_VERSION}: re-export it with `qtg export`")
+    _check_meta(path, meta)
+    expected = weight_shapes(meta["model_config"])
+    missing = sorted(set(expected) - set(data))
+    if missing:
+        raise ValueError(f"{path}: missing weight arrays {missing}")
+    extra = sorted(set(data) - set(expected))
+    if extra:
+        raise ValueError(f"{path}: unexpected arrays {extra}")
+    for name, shape in expected.items():
+        a = data[name]
+        if a.dtype != np.float32:
+            raise ValueError(f"{path}: array {name!r} has dtype {a.dtype}, expected float32")
+        if a.shape != shape:
+            raise ValueError(f"{path}: array {name!r} has shape {a.shape}, expected {shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"{path}: array {name!r} holds NaN or inf")
+    digest = weights_hash(data)
+    if digest != meta.get("weights_sha256"):
+        raise ValueError(f"{path}: weights hash mismatch (file says {meta.get('weights_sha256')!r}, "
+                         f"the arrays hash to {digest!r}): the file is damaged or was edited")
+    D = expected["norm.mean"][0]
+    mean, std = _norm_vectors(meta, D)
+    if not (np.array_equal(data["norm.mean"], mean) and np.array_equal(data["norm.std"], std)):
+        raise ValueError(f"{path}: arrays 'norm.mean'/'norm.std' disagree with meta['normalisation']")
+    for a in data.values():
+        a.flags.writeable = False
+    return data, meta
+
+
+def _check_meta(path, meta):
+    """Validate the metadata fields the runtime relies on."""
+    def need(cond, what):
+        if not cond:
+            raise ValueError(f"{path}: bad metadata: {what}")
+
+    need(meta.get("kind") == "qtg", f"model kind {meta.get('kind')!r}; this runtime runs 'qtg'")
+    need(meta.get("feedback") == "latent", f"feedback {meta.get('feedback')!r}; this runtime runs 'latent'")
+    cfg = meta.get("model_config")
+    need(isinstance(cfg, dict), "no 'model_config'")
+    for k in ("pose_size", "latent", "hidden", "gru", "transition"):
+        need(isinstance(cfg.get(k), int) and cfg[k] > 0, f"model_config[{k!r}] = {cfg.get(k)!r}, expected a positive int")
+    need(cfg.get("base") in ("hermite", "lerp", "none"), f"model_config['base'] = {cfg.get('base')!r}")
+    need(cfg.get("window", "none") in ("none", "sine"), f"model_config['window'] = {cfg.get('window')!r}")
+    need((cfg["pose_size"] - 3) % 4 == 0, f"pose_size {cfg['pose_size']} is not 3 + 4 J")
+    J = (cfg["pose_size"] - 3) // 4
+    skel = meta.get("skeleton")
+    need(isinstance(skel, dict), "no 'skeleton'")
+    names, parents, offsets = skel.get("names"), skel.get("parents"), skel.get("offsets")
+    need(isinstance(names, list) and len(names) == J and all(isinstance(n, str) for n in names),
+         f"skeleton names: expected {J} strings")
+    need(isinstance(parents, list) and len(parents) == J and parents[:1] == [-1]
+         and all(isinstance(p, int) and 0 <= p < j for j, p in enumerate(parents) if j),
+         f"skeleton parents: expected {J} ints, -1 first, each parent before its child")
+    try:
+        off = np.asarray(offsets, dtype=np.float64)
+    except (TypeError, ValueError):
+        off = None
+    need(off is not None and off.shape == (J, 3) and np.isfinite(off).all(), f"skeleton offsets: expected ({J}, 3) finite numbers")
+    norm = meta.get("normalisation")
+    need(isinstance(norm, dict), "no 'normalisation'")
+    for k in ("root_mean", "root_std"):
+        v = norm.get(k)
+        need(isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v),
+             f"normalisation[{k!r}]: expected 3 finite numbers")
+    need(all(x > 0 for x in norm["root_std"]), "normalisation['root_std'] must be positive")
+    fps = meta.get("fps")
+    need(isinstance(fps, (int, float)) and fps > 0, f"fps {fps!r}")
+    need(meta.get("transition_length") == cfg["transition"], "transition_length differs from model_config['transition']")
+
+
+def _norm_vectors(meta, D):
+    """The ``(D,)`` float32 mean and std of the normaliser (root translation only)."""
+    mean = np.zeros(D, np.float32)
+    std = np.ones(D, np.float32)
+    mean[:3] = meta["normalisation"]["root_mean"]
+    std[:3] = meta["normalisation"]["root_std"]
+    return mean, std
+
+
+def default_path():
+    """Path of the shipped model, ``qtg_runtime/models/qtg.npz``."""
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "qtg.npz")
+
+
+def load_model(path=None):
+    """Load a QTG weight file (default: the shipped model) as a :class:`Model`."""
+    if path is None:
+        path = default_path()
+    weights, meta = read(path)
+    return Model(weights, meta, path=os.fspath(path))
+
+
+# ----------------------------------------------------------------------------- the model
+
+class Model:
+    """A loaded QTG model: :meth:`run` (model space) and :meth:`generate_transition`
+    (world space). Immutable after construction and safe to share between threads."""
+
+    def __init__(self, weights, meta, path=None):
+        self.meta = meta
+        self.path = path
+        self.weights = weights
+        cfg = meta["model_config"]
+        self.config = dict(cfg)
+        self.pose_size = cfg["pose_size"]
+        self.transition_length = cfg["transition"]
+        self.kind = meta["kind"]
+        skel = meta["skeleton"]
+        self.joint_names = tuple(skel["names"])
+        self.num_joints = len(self.joint_names)
+        self.parents = np.array(skel["parents"], dtype=np.int64)
+        self.offsets = np.array(skel["offsets"], dtype=np.float64)
+        self.parents.flags.writeable = False
+        self.offsets.flags.writeable = False
+        self.fps = float(meta["fps"])
+        self.license = meta.get("license")
+        self.attribution = meta.get("attribution")
+        self.training = dict(meta.get("training") or {})
+        self.sha256 = meta["weights_sha256"]
+        self._fold = _fold(weights, cfg)
+        self._local = threading.local()
+
+    def __repr__(self):
+        c = self.config
+        return (f"<qtg_runtime.Model {self.kind} D={c['pose_size']} latent={c['latent']} hidden={c['hidden']} "
+                f"gru={c['gru']} base={c['base']} T={c['transition']} J={self.num_joints} from {self.path}>")
+
+    # --- model space ---------------------------------------------------------
+
+    def run(self, past, target):
+        """The transition between model-space context frames.
+
+        past ``(B, 2, D)`` and target ``(B, 2, D)`` pose vectors in the relativised
+        model space of :mod:`qtg_runtime.space` (any array-like; float32 is used).
+        Returns ``(B, T, D)`` float32 with unit quaternions. Leading dimensions other
+        than one batch axis are allowed: ``(..., 2, D)`` gives ``(..., T, D)``.
+        """
+        context, lead = self._context(past, target)
+        return self._forward(context).reshape(lead + (self.transition_length, self.pose_size))
+
+    def run_reference(self, past, target):
+        """:meth:`run` done the plain way, in float64 (returns float64)."""
+        context, lead = self._context(past, target)
+        out = _reference(self.weights, self.config, context.astype(np.float64))
+        return out.reshape(lead + (self.transition_length, self.pose_size))
+
+    def _context(self, past, target):
+        """``(context (B, 4, D) float32, leading shape)`` from validated inputs."""
+        past, target = np.asarray(past), np.asarray(target)
+        D = self.pose_size
+        for name, a in (("past", past), ("target", target)):
+            if a.ndim < 3 or a.shape[-2:] != (2, D):
+                raise ValueError(f"{name}: expected shape (B, 2, {D}) (model-space pose vectors of 2 frames), got {a.shape}")
+            if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+                raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
+        if past.shape[:-2] != target.shape[:-2]:
+            raise ValueError(f"past {past.shape} and target {target.shape}: the leading (batch) dimensions differ")
+        lead = past.shape[:-2]
+        context = np.concatenate((past.reshape(-1, 2, D), target.reshape(-1, 2, D)), axis=1, dtype=np.float32)
+        if not math.isfinite(np.add.reduce(context, None)):
+            _check_finite(context.reshape(lead + (4, D)), "past/target")
+        return context, lead
+
+    def _forward(self, context):
+        """Fast path: ``context`` ``(B, 4, D)`` float32 ``[past0, past1, target0, target1]``
+        -> ``(B, T, D)`` float32. Large batches go in chunks of ``_CHUNK`` (their
+        buffers then stay in cache, and are reused)."""
+        B = context.shape[0]
+        out = np.empty((B, self.transition_length, self.pose_size), np.float32)
+        for i in range(0, B, _CHUNK):
+            j = min(B, i + _CHUNK)
+            _run_fast(self._fold, context[i:j], self._workspace(j - i), out[i:j])
+        return out
+
+    def _workspace(self, B):
+        """This thread's buffers for chunk size ``B``."""
+        cache = self._local.__dict__
+        ws = cache.get(B)
+        if ws is None:
+            if len(cache) >= _CACHED_SIZES:
+                cache.pop(next(iter(cache)))
+            ws = cache[B] = _workspace(self._fold, B)
+        return ws
+
+    # --- world space ---------------------------------------------------------
+
+    def generate_transition(self, past_root, past_rot, target_root, target_rot):
+        """The transition between two world-space context clips.
+
+        past_root ``(..., 2, 3)``: root positions (cm) of the 2 frames before the gap;
+        past_rot ``(..., 2, J, 4)``: their rotations (w, x, y, z) of the model's joints
+        in :attr:`joint_names` order, the root's global, the others local;
+        target_root ``(..., 2, 3)`` and target_rot ``(..., 2, J, 4)``: the 2 frames
+        after the gap. Quaternions need not be unit or sign-consistent.
+
+        Returns ``(root (..., T, 3), rot (..., T, J, 4))`` in the same world frame:
+        the inputs are relativised to the first past frame (position on the ground
+        and heading), the model is run, and the result is put back. float64 inputs
+        give float64 results, otherwise float32.
+        """
+        J, T, D = self.num_joints, self.transition_length, self.pose_size
+        pr, qp, tr, qt = (np.asarray(a) for a in (past_root, past_rot, target_root, target_rot))
+        lead = _lead_shape("past_root", pr, (2, 3), None)
+        _lead_shape("past_rot", qp, (2, J, 4), lead, self.joint_names)
+        _lead_shape("target_root", tr, (2, 3), lead)
+        _lead_shape("target_rot", qt, (2, J, 4), lead, self.joint_names)
+        dtype = np.float64 if np.dtype(np.float64) in (pr.dtype, qp.dtype, tr.dtype, qt.dtype) else np.float32
+        B = math.prod(lead)
+        world = np.empty((B, 4, D))  # pose vectors of the 4 context frames, world space
+        world[:, :2, :3] = pr.reshape(B, 2, 3)
+        world[:, 2:, :3] = tr.reshape(B, 2, 3)
+        world[:, :2, 3:] = qp.reshape(B, 2, 4 * J)
+        world[:, 2:, 3:] = qt.reshape(B, 2, 4 * J)
+        if not math.isfinite(np.add.reduce(world, None)):
+            for name, a in (("past_root", pr), ("past_rot", qp), ("target_root", tr), ("target_rot", qt)):
+                _check_finite(a, name)
+        if B == 0:
+            return np.zeros(lead + (T, 3), dtype), np.zeros(lead + (T, J, 4), dtype)
+        q = world[..., 3:].reshape(B, 4, J, 4)
+        norm2 = np.einsum("...i,...i->...", q, q)
+        if norm2.min() < 1e-12:
+            b, f, j = np.argwhere(norm2 < 1e-12)[0]
+            where = f"frame {f % 2}, joint {j} ({self.joint_names[j]})" + (f", batch item {np.unravel_index(b, lead)}" if lead else "")
+            raise ValueError(f"{'past_rot' if f < 2 else 'target_rot'}: zero-norm quaternion at {where}")
+        context, frame = _to_model_space(world, norm2)
+        out = _to_world(self._forward(context), frame, dtype)
+        return out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))
+
+
+def _lead_shape(name, a, tail, lead, joint_names=None):
+    """Check ``a``'s trailing shape ``tail`` and its leading shape (``lead``, or any when
+    None); returns the leading shape."""
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
+    n = a.ndim - len(tail)
+    if n < 0 or a.shape[n:] != tail:
+        what = ("root positions (cm) of 2 frames" if tail[-1] == 3 else
+                f"(w, x, y, z) quaternions of 2 frames x {tail[1]} joints: {', '.join(joint_names[:3])}, ...")
+        raise ValueError(f"{name}: expected shape (..., {', '.join(map(str, tail))}) ({what}), got {a.shape}")
+    if lead is not None and a.shape[:n] != lead:
+        raise ValueError(f"{name}: leading (batch) dimensions {a.shape[:n]} differ from past_root's {lead}")
+    return a.shape[:n]
+
+
+def _check_finite(a, name):
+    if not np.isfinite(a).all():
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+        raise ValueError(f"{name}: NaN or inf at index {idx}")
+
+
+# ----------------------------------------------------------------------------- world <-> model space
+
+# Heading of a root rotation q (any scale): the ground-plane forward (+Z) axis it
+# gives is (fx, fz) = (2 (x z + w y), w^2 - x^2 - y^2 + z^2) = (q . (q @ A)[:4], q . (q @ A)[4:]).
+_HEADING = np.zeros((4, 8))
+_HEADING[[2, 3, 0, 1], [0, 1, 2, 3]] = 1.0
+_HEADING[[0, 1, 2, 3], [4, 5, 6, 7]] = [1.0, -1.0, -1.0, 1.0]
+# The 7x7 transform of [root position, root quaternion] as row vectors, from
+# [cos a, cos a/2, sin a, sin a/2]: positions turn by -a about +Y, the quaternion is
+# multiplied by inv(heading) from the left; entry (1, 1) is 1 (set apart).
+_FRAME = np.zeros((4, 49))
+for (_r, _c), (_k, _sign) in {(0, 0): (0, 1), (2, 2): (0, 1), (0, 2): (2, 1), (2, 0): (2, -1),
+                              (3, 3): (1, 1), (4, 4): (1, 1), (5, 5): (1, 1), (6, 6): (1, 1),
+                              (5, 3): (3, 1), (1 + 3, 6): (3, 1), (6, 4): (3, -1), (3, 5): (3, -1)}.items():
+    _FRAME[_k, 7 * _r + _c] = _sign
+_ORIGIN = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+_HALF = np.array([1.0, 0.5])
+
+
+def _to_model_space(world, norm2):
+    """Relativise context frames to the first, as :func:`qtg_runtime.space.relativise`
+    and then :func:`qtg_runtime.space.canonical_signs` do, in few NumPy calls.
+
+    world ``(B, 4, D)`` float64 pose vectors (any quaternion scale), norm2 ``(B, 4, J)``
+    their quaternions' squared norms. Returns ``(context (B, 4, D) float32 with unit,
+    canonically signed quaternions, frame)``; ``frame = (T7 (B, 7, 7), offset (B, 1, 7))``
+    maps ``[root position, root quaternion]``: ``local = (world - offset) @ T7``.
+    """
+    B, J = norm2.shape[0], norm2.shape[2]
+    q0 = world[:, 0, 3:7]
+    f = np.add.reduce((q0 @ _HEADING).reshape(B, 2, 4) * q0[:, None], axis=-1)  # (fx, fz)
+    angle = np.arctan2(f[:, 0], f[:, 1])[:, None] * _HALF  # (a, a/2)
+    T7 = (np.concatenate((np.cos(angle), np.sin(angle)), axis=1) @ _FRAME).reshape(B, 7, 7)
+    T7[:, 1, 1] = 1.0
+    offset = world[:, :1, :7] * _ORIGIN  # ground point under the first root
+    local = world.copy()
+    np.matmul(world[:, :, :7] - offset, T7, out=local[:, :, :7])
+    # Signs: w >= 0 on frame 0, then each frame nearest the one before; and unit length.
+    q = local[..., 3:].reshape(B, 4, J, 4)
+    flip = np.empty((B, 4, J), bool)
+    np.less(q[:, 0, :, 0], 0.0, out=flip[:, 0])
+    np.less(np.add.reduce(q[:, 1:] * q[:, :-1], axis=-1), 0.0, out=flip[:, 1:])
+    np.logical_xor.accumulate(flip, axis=1, out=flip)
+    scale = 1.0 / np.sqrt(norm2)
+    np.negative(scale, out=scale, where=flip)
+    context = np.empty(world.shape, np.float32)
+    context[..., :3] = local[..., :3]
+    np.multiply(q, scale[..., None], out=context[..., 3:].reshape(B, 4, J, 4))
+    return context, (T7, offset)
+
+
+def _to_world(out, frame, dtype):
+    """Model-space transitions ``(B, T, D)`` back in the world frame of
+    :func:`_to_model_space`: pose vectors ``(B, T, D)`` of ``dtype``."""
+    T7, offset = frame
+    world = out.astype(dtype)
+    world[..., :7] = np.matmul(out[..., :7], T7.transpose(0, 2, 1)) + offset
+    return world
+
+
+# ----------------------------------------------------------------------------- reference forward
+
+def _leaky(x):
+    return np.where(x >= 0.0, x, LEAKY_SLOPE * x)
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def _reference(weights, cfg, context):
+    """``QTG.forward`` transcribed: context ``(B, 4, D)`` -> ``(B, T, D)``, float64."""
+    w = {k: np.asarray(v, np.float64) for k, v in weights.items()}
+    T = cfg["transition"]
+    mean, std = w["norm.mean"], w["norm.std"]
+
+    def encoder(x):
+        return _leaky(x @ w["encoder.0.weight"].T + w["encoder.0.bias"]) @ w["encoder.2.weight"].T + w["encoder.2.bias"]
+
+    def decoder(z):
+        return _leaky(z @ w["decoder.0.weight"].T + w["decoder.0.bias"]) @ w["decoder.2.weight"].T + w["decoder.2.bias"]
+
+    def gru_cell(x, h):  # torch.nn.GRUCell, gates (r, z, n)
+        gi = x @ w["gru.weight_ih"].T + w["gru.bias_ih"]
+        gh = h @ w["gru.weight_hh"].T + w["gru.bias_hh"]
+        i_r, i_z, i_n = np.split(gi, 3, axis=-1)
+        h_r, h_z, h_n = np.split(gh, 3, axis=-1)
+        r = _sigmoid(i_r + h_r)
+        u = _sigmoid(i_z + h_z)
+        n = np.tanh(i_n + r * h_n)
+        return (1.0 - u) * n + u * h
+
+    p = (context[:, :2] - mean) / std
+    g = (context[:, 2:] - mean) / std
+    z_prev, z = encoder(p[:, 0]), encoder(p[:, 1])
+    z_target, z_target1 = encoder(g[:, 0]), encoder(g[:, 1])
+    target_vel = z_target1 - z_target
+    B = context.shape[0]
+    h = np.zeros((B, w["gru.weight_hh"].shape[1]))
+    zs = []
+    for t in range(T):
+        tau = np.full((B, 1), 1.0 - t / T)
+        x = np.concatenate([z - z_prev, z_target - z, target_vel, tau], axis=-1)
+        h = gru_cell(x, h)
+        z_prev, z = z, z + h @ w["out.weight"].T + w["out.bias"]
+        zs.append(z)
+    y = decoder(np.stack(zs, axis=1))
+    if cfg["base"] != "none":
+        y = y * w["window"][:, None] + np.einsum("tk,bkd->btd", w["blend"], np.concatenate([p, g], axis=1))
+    y = y * std + mean
+    root, q = y[..., :3], y[..., 3:].reshape(y.shape[:-1] + (-1, 4))
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-8)
+    return np.concatenate([root, q.reshape(y.shape[:-1] + (-1,))], axis=-1)
+
+
+# ----------------------------------------------------------------------------- fast path
+
+def _fold(weights, cfg):
+    """The constant matrices of the fast path, float32 (computed in float64).
+
+    The state of step ``t >= 1`` is ``s = [h_t, o_{t-1}, tau_t, 1]`` ``(G + L + 2)``;
+    ``s @ M`` ``(G + L + 2, W)`` is ``q = [-a_r, -a_u, i_n, g_n, o_t, tau_{t+1}, 1, 0...]``:
+    the negated r and u gate pre-activations (``exp`` then gives ``1/sigmoid - 1``),
+    the input and hidden parts of the n gate, the next latent offset
+    ``o_t = z_target - z_t``, and the next step's constants; ``W`` pads the row to a
+    multiple of 64 floats (unaligned rows make the product slower). What ``M`` cannot
+    hold is the per-call term ``target_vel @ V`` of the r/u/n columns: added each step,
+    or (batch 1) written into the constant row of a per-thread copy of ``M``. Step 0
+    (``h_0 = 0``) comes from the encoder: ``q_0 = [z1 - z0, z_target - z1, target_vel, 1] @ N0``.
+    """
+    w = {k: np.asarray(v, np.float64) for k, v in weights.items()}
+    D, L, H, G, T = (cfg[k] for k in ("pose_size", "latent", "hidden", "gru", "transition"))
+    mean, std = w["norm.mean"], w["norm.std"]
+    W_ih, W_hh, b_ih, b_hh = w["gru.weight_ih"], w["gru.weight_hh"], w["gru.bias_ih"], w["gru.bias_hh"]
+    W_o, b_o = w["out.weight"], w["out.bias"]
+    W_vel, W_off, W_tv, w_tau = W_ih[:, :L], W_ih[:, L:2 * L], W_ih[:, 2 * L:3 * L], W_ih[:, 3 * L]
+    sign = np.concatenate([-np.ones(2 * G), np.ones(G)])  # negate r, u; keep n
+    Q = 4 * G + L
+    width = -(-(Q + 2) // 64) * 64
+    r3, g_, o_, tau_, one_ = slice(0, 3 * G), slice(3 * G, 4 * G), slice(4 * G, Q), Q, Q + 1
+    b_hh_ru = np.concatenate([b_hh[:2 * G], np.zeros(G)])  # the hidden bias that adds to the input's
+
+    def gates(m):  # (3G, k) map into the r/u/i_n columns, signed: (k, 3G)
+        return (m * sign[:, None]).T
+
+    f = {}
+    # Encoder with the normalisation folded in (the mean is subtracted from the
+    # context first: folding it into the bias would cancel large terms in float32).
+    # Its last bias cancels in every difference and comes back in the decoder.
+    f["mean"] = mean
+    f["enc1"] = np.vstack([(w["encoder.0.weight"] / std).T, w["encoder.0.bias"]])  # (D + 1, H): rows for [x, 1]
+    f["enc2"] = w["encoder.2.weight"].T
+    # Step matrix: rows h, o, tau, 1.
+    M = np.zeros((G + L + 2, width))
+    M[:G, r3] = gates((W_vel - W_off) @ W_o + np.concatenate([W_hh[:2 * G], np.zeros((G, G))]))
+    M[:G, g_] = W_hh[2 * G:].T
+    M[:G, o_] = -W_o.T
+    M[G:G + L, r3] = gates(W_off)
+    M[G:G + L, o_] = np.eye(L)
+    M[G + L, r3] = sign * w_tau
+    M[G + L, tau_] = 1.0
+    M[G + L + 1, r3] = sign * ((W_vel - W_off) @ b_o + b_ih + b_hh_ru)
+    M[G + L + 1, g_] = b_hh[2 * G:]
+    M[G + L + 1, o_] = -b_o
+    M[G + L + 1, tau_] = -1.0 / T
+    M[G + L + 1, one_] = 1.0
+    f["M"] = M
+    f["M_o"] = M[:, o_]
+    f["V"] = gates(W_tv)  # (L, 3G): target_vel -> r/u/n columns
+    # Step 0: rows z1 - z0, z_target - z1, target_vel, 1.
+    N0 = np.zeros((3 * L + 1, width))
+    N0[:L, r3] = gates(W_vel)
+    N0[L:2 * L, r3] = gates(W_off)
+    N0[L:2 * L, o_] = np.eye(L)
+    N0[2 * L:3 * L, r3] = f["V"]
+    N0[3 * L, r3] = sign * (w_tau + b_ih + b_hh_ru)
+    N0[3 * L, g_] = b_hh[2 * G:]
+    N0[3 * L, tau_] = 1.0 - 1.0 / T
+    N0[3 * L, one_] = 1.0
+    f["N0"] = N0
+    for k in ("M", "M_o", "V", "N0"):  # feature-major batches multiply from the left
+        f[k + "t"] = f[k].T
+    # Decoder, rows [z', 1] with z' = e2 - o_t = z_t - b_e2.
+    W_d1 = w["decoder.0.weight"]
+    f["dec1"] = np.vstack([W_d1.T, W_d1 @ w["encoder.2.bias"] + w["decoder.0.bias"]])  # (L + 1, H)
+    # Output: (decoder(z) * window + blend @ norm(context)) * std + mean
+    #       = (W_d2 a) * std * window + P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean]
+    # with u = b_d2 * std: blend @ context is taken in difference form (the large
+    # Hermite tangent weights then multiply small numbers), and the per-frame bias
+    # (rank 2) rides in the same product.
+    W = w["blend"] if cfg["base"] != "none" else np.zeros_like(w["blend"])
+    window = w["window"] if cfg["base"] != "none" else np.ones(T)
+    rowsum = W.sum(1)
+    # Output rows are padded to DP columns (a multiple of 32: the product is faster);
+    # the last pad column is exactly 1 (from P's last column), which the quaternion
+    # norm matrix copies into the root's columns, so that one division normalises
+    # the quaternions and leaves the root as it is.
+    DP = -(-D // 32) * 32
+    dec2 = np.zeros((H, DP))
+    dec2[:, :D] = (w["decoder.2.weight"] * std[:, None]).T
+    f["dec2"] = dec2
+    f["P"] = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, window, 1.0 - rowsum, np.ones(T)], axis=1)  # (T, 7)
+    P_const = np.zeros((3, DP))
+    P_const[0, :D] = w["decoder.2.bias"] * std
+    P_const[1, :D] = mean
+    P_const[2, DP - 1] = 1.0
+    f["P_const"] = P_const  # the last three rows of the right side
+    f["window"] = window[:, None]  # (T, 1)
+    J = (D - 3) // 4
+    K = np.zeros((DP, DP))
+    K[3:D, 3:D] = np.kron(np.eye(J), np.ones((4, 4)))  # each quaternion's squared norm, in its 4 columns
+    K[DP - 1, :3] = 1.0
+    K[DP - 1, D:] = 1.0
+    f["quat_norm"] = K
+    fold = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in f.items()}
+    for v in fold.values():
+        v.flags.writeable = False
+    if np.all(window == 1.0):
+        fold["window"] = None
+    fold["sizes"] = (D, L, H, G, T)
+    return fold
+
+
+def _workspace(fold, B):
+    """Buffers for one batch size, and every view the fast path works on.
+
+    ``buf`` ``(T + 2, W, B)``, feature-major: slab ``k + 1`` is step ``k``'s ``q``; its
+    ``g_n`` rows end up holding ``h_{k+1}``, so ``[h_{k+1}, o_k, tau_{k+1}, 1]`` lies
+    contiguous in it as the next step's input. Slab 0 holds ``h_0 = 0``; slab ``T + 1``
+    gets the last offset. Every gate block is then a contiguous ``(n, B)`` array.
+    At ``B = 1`` the views are vectors, the products take the row-vector form (faster
+    there), and the step matrix is a private copy whose constant row takes the
+    call's target-velocity term. The decoder works on rows ``(b, t)``.
+    """
+    D, L, H, G, T = fold["sizes"]
+    S = G + L + 2
+    width = fold["M"].shape[1]
+    DP = fold["dec2"].shape[1]
+
+    def zeros(*shape):
+        return np.zeros(shape, np.float32)
+
+    ws = dict(centred=zeros(B * 4, D + 1), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=zeros(B * 4, L),
+              x0=zeros(B, 3 * L + 1), z=zeros(B, T, L + 1), h1=zeros(B * T, H), h1_tmp=zeros(B * T, H),
+              y=zeros(B * T, DP), yy=zeros(B * T, DP), norm=zeros(B * T, DP), ext=zeros(B, 7, DP),
+              blend=zeros(B, T, DP), one=1.0)
+    ws["centred"][:, D] = 1.0
+    ws["x0"][:, 3 * L] = 1.0
+    ws["z"][:, :, L] = 1.0
+    ws["ext"][:, 4:] = fold["P_const"]
+    e = ws["e"].reshape(B, 4, L)
+    ws.update(centred_x=ws["centred"][:, :D].reshape(B, 4, D), e_next=e[:, 1:], e_prev=e[:, :-1],
+              x0_diff=ws["x0"][:, :3 * L].reshape(B, 3, L), z2=ws["z"].reshape(B * T, L + 1),
+              y_bt=ws["y"].reshape(B, T, DP), y_d=ws["y"][:, :D], norm_d=ws["norm"][:, :D],
+              ext_diff=ws["ext"][:, :3, :D], ext_c1=ws["ext"][:, 3, :D])
+    buf = np.zeros((T + 2, width, B), np.float32)
+    offsets = buf[2:, 4 * G:4 * G + L].transpose(2, 0, 1)  # (B, T, L): o_1 .. o_T
+    if B == 1:
+        M = np.array(fold["M"])  # private copy: row S - 1 gets the call's constants
+        ws.update(M=M, M_const=M[S - 1, :3 * G], const=np.array(fold["M"][S - 1, :3 * G]), v=zeros(3 * G),
+                  tv=ws["x0"][0, 2 * L:3 * L], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=np.ones(2 * G, np.float32),
+                  last_in=buf[T, 3 * G:3 * G + S, 0], last_out=buf[T + 1, 4 * G:4 * G + L, 0],
+                  e2=e[0, 2], offsets=offsets[0], z_out=ws["z"][0, :, :L], ext2=ws["ext"][0],
+                  blend_out=ws["blend"][0], y_add=ws["y"])
+        buf = buf[..., 0]
+    else:
+        ws.update(M=fold["Mt"], v=zeros(3 * G, B), tv=ws["x0"][:, 2 * L:3 * L].T, x0_vec=ws["x0"].T,
+                  q0=buf[1], last_in=buf[T, 3 * G:3 * G + S], last_out=buf[T + 1, 4 * G:4 * G + L],
+                  e2=e[:, 2:3], offsets=offsets, z_out=ws["z"][:, :, :L], ext2=ws["ext"],
+                  blend_out=ws["blend"], y_add=ws["y_bt"])
+    steps = []
+    for k in range(T):
+        q = buf[k + 1]
+        steps.append((buf[k][3 * G:3 * G + S], q, q[:3 * G], q[:2 * G], q[:G], q[G:2 * G],
+                      q[2 * G:3 * G], q[3 * G:4 * G], buf[k][3 * G:4 * G]))
+    ws.update(buf=buf, first=steps[0][3:], steps=steps[1:])
+    return ws
+
+
+def _run_fast(f, context, ws, out):
+    """``context`` ``(B, 4, D)`` float32 -> ``out`` ``(B, T, D)`` float32; see :func:`_fold`.
+    Every intermediate is in ``ws`` (:func:`_workspace`)."""
+    D, L, H, G, T = f["sizes"]
+    B = context.shape[0]
+    dot, matmul, add, subtract, multiply, maximum = np.dot, np.matmul, np.add, np.subtract, np.multiply, np.maximum
+    # Encoder on the 4 context frames (without its last bias, which cancels).
+    subtract(context, f["mean"], ws["centred_x"])
+    a = dot(ws["centred"], f["enc1"], ws["a"])
+    maximum(a, multiply(a, LEAKY_SLOPE, ws["a_tmp"]), out=a)
+    dot(a, f["enc2"], ws["e"])
+    subtract(ws["e_next"], ws["e_prev"], ws["x0_diff"])  # [z1 - z0, z_target - z1, target_vel]
+    # Step 0's gates, the call's target-velocity term, then the loop.
+    if B == 1:
+        dot(ws["x0_vec"], f["N0"], ws["q0"])
+        add(dot(ws["tv"], f["V"], ws["v"]), ws["const"], ws["M_const"])
+        with np.errstate(over="ignore"):  # exp(-a) may overflow to inf: sigmoid -> 0, as it should
+            _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], None)
+        dot(ws["last_in"], f["M_o"], ws["last_out"])
+    else:
+        dot(f["N0t"], ws["x0_vec"], ws["q0"])
+        dot(f["Vt"], ws["tv"], ws["v"])
+        with np.errstate(over="ignore"):
+            _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], ws["v"])
+        dot(f["M_ot"], ws["last_in"], ws["last_out"])
+    # Decoder on all T frames at once, rows (b, t): z_t = e2 + b_e2 - o_t.
+    subtract(ws["e2"], ws["offsets"], ws["z_out"])
+    h1 = dot(ws["z2"], f["dec1"], ws["h1"])
+    maximum(h1, multiply(h1, LEAKY_SLOPE, ws["h1_tmp"]), out=h1)
+    y = dot(h1, f["dec2"], ws["y"])
+    if f["window"] is not None:
+        multiply(ws["y_bt"], f["window"], ws["y_bt"])
+    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean, pad one].
+    subtract(context[:, 1:], context[:, :-1], ws["ext_diff"])
+    np.copyto(ws["ext_c1"], context[:, 1])
+    matmul(f["P"], ws["ext2"], out=ws["blend_out"])
+    add(ws["y_add"], ws["blend_out"], ws["y_add"])
+    # Unit quaternions (the root's columns are divided by 1).
+    norm = dot(multiply(y, y, ws["yy"]), f["quat_norm"], ws["norm"])
+    np.sqrt(norm, norm)
+    maximum(norm, 1e-8, out=norm)
+    np.divide(ws["y_d"], ws["norm_d"], out.reshape(B * T, D))
+    return out
+
+
+def _recurrence(first, steps, M, one, v):
+    """The GRU loop in the views of :func:`_workspace`: 9 NumPy calls a step (8 for
+    step 0); with ``v`` (batch > 1: the call's target-velocity term, feature-major)
+    10, and the product multiplies from the left. With ``e = exp(-a)``,
+    ``sigmoid(a) = 1 / (1 + e)``."""
+    dot, add, subtract, divide, exp, tanh = np.dot, np.add, np.subtract, np.divide, np.exp, np.tanh
+    ru, r, u, i, g, h = first
+    exp(ru, ru)
+    add(ru, one, ru)                # 1 / r, 1 / u
+    divide(g, r, g)                 # r * g_n
+    add(g, i, g)
+    tanh(g, g)                      # n
+    subtract(h, g, i)               # h - n
+    divide(i, u, i)                 # u (h - n)
+    add(i, g, g)                    # h' = n + u (h - n) = (1 - u) n + u h
+    if v is None:
+        for s, q, _, ru, r, u, i, g, h in steps:
+            dot(s, M, q)            # q = [-a_r, -a_u, i_n, g_n, o, tau, 1]
+            exp(ru, ru)
+            add(ru, one, ru)
+            divide(g, r, g)
+            add(g, i, g)
+            tanh(g, g)
+            subtract(h, g, i)
+            divide(i, u, i)
+            add(i, g, g)
+    else:
+        for s, q, rui, ru, r, u, i, g, h in steps:
+            dot(M, s, q)
+            add(rui, v, rui)        # the call's target-velocity term
+            exp(ru, ru)
+            add(ru, one, ru)
+            divide(g, r, g)
+            add(g, i, g)
+            tanh(g, g)
+            subtract(h, g, i)
+            divide(i, u, i)
+            add(i, g, g)
