@@ -165,8 +165,10 @@ def export_npz(ckpt, out, source=None):
     return meta
 
 
-def export_onnx(model, out, opset=OPSET):
-    """Trace a torch QTG into one ONNX graph at ``out`` (atomically) and check it."""
+def export_onnx(model, out, meta=None, opset=OPSET):
+    """Trace a torch QTG into one ONNX graph at ``out`` (atomically) and check it.
+    ``meta`` (the weight file's metadata) is stored as JSON in the model's
+    ``metadata_props`` under ``qtg_meta``."""
     import warnings
 
     import onnx
@@ -187,11 +189,27 @@ def export_onnx(model, out, opset=OPSET):
                               dynamic_axes={n: {0: "batch"} for n in ("past", "target", "transition")},
                               do_constant_folding=True)
         graph = onnx.load(path)
-    onnx.checker.check_model(graph, full_check=True)
     graph.doc_string = (f"QTG transition generator: past (B, {space.PAST}, {D}) and target (B, {space.TARGET}, {D}) "
-                        f"model-space pose vectors -> transition (B, {model.config['transition']}, {D}).")
+                        f"model-space pose vectors -> transition (B, {model.config['transition']}, {D}); "
+                        "metadata_props['qtg_meta'] holds the skeleton, fps, normalisation and licence.")
+    if meta is not None:
+        entry = graph.metadata_props.add()
+        entry.key, entry.value = "qtg_meta", json.dumps(meta, sort_keys=True)
+    onnx.checker.check_model(graph, full_check=True)
     bvh.atomic_write_bytes(out, graph.SerializeToString())
+    os.chmod(out, 0o644)
     return out
+
+
+def onnx_meta(path):
+    """The ``qtg_meta`` metadata of an exported ONNX graph (None when absent)."""
+    import onnx
+
+    graph = onnx.load(os.fspath(path), load_external_data=False)
+    for entry in graph.metadata_props:
+        if entry.key == "qtg_meta":
+            return json.loads(entry.value)
+    return None
 
 
 def add_export_arguments(p):
@@ -206,11 +224,15 @@ def run_export(a):
     if not a.npz and not a.onnx:
         raise ValueError("give --npz OUT.npz and/or --onnx OUT.onnx")
     ckpt = load_checkpoint(a.checkpoint)
+    weights, meta = weights_and_meta(ckpt, a.checkpoint)
+    meta = dict(meta, format=runtime_model.FORMAT, format_version=runtime_model.FORMAT_VERSION,
+                weights_sha256=runtime_model.weights_hash(weights))
     if a.npz:
-        meta = export_npz(ckpt, a.npz, source=a.checkpoint)
+        runtime_model.save(a.npz, weights, meta)
+        runtime_model.load_model(a.npz)  # read back: every check the runtime makes
         print(f"wrote {a.npz} ({os.path.getsize(a.npz) / 1e6:.2f} MB, sha256 {meta['weights_sha256'][:16]}...)")
     if a.onnx:
-        export_onnx(torch_from_checkpoint(ckpt), a.onnx)
+        export_onnx(torch_from_checkpoint(ckpt), a.onnx, meta)
         print(f"wrote {a.onnx} ({os.path.getsize(a.onnx) / 1e6:.2f} MB, opset {OPSET})")
     if a.npz and a.onnx and a.check:
         report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint)

@@ -89,6 +89,7 @@ def save(path, weights, meta):
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays, **{META_KEY: np.array(json.dumps(meta, sort_keys=True))})
     bvh.atomic_write_bytes(path, buf.getvalue())
+    os.chmod(path, 0o644)
     return meta
 
 
