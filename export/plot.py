@@ -12,7 +12,6 @@ matplotlib is imported inside the functions, with the Agg backend.
 """
 
 import io
-import os
 import textwrap
 
 import numpy as np

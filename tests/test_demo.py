@@ -6,24 +6,16 @@ import numpy as np
 import pytest
 
 import qtg_runtime
-from qtg_export import cli, demo, generate
+from qtg_export import cli, demo
 from qtg_runtime import baselines, bvh, skeleton, space
 
 pytest.importorskip("matplotlib")
 PIL = pytest.importorskip("PIL")
 
 
-@pytest.fixture
-def model(sample_dir, monkeypatch):
-    """The shipped model, or a stand-in with its interface until one is shipped."""
-    try:
-        return qtg_runtime.load_model()
-    except (AttributeError, FileNotFoundError):
-        from test_generate import StandIn
-
-        m = StandIn(bvh.load(sample_dir / "dataset-2_walk_normal_013.bvh.gz"))
-        monkeypatch.setattr(generate, "load_model", lambda path=None: m)
-        return m
+@pytest.fixture(scope="module")
+def model():
+    return qtg_runtime.load_model()
 
 
 def interpolation_error(path, at, names, T=30):

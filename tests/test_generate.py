@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import qtg_runtime
-from qtg_export import cli, dataset, generate
+from qtg_export import cli, dataset
 from qtg_runtime import baselines, bvh, quat, skeleton, space
 
 WALK = "dataset-2_walk_normal_013.bvh.gz"
@@ -23,30 +23,10 @@ TURN = "dataset-2_walk-turn-right_normal_001.bvh.gz"
 T = 30
 
 
-class StandIn:
-    """The model's interface with interpolation inside, for when no shipped model exists yet."""
-
-    def __init__(self, motion):
-        self.joint_names = motion.names[1:]
-        idx = list(range(1, len(motion.names)))
-        self.parents = np.array([-1] + [idx.index(motion.parents[j]) for j in idx[1:]])
-        self.offsets = motion.offsets[idx]
-        self.fps = 30.0
-        self.transition_length = T
-
-    def generate_transition(self, *context):
-        return baselines.interpolation(*context)
-
-
-@pytest.fixture
-def model(sample_dir, monkeypatch):
-    """The shipped model, or a stand-in with its interface until one is shipped."""
-    try:
-        return qtg_runtime.load_model()
-    except (AttributeError, FileNotFoundError):
-        m = StandIn(bvh.load(sample_dir / WALK))
-        monkeypatch.setattr(generate, "load_model", lambda path=None: m)
-        return m
+@pytest.fixture(scope="module")
+def model():
+    """The shipped model (qtg_runtime/models/qtg.npz), the one `qtg generate` uses by default."""
+    return qtg_runtime.load_model()
 
 
 def qtg(*argv):
