@@ -186,9 +186,11 @@ def median_us(fn, rounds=2000):
     return float(np.median(bench.time_calls(fn, rounds, max_seconds=0.3, warmup_seconds=0.02)))
 
 
-def op_rows(cfg, B):
+def op_rows(cfg, B, loop):
     """Each kind of NumPy call of the fast path at the model's shapes:
-    ``(op, shape, µs per call, calls per transition batch)``."""
+    ``(op, shape, µs per call, calls per call of run)``; the loop's counts come from
+    ``loop``, the calls :func:`count_numpy_calls` saw in ``_recurrence`` at a batch
+    the runtime does not split."""
     D, L, H, G, T = (cfg[k] for k in ("pose_size", "latent", "hidden", "gru", "transition"))
     J = (D - 3) // 4
     Q = 4 * G + L
@@ -197,17 +199,21 @@ def op_rows(cfg, B):
     def arr(*shape):
         return rng.standard_normal(shape).astype(np.float32)
 
+    products = loop["dot"] + loop["matmul"]
+    other = sum(loop.values()) - products - loop["exp"] - loop["tanh"]
     s, M, q = arr(B, G + L), arr(G + L, Q), np.empty((B, Q), np.float32)
     ru, ru2, g, g2, g3 = arr(B, 2 * G), arr(B, 2 * G), arr(B, G), arr(B, G), arr(B, G)
     slab, slab2 = arr(B, Q) * 0.1, arr(B, Q) * 0.1
     slab_ru, slab_ru2 = slab[:, :2 * G], slab2[:, :2 * G]
     rows = [
-        ("step product `s @ M` (`np.dot` with `out`)", f"({B}, {G + L}) @ ({G + L}, {Q})", median_us(lambda: np.dot(s, M, q)), T - 1),
-        ("element-wise ufunc on the gates (`exp`, `add`)", f"({B}, {2 * G})", median_us(lambda: np.exp(ru, ru2)), 2 * T),
+        ("step product `s @ M` (`np.dot` with `out`)", f"({B}, {G + L}) @ ({G + L}, {Q})",
+         median_us(lambda: np.dot(s, M, q)), products),
+        ("`exp` on the gates", f"({B}, {2 * G})", median_us(lambda: np.exp(ru, ru2)), loop["exp"]),
         ("the same on a column slice of a (B, 4G + L) slab, as the loop works", f"({B}, {2 * G}) of ({B}, {Q})",
          median_us(lambda: np.exp(slab_ru, slab_ru2)), 0),
-        ("element-wise ufunc on the state (`add`, `divide`, `subtract`)", f"({B}, {G})", median_us(lambda: np.add(g, g2, g3)), 6 * T),
-        ("`tanh` on the state", f"({B}, {G})", median_us(lambda: np.tanh(g, g)), T),
+        ("the loop's other ufuncs (`add`, `divide`, `subtract`; timed on the state)", f"({B}, {G})",
+         median_us(lambda: np.add(g, g2, g3)), other),
+        ("`tanh` on the state", f"({B}, {G})", median_us(lambda: np.tanh(g, g)), loop["tanh"]),
     ]
     x, e1, e2 = arr(4 * B, D), arr(D, H), arr(H, L)
     rows.append(("encoder layer 1", f"({4 * B}, {D}) @ ({D}, {H})", median_us(lambda: np.matmul(x, e1)), 1))
@@ -263,6 +269,8 @@ def main(argv=None):
         sgemm = bench.sgemm_gflops()
         print(f"\nsingle-thread sgemm: {sgemm:.1f} GFLOP/s; floor = 2 x {macs:,d} / {sgemm:.1f} GFLOP/s = "
               f"{2 * macs / (sgemm * 1e3):.1f} µs per transition")
+        f1 = inputs.batch(1)
+        _, loop1 = count_numpy_calls(model, lambda: model.run(f1["past"], f1["target"]))
         for B in batches:
             f = inputs.batch(B)
             run = lambda: model.run(f["past"], f["target"])  # noqa: E731
@@ -283,10 +291,10 @@ def main(argv=None):
             print(f"\nNumPy calls (np.<function>, batch {B}): `run` {sum(run_counts.values())}, "
                   f"`generate_transition` {sum(counts.values())}, of which in the loop {sum(loop.values())} "
                   f"= {sum(loop.values()) / T:.1f} per step ({', '.join(f'{k} {v}' for k, v in sorted(loop.items()))})")
-            print(f"\n**ops at batch {B}, one thread**\n")
+            print(f"\n**ops at batch {B}, one thread** (the loop's call counts of batch 1)\n")
             print("| op | shapes | µs per call | calls | µs per call of `run` |\n|---|---|---:|---:|---:|")
             total = 0.0
-            for name, shape, us, n in op_rows(cfg, B):
+            for name, shape, us, n in op_rows(cfg, B, loop1):
                 total += us * n
                 print(f"| {name} | {shape} | {us:.2f} | {n} | {us * n:.1f} |")
             print(f"| sum | | | | {total:.1f} |")
