@@ -108,20 +108,28 @@ def _legend(fig, with_truth, y=0.955):
     fig.legend(handles=handles, loc="upper center", ncol=len(keys), frameon=False, fontsize=9, bbox_to_anchor=(0.5, y))
 
 
-def _panels(n_rows, L, max_w=14.0, max_h=11.0, title_lines=1):
+def _panels(n_rows, L, max_w=14.0, max_h=11.0, title_lines=1, min_w=9.0):
     """Figure size (inches) and each panel's rectangle (figure fractions), keyed by
-    ``(row, view)`` with view 0 the side view and 1 the top view. Long paths (over
-    2.2 m) stack each row's side view above its top view; shorter ones put them side
-    by side. Every panel has the same scale (inches per cm), so equal aspect holds."""
+    ``(row, view)`` with view 0 the side view and 1 the top view, and whether the
+    views are stacked. Each row's side view goes above its top view (stacked) or
+    beside it, whichever draws larger within ``max_w`` x ``max_h`` inches. Every
+    panel has the same scale (inches per cm), so equal aspect holds."""
     span = L["x"][1] - L["x"][0]
     hs, ht = L["side"][1] - L["side"][0], L["top"][1] - L["top"][0]
-    stacked = span > 220.0
     left, right, top, bottom, gap_x, gap_y = 0.8, 0.25, 0.95 + 0.22 * (title_lines - 1), 0.6, 0.9, 0.8
-    cols = 1 if stacked else 2
-    bands = [hs, ht] * n_rows if stacked else [max(hs, ht)] * n_rows
-    scale = min((max_w - left - right - (cols - 1) * gap_x) / (cols * span),
-                (max_h - top - bottom - (len(bands) - 1) * gap_y) / sum(bands))
-    W = left + right + (cols - 1) * gap_x + cols * span * scale
+
+    def fit(stacked):
+        cols = 1 if stacked else 2
+        bands = [hs, ht] * n_rows if stacked else [max(hs, ht)] * n_rows
+        scale = min((max_w - left - right - (cols - 1) * gap_x) / (cols * span),
+                    (max_h - top - bottom - (len(bands) - 1) * gap_y) / sum(bands))
+        return scale, cols, bands
+
+    stacked = fit(True)[0] >= fit(False)[0]
+    scale, cols, bands = fit(stacked)
+    width = (cols - 1) * gap_x + cols * span * scale
+    pad = max(0.0, (min_w - left - right - width) / 2)
+    W = left + right + width + 2 * pad
     H = top + bottom + (len(bands) - 1) * gap_y + sum(bands) * scale
     rects = {}
     y = H - top
@@ -129,7 +137,7 @@ def _panels(n_rows, L, max_w=14.0, max_h=11.0, title_lines=1):
         for k in range(2) if not stacked else [b % 2]:
             r = b // 2 if stacked else b
             h = (hs if k == 0 else ht) * scale
-            x = left + (0 if stacked else k * (span * scale + gap_x))
+            x = pad + left + (0 if stacked else k * (span * scale + gap_x))
             rects[(r, k)] = (x / W, (y - h) / H, span * scale / W, h / H)
         y -= band * scale + gap_y
     return (W, H), rects, stacked

@@ -44,12 +44,14 @@ def test_project():
     assert np.allclose(side, [[3.0, 5.0]]) and np.allclose(top, [[3.0, -5.0]])
 
 
-@pytest.mark.parametrize("span, rows", [(120.0, 1), (120.0, 2), (400.0, 1), (400.0, 2)])
-def test_panels_share_one_scale(span, rows):
+@pytest.mark.parametrize("span, rows, expect_stacked", [
+    (120.0, 1, False), (120.0, 2, False), (225.0, 2, False), (400.0, 1, True), (600.0, 2, True), (400.0, 2, None)])
+def test_panels_share_one_scale(span, rows, expect_stacked):
+    # Short paths: side and top views beside each other; long ones: stacked.
     L = dict(x=(0.0, span), side=(-5.0, 150.0), top=(-40.0, 40.0))
     (W, H), rects, stacked = plot._panels(rows, L)
-    assert stacked == (span > 220.0)
-    assert W <= 14.0 + 1e-9 and H <= 11.0 + 1e-9
+    assert expect_stacked is None or stacked == expect_stacked
+    assert 9.0 - 1e-9 <= W <= 14.0 + 1e-9 and H <= 11.0 + 1e-9
     scales = []
     for (r, k), (x, y, w, h) in rects.items():
         assert 0.0 <= x and x + w <= 1.0 + 1e-9 and 0.0 <= y and y + h <= 1.0 + 1e-9
