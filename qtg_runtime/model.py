@@ -268,14 +268,15 @@ class Model:
         for name, a in (("past", past), ("target", target)):
             if a.ndim < 3 or a.shape[-2:] != (2, D):
                 raise ValueError(f"{name}: expected shape (B, 2, {D}) (model-space pose vectors of 2 frames), got {a.shape}")
-            if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+            if a.dtype.kind not in "fiu":
                 raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
         if past.shape[:-2] != target.shape[:-2]:
             raise ValueError(f"past {past.shape} and target {target.shape}: the leading (batch) dimensions differ")
         lead = past.shape[:-2]
         context = np.concatenate((past.reshape(-1, 2, D), target.reshape(-1, 2, D)), axis=1, dtype=np.float32)
         if not math.isfinite(np.add.reduce(context, None)):
-            _check_finite(context.reshape(lead + (4, D)), "past/target")
+            _check_finite(past, "past")
+            _check_finite(target, "target")
         return context, lead
 
     def _forward(self, context):
@@ -432,7 +433,8 @@ def _leaky(x):
 
 
 def _sigmoid(x):
-    return 1.0 / (1.0 + np.exp(-x))
+    with np.errstate(over="ignore"):  # exp(-x) = inf for very negative x: sigmoid 0
+        return 1.0 / (1.0 + np.exp(-x))
 
 
 def _reference(weights, cfg, context):
@@ -660,13 +662,13 @@ def _run_fast(f, context, ws, out):
     if B == 1:
         dot(ws["x0_vec"], f["N0"], ws["q0"])
         add(dot(ws["tv"], f["V"], ws["v"]), ws["const"], ws["M_const"])
-        with np.errstate(over="ignore"):  # exp(-a) may overflow to inf: sigmoid -> 0, as it should
+        with np.errstate(over="ignore", under="ignore"):  # exp(-a) may overflow to inf (sigmoid -> 0) or underflow
             _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], None)
         dot(ws["last_in"], f["M_o"], ws["last_out"])
     else:
         dot(f["N0t"], ws["x0_vec"], ws["q0"])
         dot(f["Vt"], ws["tv"], ws["v"])
-        with np.errstate(over="ignore"):
+        with np.errstate(over="ignore", under="ignore"):
             _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], ws["v"])
         dot(f["M_ot"], ws["last_in"], ws["last_out"])
     # Decoder on all T frames at once, rows (b, t): z_t = e2 + b_e2 - o_t.
