@@ -123,11 +123,32 @@ def timings(model, result, batch=64):
                ("interpolation", lambda *c: baselines.interpolation(*c, length=T)),
                ("inertialization", lambda *c: baselines.inertialization(*c, length=T))]
     rows = []
-    for name, fn in methods:
-        one, n1 = time_method(fn, ctx)
-        many, n2 = time_method(fn, batched, repeats=20)
-        rows.append((name, one, n1, many / batch, n2))
+    with _one_blas_thread():
+        for name, fn in methods:
+            one, n1 = time_method(fn, ctx)
+            many, n2 = time_method(fn, batched, repeats=20)
+            rows.append((name, one, n1, many / batch, n2))
     return rows
+
+
+def _one_blas_thread():
+    """One BLAS thread while timing, where threadpoolctl is installed (several BLAS
+    threads on a busy machine make the batched timings erratic); else no change."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
+def blas_threads_note():
+    try:
+        import threadpoolctl  # noqa: F401
+    except ImportError:
+        return "NumPy's default BLAS threads (install threadpoolctl to time with one)"
+    return "one BLAS thread (threadpoolctl)"
 
 
 def _rel(path):
@@ -205,8 +226,9 @@ def run_demo(a):
                             b_file_frame=b_frame, result=r, files=written, clip=clip))
 
     speed = timings(model, results[0]["result"])
+    print(f"  speed, with {blas_threads_note()}:")
     for name, one, n1, many, n2 in speed:
-        print(f"  speed: {name:16s} {one:7.3f} ms per transition one at a time, {many:7.4f} ms each in a batch of 64")
+        print(f"  {'':17s} {name:16s} {one:6.3f} ms per transition one at a time, {many:6.3f} ms each in a batch of 64")
     report = os.path.join(out, "report.md")
     bvh.atomic_write_bytes(report, render_report(model, a.model, folder, results, speed, time.perf_counter() - t_start).encode())
     print(f"report: {_rel(report)}")
@@ -256,7 +278,7 @@ def render_report(model, model_path, folder, results, speed, seconds):
     lines += ["", "These are two clips, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
               "## Speed", "",
               "Milliseconds per transition, measured by this run (median of the calls counted), on the first transition's "
-              "context:", "",
+              f"context, with {blas_threads_note()}; `qtg bench` times every engine more carefully:", "",
               "| method | one transition per call (ms) | calls | per transition, batch of 64 (ms) | calls |",
               "| --- | ---: | ---: | ---: | ---: |"]
     for name, one, n1, many, n2 in speed:
