@@ -467,7 +467,8 @@ def run_generate(a):
     print(f"wrote {a.out}: {motion.frames} frames at {model.fps:g} fps on the skeleton of {a_path} "
           f"({len(r['A'].names)} joints, {len(r['idx'])} driven by the model)")
     print(f"  past:      {a_path} frames {r['a_frame'] - 1}-{r['a_frame']}" + _rate_note(r["a_scale"]))
-    print(f"  generated: {T} frames by {a.method} in {r['seconds'] * 1e3:.2f} ms")
+    print(f"  generated: {T} frames by {a.method} in {r['seconds'] * 1e3:.2f} ms (a first call, set-up included; "
+          "warm timings: qtg demo, qtg bench)")
     print(f"  target:    {b_path} frames {r['b_frame']}-{r['b_frame'] + 1}" + _rate_note(r["b_scale"]))
     if r["place"] == "align":
         angle = np.degrees(2 * np.arctan2(r["turn"][2], r["turn"][0]))
