@@ -192,6 +192,13 @@ def export_onnx(model, out, meta=None, opset=OPSET):
     graph.doc_string = (f"QTG transition generator: past (B, {space.PAST}, {D}) and target (B, {space.TARGET}, {D}) "
                         f"model-space pose vectors -> transition (B, {model.config['transition']}, {D}); "
                         "metadata_props['qtg_meta'] holds the skeleton, fps, normalisation and licence.")
+    # The tracer loses the static size of the output's last axis (a Concat): state it.
+    out_dims = graph.graph.output[0].type.tensor_type.shape.dim
+    for dim, size in zip(out_dims, ("batch", model.config["transition"], D)):
+        if isinstance(size, str):
+            dim.dim_param = size
+        else:
+            dim.dim_value = size
     if meta is not None:
         entry = graph.metadata_props.add()
         entry.key, entry.value = "qtg_meta", json.dumps(meta, sort_keys=True)

@@ -1,0 +1,131 @@
+"""Three engines, one model: the NumPy runtime, onnxruntime on the exported ONNX graph,
+and the torch QTG, on the same inputs (random and real windows of the sample clips,
+batch 1 and 64). Pose vectors agree within 1e-4 in the model's units (quaternion
+components; the root translation over root_std: in cm a transition spans up to 4 m,
+where 1e-4 cm is about one float32 step, and torch alone is 1.4e-4 cm from float64
+there), and global joint positions after forward kinematics within 0.01 cm.
+
+Runs on the shipped pair (qtg_runtime/models/qtg.npz + qtg.onnx) and on a fresh
+export of a random model with a non-zero correction and the sine seam window.
+Needs torch and onnxruntime; skipped with a reason without.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="the cross-check needs torch (pip install '.[train]')")
+ort = pytest.importorskip("onnxruntime", reason="the cross-check needs onnxruntime (pip install '.[onnx]')")
+
+import qtg_runtime  # noqa: E402
+from qtg_export import cli, dataset, exporter  # noqa: E402
+from qtg_runtime import model as rm  # noqa: E402
+
+POSE_TOL = 1e-4
+POS_TOL_CM = 0.01
+SHIPPED = os.path.join(os.path.dirname(qtg_runtime.__file__), "models")
+
+
+@pytest.fixture(scope="module")
+def windows(sample_cache):
+    """``{"real": (past, target), "random": (past, target)}``, 64 windows each."""
+    w = dataset.load(sample_cache).windows(None, stride=10)
+    w = w[np.arange(64) % len(w)]
+    return {"real": (np.ascontiguousarray(w[:, :2]), np.ascontiguousarray(w[:, -2:])),
+            "random": exporter.random_windows(64, w.shape[-1], seed=1)}
+
+
+@pytest.fixture(scope="module")
+def random_pair(sample_cache, tmp_path_factory):
+    """A random QTG (sine window, non-zero correction) exported with ``qtg export``."""
+    from test_export import make_checkpoint
+
+    ckpt, _ = make_checkpoint(dataset.load(sample_cache), seed=7, window="sine")
+    tmp = tmp_path_factory.mktemp("pair")
+    torch.save(ckpt, tmp / "c.pt")
+    npz, onnx_path = tmp / "m.npz", tmp / "m.onnx"
+    assert cli.main(["export", str(tmp / "c.pt"), "--npz", str(npz), "--onnx", str(onnx_path), "--no-check"]) == 0
+    return str(npz), str(onnx_path)
+
+
+def engines(npz, onnx_path):
+    model = rm.load_model(npz)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(onnx_path, opts, providers=["CPUExecutionProvider"])
+    tm = exporter.torch_from_npz(npz)
+
+    def run_torch(p, t):
+        with torch.inference_mode():
+            return tm(torch.from_numpy(p), torch.from_numpy(t)).numpy()
+
+    return model, {"numpy": model.run, "onnxruntime": lambda p, t: sess.run(None, {"past": p, "target": t})[0],
+                   "torch": run_torch}
+
+
+def check_pair(npz, onnx_path, windows):
+    model, fns = engines(npz, onnx_path)
+    std = model.meta["normalisation"]["root_std"]
+    worst = {}
+    for kind, (past_all, target_all) in windows.items():
+        for B in (1, 64):
+            past, target = past_all[:B].copy(), target_all[:B].copy()
+            outs = {k: np.asarray(f(past, target)) for k, f in fns.items()}
+            for out in outs.values():
+                assert out.shape == (B, 30, model.pose_size) and np.isfinite(out).all()
+            for pair, (dp, _, dg) in exporter.compare(outs, model.offsets, model.parents, std).items():
+                worst[(kind, B, pair)] = (dp, dg)
+                assert dp <= POSE_TOL, (kind, B, pair, dp)
+                assert dg <= POS_TOL_CM, (kind, B, pair, dg)
+    assert len(worst) == 2 * 2 * 3
+    return worst
+
+
+def test_shipped_engines_agree(windows):
+    check_pair(os.path.join(SHIPPED, "qtg.npz"), os.path.join(SHIPPED, "qtg.onnx"), windows)
+
+
+def test_random_export_engines_agree(random_pair, windows):
+    check_pair(*random_pair, windows)
+
+
+def test_engines_are_not_trivially_equal(random_pair, windows):
+    """The comparison has teeth: a different model is far outside the tolerance."""
+    npz, _ = random_pair
+    a = rm.load_model(npz)
+    b = rm.load_model(os.path.join(SHIPPED, "qtg.npz"))
+    past, target = windows["real"]
+    d, _ = exporter.pose_difference(a.run(past, target), b.run(past, target), a.meta["normalisation"]["root_std"])
+    assert d > 100 * POSE_TOL
+
+
+def test_fk_difference_is_measured_in_cm(windows):
+    """exporter.global_positions is the sample skeleton's FK: moving the root by 1 cm
+    moves every joint by 1 cm."""
+    model = rm.load_model(os.path.join(SHIPPED, "qtg.npz"))
+    pose = windows["real"][0][:2].astype(np.float64)
+    moved = pose.copy()
+    moved[..., 0] += 1.0
+    d = np.linalg.norm(exporter.global_positions(moved, model.offsets, model.parents)
+                       - exporter.global_positions(pose, model.offsets, model.parents), axis=-1)
+    np.testing.assert_allclose(d, 1.0, atol=1e-9)
+
+
+def test_qtg_check_command(random_pair, capsys):
+    npz, onnx_path = random_pair
+    assert cli.main(["check", npz, onnx_path]) == 0
+    out = capsys.readouterr().out
+    assert "numpy vs onnxruntime" in out and "numpy vs torch" in out and "real B=64" in out
+    assert out.strip().splitlines()[-1].startswith("OK")
+
+
+def test_qtg_check_catches_a_mismatched_pair(random_pair, capsys):
+    npz, _ = random_pair
+    assert cli.main(["check", npz, os.path.join(SHIPPED, "qtg.onnx")]) == 1
+    assert "FAILED" in capsys.readouterr().out
+
+
+def test_qtg_check_missing_file(tmp_path, capsys):
+    assert cli.main(["check", str(tmp_path / "a.npz"), str(tmp_path / "a.onnx")]) == 2
+    assert "no such file" in capsys.readouterr().err

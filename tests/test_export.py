@@ -1,0 +1,176 @@
+"""``qtg export``: a checkpoint to the NumPy weight file and to ONNX.
+
+The checkpoints here are built like train.py writes them, around a randomly
+initialised QTG on the sample skeleton (its decoder's last layer made non-zero, so
+the correction is exercised). Needs torch and onnx; skipped with a reason without.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="exporting needs torch (pip install '.[train]')")
+onnx = pytest.importorskip("onnx", reason="the ONNX export needs onnx (pip install '.[onnx]')")
+
+import qtg_runtime  # noqa: E402
+from qtg_export import cli, dataset, exporter  # noqa: E402
+from qtg_export.model import QTG  # noqa: E402
+from qtg_export.train import CHECKPOINT_VERSION  # noqa: E402
+from qtg_runtime import model as rm  # noqa: E402
+
+SHIPPED = os.path.join(os.path.dirname(qtg_runtime.__file__), "models")
+
+
+def make_checkpoint(ds, seed=0, window="sine", base="hermite", old=False, **sizes):
+    """A checkpoint dict as train.train writes it (``old``: from before the seam window)."""
+    torch.manual_seed(seed)
+    D = 3 + 4 * len(ds.joint_names)
+    model = QTG(D, base=base, window=window, transition=ds.transition, root_mean=ds.root_mean,
+                root_std=ds.root_std, **sizes)
+    with torch.no_grad():
+        torch.nn.init.normal_(model.decoder[-1].weight, std=0.02)
+        torch.nn.init.normal_(model.decoder[-1].bias, std=0.02)
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    config = dict(model.config)
+    if old:
+        del state["window"]
+        del config["window"]
+    optimizer = {"state": {}, "param_groups": [{"lr": np.float64(1e-3), "betas": (0.5, 0.9)}]}
+    return dict(version=CHECKPOINT_VERSION, kind="qtg", model_config=config, model=state, optimizer=optimizer,
+                args=dict(model="qtg", epochs=5, lr=1e-3, base=base), epoch=3, step_in_epoch=0, global_step=99,
+                best=4.5, stats=dict(root_mean=[float(x) for x in ds.root_mean], root_std=[float(x) for x in ds.root_std]),
+                skeleton=dict(names=list(ds.joint_names), parents=[int(p) for p in ds.parents],
+                              offsets=np.asarray(ds.offsets).tolist()),
+                fps=ds.fps, data="sample.npz", license=dataset.LICENSE, attribution=dataset.ATTRIBUTION), model
+
+
+@pytest.fixture(scope="module")
+def ds(sample_cache):
+    return dataset.load(sample_cache)
+
+
+@pytest.fixture(scope="module")
+def exported(ds, tmp_path_factory):
+    """``(checkpoint dict, torch model, ckpt path, npz path, onnx path)`` via ``qtg export``."""
+    tmp = tmp_path_factory.mktemp("export")
+    ckpt, model = make_checkpoint(ds)
+    path = tmp / "best.pt"
+    torch.save(ckpt, path)
+    npz, onnx_path = tmp / "qtg.npz", tmp / "qtg.onnx"
+    assert cli.main(["export", str(path), "--npz", str(npz), "--onnx", str(onnx_path)]) == 0
+    return ckpt, model, path, npz, onnx_path
+
+
+def test_export_writes_both_files(exported, capsys):
+    _, _, _, npz, onnx_path = exported
+    for p in (npz, onnx_path):
+        assert p.is_file() and 10_000 < p.stat().st_size < 2_000_000
+        assert oct(p.stat().st_mode & 0o777) == "0o644"
+
+
+def test_npz_holds_the_checkpoint(exported, ds):
+    ckpt, model, _, npz, _ = exported
+    weights, meta = rm.read(npz)
+    state = model.state_dict()
+    assert set(weights) == set(state)
+    for k, v in state.items():
+        np.testing.assert_array_equal(weights[k], v.numpy())
+    assert meta["format"] == "qtg-weights" and meta["format_version"] == rm.FORMAT_VERSION
+    assert meta["kind"] == "qtg" and meta["feedback"] == "latent" and meta["base_blend"] == "hermite"
+    assert meta["model_config"] == dict(model.config)
+    assert meta["skeleton"]["names"] == list(ds.joint_names)
+    assert meta["skeleton"]["parents"] == [int(p) for p in ds.parents]
+    np.testing.assert_allclose(meta["skeleton"]["offsets"], ds.offsets)
+    np.testing.assert_array_equal(np.float32(meta["normalisation"]["root_mean"]), ds.root_mean)
+    np.testing.assert_array_equal(np.float32(meta["normalisation"]["root_std"]), ds.root_std)
+    assert meta["fps"] == ds.fps and meta["transition_length"] == ds.transition
+    assert meta["license"] == dataset.LICENSE and meta["attribution"] == dataset.ATTRIBUTION
+    assert meta["training"]["epoch"] == 3 and meta["training"]["global_step"] == 99
+    assert meta["weights_sha256"] == rm.weights_hash({k: v.numpy() for k, v in state.items()})
+
+
+def test_onnx_graph(exported):
+    _, model, _, npz, onnx_path = exported
+    graph = onnx.load(str(onnx_path))
+    onnx.checker.check_model(graph, full_check=True)
+    assert max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    dims = {v.name: [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]
+            for v in list(graph.graph.input) + list(graph.graph.output)}
+    assert dims == {"past": ["batch", 2, 87], "target": ["batch", 2, 87], "transition": ["batch", 30, 87]}
+    assert all(v.type.tensor_type.elem_type == onnx.TensorProto.FLOAT for v in graph.graph.input)
+    assert not any(n.op_type in ("Loop", "Scan") for n in graph.graph.node)  # unrolled: one flat graph
+    meta = exporter.onnx_meta(onnx_path)
+    assert meta["weights_sha256"] == rm.read(npz)[1]["weights_sha256"]
+    assert meta["skeleton"]["names"][0] == "Hips"
+
+
+def test_onnx_runs_any_batch_and_matches_torch(exported):
+    ort = pytest.importorskip("onnxruntime")
+    _, model, _, _, onnx_path = exported
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    past, target = exporter.random_windows(5, 87, seed=3)
+    for B in (1, 5):
+        out = sess.run(None, {"past": past[:B], "target": target[:B]})[0]
+        with torch.no_grad():
+            ref = model(torch.from_numpy(past[:B]), torch.from_numpy(target[:B])).numpy()
+        assert out.shape == (B, 30, 87)
+        np.testing.assert_allclose(out, ref, atol=2e-4)
+
+
+def test_torch_from_npz_rebuilds_the_model(exported):
+    _, model, _, npz, _ = exported
+    rebuilt = exporter.torch_from_npz(npz)
+    for k, v in model.state_dict().items():
+        assert torch.equal(rebuilt.state_dict()[k], v), k
+
+
+def test_export_one_format(ds, tmp_path):
+    ckpt, _ = make_checkpoint(ds, seed=1, window="none", base="lerp")
+    path = tmp_path / "c.pt"
+    torch.save(ckpt, path)
+    assert cli.main(["export", str(path), "--npz", str(tmp_path / "a.npz")]) == 0
+    assert (tmp_path / "a.npz").exists() and not (tmp_path / "a.onnx").exists()
+    assert cli.main(["export", str(path), "--onnx", str(tmp_path / "b.onnx")]) == 0
+    assert (tmp_path / "b.onnx").exists()
+    assert rm.load_model(tmp_path / "a.npz").config["base"] == "lerp"
+
+
+def test_export_checkpoint_from_before_the_window(ds, tmp_path):
+    """A checkpoint written before QTG had its seam window (no 'window' buffer or option)."""
+    ckpt, model = make_checkpoint(ds, seed=2, window="none", old=True)
+    path = tmp_path / "old.pt"
+    torch.save(ckpt, path)
+    assert cli.main(["export", str(path), "--npz", str(tmp_path / "old.npz")]) == 0
+    m = rm.load_model(tmp_path / "old.npz")
+    np.testing.assert_array_equal(m.weights["window"], np.ones(30, np.float32))
+    past, target = exporter.random_windows(3, 87)
+    with torch.no_grad():
+        ref = model(torch.from_numpy(past), torch.from_numpy(target)).numpy()
+    np.testing.assert_allclose(m.run(past, target), ref, atol=2e-4)
+
+
+def test_export_errors(ds, tmp_path, capsys):
+    assert cli.main(["export", str(tmp_path / "missing.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+    ckpt, _ = make_checkpoint(ds)
+    torch.save(ckpt, tmp_path / "ok.pt")
+    assert cli.main(["export", str(tmp_path / "ok.pt")]) == 2
+    assert "give --npz OUT.npz and/or --onnx OUT.onnx" in capsys.readouterr().err
+    torch.save(dict(ckpt, kind="rtn"), tmp_path / "rtn.pt")
+    assert cli.main(["export", str(tmp_path / "rtn.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
+    assert "only QTG models are exported" in capsys.readouterr().err
+    torch.save(dict(ckpt, version=99), tmp_path / "v.pt")
+    assert cli.main(["export", str(tmp_path / "v.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
+    assert "checkpoint version 99" in capsys.readouterr().err
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert cli.main(["export", str(tmp_path / "junk.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
+    assert "cannot load the checkpoint safely" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_shipped_files_are_small_and_paired():
+    npz, onnx_path = os.path.join(SHIPPED, "qtg.npz"), os.path.join(SHIPPED, "qtg.onnx")
+    assert os.path.getsize(npz) < 2_000_000 and os.path.getsize(onnx_path) < 2_000_000
+    model = rm.load_model(npz)
+    assert exporter.onnx_meta(onnx_path)["weights_sha256"] == model.sha256
