@@ -18,8 +18,16 @@ The forward pass exists twice:
   matrix product per step, ``[h, o] @ M``, gives every gate pre-activation of the
   next step *and* the next offset; the encoder, the output layer and the
   normalisation fold into constant matrices and per-call biases, and all ``T``
-  frames are decoded with one product after the loop. Each step is 10 NumPy calls
-  on preallocated, per-thread buffers (see :func:`_fold` and :func:`_recurrence`).
+  frames are decoded with one product after the loop. A step is that product and
+  8 ufunc calls at batch 1 (9 above), on preallocated per-thread buffers; see
+  :func:`_fold`, :func:`_workspace` and :func:`_recurrence`.
+
+Threads: a :class:`Model` is immutable and safe to call from many threads at once
+(each thread works in its own buffers). For the lowest latency at batch 1, and on
+machines whose cores are busy, limit numpy's BLAS to one thread
+(``OPENBLAS_NUM_THREADS=1``, or ``threadpoolctl.threadpool_limits(1)``): every
+product here is small, and a BLAS worker thread that waits for a busy core costs
+far more than it saves.
 
 Shapes: ``B`` batch, ``D = 3 + 4 J`` pose size, ``T`` transition length, ``L``
 latent, ``H`` MLP hidden, ``G`` GRU state.
@@ -285,6 +293,8 @@ class Model:
         buffers then stay in cache, and are reused)."""
         B = context.shape[0]
         out = np.empty((B, self.transition_length, self.pose_size), np.float32)
+        if 0 < B <= _CHUNK:
+            return _run_fast(self._fold, context, self._workspace(B), out)
         for i in range(0, B, _CHUNK):
             j = min(B, i + _CHUNK)
             _run_fast(self._fold, context[i:j], self._workspace(j - i), out[i:j])
@@ -561,9 +571,10 @@ def _fold(weights, cfg):
     window = w["window"] if cfg["base"] != "none" else np.ones(T)
     rowsum = W.sum(1)
     # Output rows are padded to DP columns (a multiple of 32: the product is faster);
-    # the last pad column is exactly 1 (from P's last column), which the quaternion
-    # norm matrix copies into the root's columns, so that one division normalises
-    # the quaternions and leaves the root as it is.
+    # the last pad column is exactly 1 (from P's last column). The quaternion norms
+    # are y^2 @ S (one column per joint, and one that picks that 1), then @ S^T spreads
+    # each norm over its joint's 4 columns and the 1 over the root's: one division
+    # then normalises the quaternions and leaves the root as it is.
     DP = -(-D // 32) * 32
     dec2 = np.zeros((H, DP))
     dec2[:, :D] = (w["decoder.2.weight"] * std[:, None]).T
@@ -576,11 +587,13 @@ def _fold(weights, cfg):
     f["P_const"] = P_const  # the last three rows of the right side
     f["window"] = window[:, None]  # (T, 1)
     J = (D - 3) // 4
-    K = np.zeros((DP, DP))
-    K[3:D, 3:D] = np.kron(np.eye(J), np.ones((4, 4)))  # each quaternion's squared norm, in its 4 columns
-    K[DP - 1, :3] = 1.0
-    K[DP - 1, D:] = 1.0
-    f["quat_norm"] = K
+    S = np.zeros((DP, J + 1))
+    S[3:D, :J] = np.kron(np.eye(J), np.ones((4, 1)))
+    S[DP - 1, J] = 1.0
+    f["quat_sum"] = S  # (DP, J + 1)
+    f["quat_spread"] = S.T.copy()
+    f["quat_spread"][J, :3] = 1.0
+    f["quat_spread"][J, D:] = 1.0  # (J + 1, DP)
     fold = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in f.items()}
     for v in fold.values():
         v.flags.writeable = False
@@ -611,7 +624,8 @@ def _workspace(fold, B):
 
     ws = dict(centred=zeros(B * 4, D + 1), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=zeros(B * 4, L),
               x0=zeros(B, 3 * L + 1), z=zeros(B, T, L + 1), h1=zeros(B * T, H), h1_tmp=zeros(B * T, H),
-              y=zeros(B * T, DP), yy=zeros(B * T, DP), norm=zeros(B * T, DP), ext=zeros(B, 7, DP),
+              y=zeros(B * T, DP), yy=zeros(B * T, DP), norm=zeros(B * T, DP), norm_j=zeros(B * T, (D - 3) // 4 + 1),
+              ext=zeros(B, 7, DP),
               blend=zeros(B, T, DP), one=1.0)
     ws["centred"][:, D] = 1.0
     ws["x0"][:, 3 * L] = 1.0
@@ -684,9 +698,10 @@ def _run_fast(f, context, ws, out):
     matmul(f["P"], ws["ext2"], out=ws["blend_out"])
     add(ws["y_add"], ws["blend_out"], ws["y_add"])
     # Unit quaternions (the root's columns are divided by 1).
-    norm = dot(multiply(y, y, ws["yy"]), f["quat_norm"], ws["norm"])
+    norm = dot(multiply(y, y, ws["yy"]), f["quat_sum"], ws["norm_j"])
     np.sqrt(norm, norm)
     maximum(norm, 1e-8, out=norm)
+    dot(norm, f["quat_spread"], ws["norm"])
     np.divide(ws["y_d"], ws["norm_d"], out.reshape(B * T, D))
     return out
 
