@@ -227,9 +227,21 @@ def add_export_arguments(p):
                    help="skip the comparison of the written files (done when both are written)")
 
 
+def _need(module, extra):
+    import importlib
+
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        raise ValueError(f"this needs {module}: pip install '.[{extra}]'") from None
+
+
 def run_export(a):
     if not a.npz and not a.onnx:
         raise ValueError("give --npz OUT.npz and/or --onnx OUT.onnx")
+    _need("torch", "train")
+    if a.onnx:
+        _need("onnx", "onnx")
     ckpt = load_checkpoint(a.checkpoint)
     weights, meta = weights_and_meta(ckpt, a.checkpoint)
     meta = dict(meta, format=runtime_model.FORMAT, format_version=runtime_model.FORMAT_VERSION,
@@ -315,7 +327,8 @@ def compare(outputs, offsets, parents, root_std):
 
 def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
     """Run every available engine on random and real windows; returns a report dict
-    with ``rows`` (case, pair, pose diff, position diff), ``engines``, ``skipped``, ``ok``."""
+    with ``rows`` (inputs, engine pair, pose diff in model units, root diff in cm, joint
+    position diff in cm), ``engines``, ``skipped`` (what could not run, and why), ``ok``."""
     model = runtime_model.load_model(npz)
     D = model.pose_size
     engines = {"numpy": model.run}
@@ -356,7 +369,9 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
             root_std = model.meta["normalisation"]["root_std"]
             for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
                 rows.append((f"{kind} B={B}", pair) + diffs)
-    ok = all(dp <= POSE_TOL and dg <= POS_TOL_CM for _, _, dp, _, dg in rows)
+    if len(engines) < 2:
+        skipped["comparison"] = "only one engine available: nothing to compare"
+    ok = len(engines) >= 2 and all(dp <= POSE_TOL and dg <= POS_TOL_CM for _, _, dp, _, dg in rows)
     return dict(rows=rows, engines=list(engines), skipped=skipped, ok=ok, npz=os.fspath(npz), onnx=os.fspath(onnx_path))
 
 
