@@ -50,7 +50,8 @@ LEAKY_SLOPE = 0.2
 META_KEY = "meta"
 
 # Batches run in chunks of at most _CHUNK windows; each thread keeps the buffers
-# of its last _CACHED_SIZES chunk sizes.
+# of its last _CACHED_SIZES chunk sizes (0.4 MB at batch 1, 11 MB at 64), freed
+# with the thread.
 _CHUNK = 64
 _CACHED_SIZES = 4
 
