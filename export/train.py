@@ -125,7 +125,13 @@ def model_from_checkpoint(ckpt):
     if kind == "rtn":
         kw["decoder"] = tuple(kw["decoder"])
     model = build(kind, **kw, root_mean=np.array(stats["root_mean"]), root_std=np.array(stats["root_std"]))
-    model.load_state_dict(ckpt["model"])
+    # Buffers computed from the configuration (the blend, the seam window) may be
+    # absent from checkpoints written before they existed: keep the computed ones.
+    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
+    derived = {"blend", "window"}
+    if unexpected or set(missing) - derived:
+        raise ValueError(f"checkpoint does not fit a {kind} model: missing {sorted(set(missing) - derived)}, "
+                         f"unexpected {sorted(unexpected)}")
     return model.eval()
 
 
