@@ -115,7 +115,7 @@ def _method_schema(ground_truth, per_kind):
 RESULTS_SCHEMA = {
     "type": "object",
     "required": ["version", "data", "split", "windows", "clips", "stride", "transition", "fps", "joints",
-                 "by_kind", "methods", "unavailable", "settings"],
+                 "by_kind", "methods", "vs_interpolation", "unavailable", "settings"],
     "additionalProperties": False,
     "properties": {
         "version": {"enum": [RESULTS_VERSION]},
@@ -137,6 +137,12 @@ RESULTS_SCHEMA = {
             "properties": dict({m: _method_schema(False, True) for m in METHODS},
                                ground_truth=_method_schema(True, True)),
         },
+        "vs_interpolation": {"type": "object", "additionalProperties": {
+            "type": "object", "required": ["windows_worse", "worst_frame_ratio", "per_kind"], "additionalProperties": False,
+            "properties": {"windows_worse": _number(), "worst_frame_ratio": _number(),
+                           "per_kind": {"type": "object", "additionalProperties": {
+                               "type": "object", "required": ["windows_worse", "worst_frame_ratio"], "additionalProperties": False,
+                               "properties": {"windows_worse": _number(), "worst_frame_ratio": _number()}}}}}},
         "unavailable": {"type": "object", "additionalProperties": {"type": "string"}},
         "settings": {
             "type": "object", "additionalProperties": False,
@@ -429,13 +435,15 @@ def evaluate(ds, index, methods, kinds, stats_windows=None, kind_pattern=KIND_PA
         s["per_kind"] = {k: summarise(m, sel, settings, gt) for k, sel in groups.items()}
         return s
 
-    results = {}
+    results, errors = {}, {}
     bar = _progress_bar(len(index) * len(methods), progress)
     try:
         for name, fn in methods.items():
             root, rot = generate(fn, root_w, rot_w, ds.transition, bar)
             pred = Windows(root, rot, origin, heading, ds.offsets, ds.parents)
-            results[name] = summary(window_metrics(pred, truth, settings))
+            m = window_metrics(pred, truth, settings)
+            errors[name] = m["mpjpe_cm"]
+            results[name] = summary(m)
     finally:
         if bar is not None:
             bar.close()
@@ -446,6 +454,7 @@ def evaluate(ds, index, methods, kinds, stats_windows=None, kind_pattern=KIND_PA
     by_kind = {k: {"windows": int(len(sel)), "clips": sum(kinds[c] == k for c in clips)} for k, sel in groups.items()}
     return {
         "methods": results,
+        "vs_interpolation": compare_with_interpolation(errors, groups),
         "by_kind": by_kind,
         "settings": {
             "inertialization": "quintic (Bollo, GDC 2018): 'inertialization'; critically damped spring: 'inertialization_spring'",
@@ -459,6 +468,30 @@ def evaluate(ds, index, methods, kinds, stats_windows=None, kind_pattern=KIND_PA
             "kind_pattern": kind_pattern,
         },
     }
+
+
+def compare_with_interpolation(errors, groups):
+    """How often each method is worse than interpolation on the same windows.
+
+    errors: ``{method: (N, T) per-window, per-frame MPJPE}``; groups: ``{kind: window
+    indices}``. For each method other than interpolation: the fraction of windows
+    whose mean error exceeds interpolation's, and the largest ratio of the two
+    methods' mean errors on one frame (1 or more: worse on that frame), overall and
+    per kind. Empty when interpolation was not evaluated."""
+    base = errors.get("interpolation")
+    if base is None:
+        return {}
+
+    def compare(e, b):
+        ratio = e.mean(axis=0) / np.maximum(b.mean(axis=0), 1e-9)
+        return {"windows_worse": _r(np.mean(e.mean(axis=1) > b.mean(axis=1))), "worst_frame_ratio": _r(ratio.max())}
+
+    out = {}
+    for name, e in errors.items():
+        if name == "interpolation":
+            continue
+        out[name] = dict(compare(e, base), per_kind={k: compare(e[sel], base[sel]) for k, sel in groups.items() if len(sel)})
+    return out
 
 
 def _progress_bar(total, enabled):
@@ -512,6 +545,17 @@ def markdown(results, command):
                 b = None if not base else (base["mpjpe_cm"] if k is None else base["per_kind"][k]["mpjpe_cm"])
                 ratio = f" ({v / b:.2f})" if b and n != "interpolation" else ""
                 cells.append(_fmt(v) + ratio)
+            lines.append(f"| {LABELS.get(n, n)} | " + " | ".join(cells) + " |")
+    vs = results.get("vs_interpolation") or {}
+    if vs:
+        lines += ["", "Against interpolation on the same windows: the share of windows where the method's error is "
+                  "higher, and the largest ratio of mean errors on any one frame (below 1: better on every frame):", "",
+                  "| Method | " + " | ".join(kinds) + " | all |", "| --- |" + " ---: |" * (len(kinds) + 1)]
+        for n in names:
+            if n not in vs:
+                continue
+            cells = [f"{100 * c['windows_worse']:.1f}% / {c['worst_frame_ratio']:.2f}"
+                     for c in [vs[n]["per_kind"].get(k) for k in kinds] + [vs[n]] if c is not None]
             lines.append(f"| {LABELS.get(n, n)} | " + " | ".join(cells) + " |")
     if results["unavailable"]:
         lines += [""] + [f"Not evaluated: {n}: {why}." for n, why in results["unavailable"].items()]
@@ -667,7 +711,8 @@ def run_evaluate(a):
         "version": RESULTS_VERSION, "data": os.fspath(a.data), "split": split,
         "windows": int(len(index)), "clips": len(clips), "stride": int(a.stride), "transition": int(ds.transition),
         "fps": float(ds.fps), "joints": list(ds.joint_names),
-        "by_kind": body["by_kind"], "methods": body["methods"], "unavailable": unavailable, "settings": body["settings"],
+        "by_kind": body["by_kind"], "methods": body["methods"], "vs_interpolation": body["vs_interpolation"],
+        "unavailable": unavailable, "settings": body["settings"],
     }
     write_outputs(results, a.out, _command_line(a, split), plot=a.plot)
     print(markdown(results, _command_line(a, split)))

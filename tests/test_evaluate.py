@@ -203,3 +203,19 @@ def test_qtg_model_of_another_skeleton_is_refused(steady_folder, tmp_path, monke
     assert "Pelvis" in load(tmp_path)["unavailable"]["qtg"]
     code = cli.main(["evaluate", "--quiet", "--data", str(steady_folder), "--out", str(tmp_path / "x"), "--methods", "qtg,interpolation"])
     assert code == 2 and "joints" in capsys.readouterr().err
+
+
+def test_compare_with_interpolation_counts_worse_windows_and_frames():
+    from qtg_export.evaluate import compare_with_interpolation
+
+    interp = np.array([[1.0, 2.0], [1.0, 2.0], [4.0, 4.0]])
+    other = np.array([[0.5, 1.0], [2.0, 2.0], [1.0, 1.0]])  # worse on window 1 only
+    groups = {"a": np.array([0, 1]), "b": np.array([2])}
+    out = compare_with_interpolation({"interpolation": interp, "other": other}, groups)
+    assert set(out) == {"other"}
+    assert out["other"]["windows_worse"] == pytest.approx(1 / 3)
+    # frame means: other (3.5/3, 4/3) against interpolation (6/3, 8/3)
+    assert out["other"]["worst_frame_ratio"] == pytest.approx(3.5 / 6)
+    assert out["other"]["per_kind"]["a"] == {"windows_worse": 0.5, "worst_frame_ratio": pytest.approx(2.5 / 2)}
+    assert out["other"]["per_kind"]["b"]["windows_worse"] == 0.0
+    assert compare_with_interpolation({"other": other}, groups) == {}
