@@ -133,7 +133,7 @@ RESULTS_SCHEMA = {
         "methods": {
             "type": "object",
             "required": ["ground_truth"],
-            "additionalProperties": False,
+            "additionalProperties": _method_schema(False, True),  # torch checkpoints (--checkpoint NAME=PATH)
             "properties": dict({m: _method_schema(False, True) for m in METHODS},
                                ground_truth=_method_schema(True, True)),
         },
@@ -265,6 +265,36 @@ class Windows:
 
 
 # ----------------------------------------------------------------------------- methods
+
+def method_names(methods):
+    """The evaluated methods in table order: QTG, the baselines, then torch checkpoints."""
+    extra = [k for k in methods if k not in METHODS and k != "ground_truth"]
+    return [k for k in METHODS if k in methods] + extra
+
+
+def checkpoint_method(path):
+    """``generate_transition``-like function of a torch checkpoint (``qtg train``: QTG or
+    RTN), with the same world-to-model-space conversion as the NumPy runtime; for
+    comparing the peer and variants under the same protocol (imports torch)."""
+    import torch
+
+    from .train import load_checkpoint, model_from_checkpoint
+
+    model = model_from_checkpoint(load_checkpoint(path))
+
+    def fn(past_root, past_rot, target_root, target_rot):
+        root = np.concatenate([past_root, target_root], axis=-2).astype(np.float64)
+        rot = np.concatenate([past_rot, target_rot], axis=-3).astype(np.float64)
+        origin, heading = space.reference(root[..., 0, :], quat.normalize(rot[..., 0, 0, :]))
+        r, q = space.to_local(root, quat.normalize(rot), origin, heading)
+        x = torch.as_tensor(space.pack(r, space.canonical_signs(q)), dtype=torch.float32)
+        with torch.inference_mode():
+            y = model(x[:, :space.PAST], x[:, space.PAST:]).numpy().astype(np.float64)
+        out_root, out_rot = space.unpack(y)
+        return space.to_world(out_root, out_rot, origin, heading)
+
+    return fn
+
 
 def qtg_method(model_path=None, required=False, joint_names=None, transition=None, fps=None):
     """``(generate_transition, None)`` of the NumPy QTG model, or ``(None, reason)`` when it
@@ -513,7 +543,7 @@ def _fmt(x, digits=2):
 def markdown(results, command):
     """The results tables in Markdown."""
     m = results["methods"]
-    names = [k for k in METHODS if k in m]
+    names = method_names(m)
     lines = [f"Transitions of {results['transition']} frames at {results['fps']:g} fps: {results['windows']} windows "
              f"({space.PAST} past + {results['transition']} + {space.TARGET} target frames, stride {results['stride']}) "
              f"from {results['clips']} clips, split `{results['split']}` of `{results['data']}`.",
@@ -578,7 +608,7 @@ def csv_text(results):
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
-    for n in [k for k in METHODS if k in m] + ["ground_truth"]:
+    for n in method_names(m) + ["ground_truth"]:
         r = m[n]
         row = dict(r, method=n)
         if "mpjpe_cm_per_frame" in r:
@@ -596,7 +626,7 @@ def plot_error_per_frame(results, path):
     import matplotlib.pyplot as plt
 
     m = results["methods"]
-    names = [k for k in METHODS if k in m]
+    names = method_names(m)
     # Zero velocity grows far beyond the others: keep the scale of the rest (as Fig. 3 does).
     others = [max(m[n]["mpjpe_cm_per_frame"]) for n in names if n != "zero_velocity"]
     top = 1.4 * max(others) if others and max(others) > 0 else None
@@ -646,6 +676,9 @@ def add_evaluate_arguments(p):
     p.add_argument("--kind-pattern", dest="kind_pattern", default=KIND_PATTERN,
                    help=f"regular expression whose first group, matched on the clip file name, is its motion kind "
                         f"(default {KIND_PATTERN!r}, as in dataset-2_walk-turn-left_normal_003.bvh)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
+                   help="also evaluate a torch checkpoint of `qtg train` (QTG or RTN) under the name NAME (repeatable; "
+                        "needs torch)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="do not draw error_per_frame.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -656,6 +689,7 @@ def _command_line(a, split):
         parts.append(f"--model {a.model}")
     if a.methods:
         parts.append(f"--methods {a.methods}")
+    parts += [f"--checkpoint {c}" for c in a.checkpoint]
     if a.kind_pattern != KIND_PATTERN:
         parts.append(f"--kind-pattern '{a.kind_pattern}'")
     return " ".join(parts)
@@ -698,6 +732,15 @@ def run_evaluate(a):
             methods[name] = fn
         else:
             methods[name] = BASELINES[name]
+    for spec in a.checkpoint:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise ValueError(f"--checkpoint {spec!r}: expected NAME=PATH")
+        if name in METHODS or name == "ground_truth":
+            raise ValueError(f"--checkpoint {spec!r}: {name!r} is a built-in method name, choose another")
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"--checkpoint {name}: no such file {path}")
+        methods[name] = checkpoint_method(path)
 
     stats_windows, stats_label, root_stats = None, "evaluated windows", None
     if source == "cache":

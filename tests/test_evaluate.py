@@ -126,7 +126,8 @@ def test_schema_rejects_broken_results(steady_folder, tmp_path):
     with pytest.raises(ValueError, match="windows"):
         evaluate.validate(broken, evaluate.RESULTS_SCHEMA)
     broken = json.loads(json.dumps(r))
-    broken["methods"]["magic"] = broken["methods"]["interpolation"]
+    # Extra methods (torch checkpoints) are allowed, but must have every metric.
+    broken["methods"]["magic"] = {"windows": 3}
     with pytest.raises(ValueError, match="magic"):
         evaluate.validate(broken, evaluate.RESULTS_SCHEMA)
 
@@ -219,3 +220,28 @@ def test_compare_with_interpolation_counts_worse_windows_and_frames():
     assert out["other"]["per_kind"]["a"] == {"windows_worse": 0.5, "worst_frame_ratio": pytest.approx(2.5 / 2)}
     assert out["other"]["per_kind"]["b"]["windows_worse"] == 0.0
     assert compare_with_interpolation({"other": other}, groups) == {}
+
+
+def test_a_torch_checkpoint_evaluates_like_its_numpy_export(sample_cache, tmp_path):
+    pytest.importorskip("torch")
+    from qtg_export import exporter, train
+
+    ckpt = train.train(sample_cache, tmp_path / "run", max_steps=3, latent=8, hidden=16, gru=12, batch=8,
+                       lr=1e-2, progress=False, val_max_windows=4)
+    npz = tmp_path / "m.npz"
+    exporter.export_npz(exporter.load_checkpoint(ckpt), npz)
+    out = tmp_path / "eval"
+    assert cli.main(["evaluate", "--data", str(sample_cache), "--out", str(out), "--split", "all", "--quiet",
+                     "--no-plot", "--model", str(npz), "--methods", "qtg,interpolation",
+                     "--checkpoint", f"torch_qtg={ckpt}"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    a, b = results["methods"]["qtg"], results["methods"]["torch_qtg"]
+    assert a["mpjpe_cm"] > 0
+    assert b["mpjpe_cm"] == pytest.approx(a["mpjpe_cm"], abs=1e-3)
+    assert "torch_qtg" in results["vs_interpolation"]
+
+
+def test_checkpoint_option_needs_name_and_path(sample_cache, tmp_path, capsys):
+    assert cli.main(["evaluate", "--data", str(sample_cache), "--out", str(tmp_path), "--quiet", "--split", "all",
+                     "--checkpoint", "no-equals-sign"]) == 2
+    assert "expected NAME=PATH" in capsys.readouterr().err
