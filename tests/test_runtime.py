@@ -26,10 +26,15 @@ FAST_TOL = 1e-5  # fast path vs float64 reference, model units
 
 
 def model_units(a, b, model):
-    """Largest difference of two pose arrays ``(..., D)``, root over root_std."""
-    d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
+    """Largest difference of two pose arrays ``(..., D)``: quaternion components as they
+    are, the root translation over its scale, the larger of root_std and the value's
+    own magnitude (float32 holds 7 significant digits: a root 89 cm above the floor,
+    whose height has a std of 2.8 cm, is only resolved to 3e-6 of that std)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = np.abs(a - b)
     std = np.asarray(model.meta["normalisation"]["root_std"])
-    return max(float(d[..., 3:].max(initial=0.0)), float((d[..., :3] / std).max(initial=0.0)))
+    scale = np.maximum(std, np.abs(b[..., :3]))
+    return max(float(d[..., 3:].max(initial=0.0)), float((d[..., :3] / scale).max(initial=0.0)))
 
 
 def random_weights(cfg, rng, scale=1.0):
