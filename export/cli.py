@@ -88,7 +88,7 @@ def build_parser():
     s.add_argument("--hidden", type=int)
     s.add_argument("--gru", type=int)
     s.add_argument("--base", choices=["hermite", "lerp", "none"], help="blend the QTG corrects ('none': the paper's form)")
-    s.add_argument("--window", choices=["none", "sine"], help="seam window on the QTG correction (default none)")
+    s.add_argument("--window", choices=["none", "sine"], help="seam window on the QTG correction (default sine, as shipped)")
     s.add_argument("--threads", type=int, help="torch threads (default 1)")
     s.add_argument("--max-minutes", dest="max_minutes", type=float, help="stop (with a checkpoint) after this long")
     s.add_argument("--max-steps", dest="max_steps", type=int, help="stop (with a checkpoint) after this many steps in all")
