@@ -17,6 +17,7 @@ and whenever validation improves (``best.pt``); ``--resume`` continues from
 ``last.pt`` exactly (weights, optimiser, epoch, step in the epoch, random state).
 """
 
+import io
 import json
 import os
 import time
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 
 from qtg_runtime import space
+from qtg_runtime.bvh import atomic_write_bytes
 
 from . import dataset as dataset_mod
 from .model import build, global_positions
@@ -100,9 +102,10 @@ def mpjpe_cm(model, windows, offsets, parents, batch=1024):
 
 
 def _atomic_torch_save(obj, path):
-    tmp = f"{path}.tmp-{os.getpid()}"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    """``torch.save`` through the project's one atomic writer (temporary file, rename)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path):
