@@ -246,8 +246,3 @@ def global_positions(pose, offsets, parents):
         g_pos.append(quat_rotate(g_rot[p], offsets[j].expand_as(root)) + g_pos[p])
         g_rot.append(quat_mul(g_rot[p], q[..., j, :]))
     return torch.stack(g_pos, dim=-2)
-
-
-def count_parameters(model):
-    return sum(p.numel() for p in model.parameters())
-
