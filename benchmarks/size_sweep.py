@@ -7,7 +7,7 @@ initialised model written to a temporary weight file; MACs come from ``qtg ops``
 counter (forward hooks on the torch model). Validation errors of trained sizes are
 in the model card (README), next to the command that trained them.
 
-    .venv/bin/python benchmarks/size_sweep.py [--rounds 2000] [--json OUT.json]
+    .venv/bin/python benchmarks/size_sweep.py [--rounds 2000] [--sizes 48-192-64,...] [--json OUT.json]
 
 Batch 1, numpy's BLAS limited to one thread (threadpoolctl), median of ``rounds``
 calls of ``model.run`` and ``model.generate_transition``.
@@ -22,9 +22,11 @@ import tempfile
 import numpy as np
 
 from qtg_export import bench, ops
+from qtg_runtime import bvh
 
 SIZES = [  # (latent, hidden, gru)
     (32, 128, 64),
+    (48, 192, 64),
     (48, 192, 96),
     (64, 256, 128),
     (96, 256, 192),
@@ -51,18 +53,29 @@ def measure(latent, hidden, gru, rounds, inputs):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rounds", type=int, default=2000)
+    p.add_argument("--sizes", type=_sizes, default=SIZES,
+                   help="latent-hidden-gru triples, comma-separated (default: %(default)s)")
     p.add_argument("--json")
     a = p.parse_args(argv)
     data = bench.load_inputs(1)
-    rows = [measure(*s, a.rounds, data) for s in SIZES]
+    rows = [measure(*s, a.rounds, data) for s in a.sizes]
     print(f"{'latent':>6} {'hidden':>6} {'gru':>4} {'MACs/trans':>11} {'% of RTN':>8} {'run µs':>8} {'generate µs':>11}")
     for r in rows:
         print(f"{r['latent']:6d} {r['hidden']:6d} {r['gru']:4d} {r['qtg_macs']:11,d} {100 * r['qtg_macs'] / r['rtn_macs']:7.1f}% "
               f"{r['run_us']:8.1f} {r['generate_us']:11.1f}")
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(rows, f, indent=1)
+        bvh.atomic_write_bytes(a.json, (json.dumps(rows, indent=1) + "\n").encode())
     return 0
+
+
+def _sizes(text):
+    try:
+        sizes = [tuple(int(v) for v in item.split("-")) for item in text.split(",")]
+    except ValueError:
+        sizes = None
+    if not sizes or any(len(s) != 3 or min(s) < 1 for s in sizes):
+        raise argparse.ArgumentTypeError(f"expected latent-hidden-gru triples like 48-192-64,32-128-64, got {text!r}")
+    return sizes
 
 
 if __name__ == "__main__":

@@ -75,3 +75,21 @@ def test_profile_script_stages_and_call_counts(runtime_model, feeds):
     from qtg_runtime import model as rt
     assert isinstance(np.add, np.ufunc) and rt._recurrence.__name__ == "_recurrence"
     assert "_context" not in vars(runtime_model)
+
+
+def test_size_sweep_sizes_and_json(tmp_path, capsys):
+    """benchmarks/size_sweep.py: its --sizes parser, and one tiny size end to end."""
+    import argparse
+
+    import size_sweep
+
+    assert size_sweep._sizes("48-192-64,32-128-64") == [(48, 192, 64), (32, 128, 64)]
+    for bad in ("", "48-192", "48-192-x", "48-0-64"):
+        with pytest.raises(argparse.ArgumentTypeError, match="latent-hidden-gru"):
+            size_sweep._sizes(bad)
+    out = tmp_path / "sweep.json"
+    assert size_sweep.main(["--rounds", "10", "--sizes", "8-16-8", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    assert (row["latent"], row["hidden"], row["gru"]) == (8, 16, 8)
+    assert row["qtg_macs"] < row["rtn_macs"] and row["run_us"] > 0 and row["generate_us"] > 0
+    assert "    8     16    8" in capsys.readouterr().out
