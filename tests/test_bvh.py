@@ -115,6 +115,30 @@ def test_synthetic_layout_is_read_as_written():
     np.testing.assert_allclose(np.linalg.norm(m.rotations, axis=-1), 1.0, atol=1e-12)
 
 
+def test_brace_on_the_declaration_line_reads_the_same():
+    """``ROOT Pelvis {`` / ``JOINT Spine {`` / ``End Site {``, as some exporters write."""
+    text, _ = synthetic_text(seed=4)
+    lines = text.splitlines()
+    joined = []
+    for line in lines:
+        if line.strip() == "{" and joined and joined[-1].split()[0] in ("ROOT", "JOINT", "End"):
+            joined[-1] += " {"
+        else:
+            joined.append(line)
+    assert sum(line.rstrip().endswith(" {") for line in joined) == 10 and "{" not in [x.strip() for x in joined]
+    a, b = bvh.loads(text), bvh.loads("\n".join(joined))
+    assert (a.names, a.channels, a.end_sites[1][0]) == (b.names, b.channels, b.end_sites[1][0])
+    for field in ("parents", "offsets", "positions", "rotations"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    # A missing OFFSET is still reported on the closing brace's own line.
+    k = next(i for i, line in enumerate(joined) if line.strip().startswith("OFFSET"))
+    broken = joined[:k] + joined[k + 1:]
+    with pytest.raises(bvh.BVHError, match="has no OFFSET"):
+        bvh.loads("\n".join(broken))
+    with pytest.raises(bvh.BVHError, match=r"line 2: unexpected 'x' after '\{'"):
+        bvh.loads("HIERARCHY\nROOT Pelvis { x\n")
+
+
 @pytest.mark.parametrize("suffix", [".bvh", ".bvh.gz"])
 def test_synthetic_round_trip(tmp_path, suffix):
     text, _ = synthetic_text(frames=40, seed=3)
