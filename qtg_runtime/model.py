@@ -505,7 +505,8 @@ def _fold(weights, cfg):
     ``o_t = z_target - z_t``, and the next step's constants; ``W`` pads the row to a
     multiple of 64 floats (unaligned rows make the product slower). What ``M`` cannot
     hold is the per-call term ``target_vel @ V`` of the r/u/n columns: added each step,
-    or (batch 1) written into the constant row of a per-thread copy of ``M``. Step 0
+    or (batch 1) written into the constant row of a per-thread copy of ``M``, as
+    ``[target_vel, 1] @ V1`` (``V1`` holds that row's own constants too). Step 0
     (``h_0 = 0``) comes from the encoder: ``q_0 = [z1 - z0, z_target - z1, target_vel, 1] @ N0``.
     """
     w = {k: np.asarray(v, np.float64) for k, v in weights.items()}
@@ -558,6 +559,7 @@ def _fold(weights, cfg):
     N0[3 * L, tau_] = 1.0 - 1.0 / T
     N0[3 * L, one_] = 1.0
     f["N0"] = N0
+    f["V1"] = np.vstack([f["V"], M[G + L + 1, r3]])  # (L + 1, 3G): [target_vel, 1] -> the constant row at batch 1
     for k in ("M", "M_o", "V", "N0"):  # feature-major batches multiply from the left
         f[k + "t"] = f[k].T
     # Decoder, rows [z', 1] with z' = e2 - o_t = z_t - b_e2.
@@ -641,8 +643,7 @@ def _workspace(fold, B):
     offsets = buf[2:, 4 * G:4 * G + L].transpose(2, 0, 1)  # (B, T, L): o_1 .. o_T
     if B == 1:
         M = np.array(fold["M"])  # private copy: row S - 1 gets the call's constants
-        ws.update(M=M, M_const=M[S - 1, :3 * G], const=np.array(fold["M"][S - 1, :3 * G]), v=zeros(3 * G),
-                  tv=ws["x0"][0, 2 * L:3 * L], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=np.ones(2 * G, np.float32),
+        ws.update(M=M, M_const=M[S - 1, :3 * G], tv1=ws["x0"][0, 2 * L:], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=np.ones(2 * G, np.float32),
                   last_in=buf[T, 3 * G:3 * G + S, 0], last_out=buf[T + 1, 4 * G:4 * G + L, 0],
                   e2=e[0, 2], offsets=offsets[0], z_out=ws["z"][0, :, :L], ext2=ws["ext"][0],
                   blend_out=ws["blend"][0], y_add=ws["y"])
@@ -676,7 +677,7 @@ def _run_fast(f, context, ws, out):
     # Step 0's gates, the call's target-velocity term, then the loop.
     if B == 1:
         dot(ws["x0_vec"], f["N0"], ws["q0"])
-        add(dot(ws["tv"], f["V"], ws["v"]), ws["const"], ws["M_const"])
+        dot(ws["tv1"], f["V1"], ws["M_const"])
         with np.errstate(over="ignore", under="ignore"):  # exp(-a) may overflow to inf (sigmoid -> 0) or underflow
             _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], None)
         dot(ws["last_in"], f["M_o"], ws["last_out"])
