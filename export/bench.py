@@ -18,7 +18,8 @@ intra-op and one inter-op thread) and with the engine's default threading.
 
 What is timed is the call alone: sessions are created, models loaded and inputs
 prepared (real context windows of the dataset cache, or of the shipped sample
-clips) before the timed region. Each row is warmed up, then timed call by call
+clips) before the timed region. Each row starts after a 0.3 s pause (the previous
+engine's spinning worker threads go idle), is warmed up for 0.2 s, then timed call by call
 with ``time.perf_counter_ns``; the table gives the median and the 99th percentile
 per call, the median per transition and transitions per second, the model's MACs
 per transition (``qtg ops``: forward hooks on the torch model) and the achieved
@@ -422,15 +423,26 @@ def sgemm_gflops(n=512, seconds=0.5):
     return 2.0 * n ** 3 / (np.median(t) * 1e3)
 
 
-def measure(engines, inputs, batches, rounds, max_seconds, progress=None):
-    """One row per engine and batch: a dict with the timing figures (µs)."""
+SETTLE_SECONDS = 0.3  # pause before each row: the previous engine's spinning thread pools go idle
+WARMUP_SECONDS = 0.2
+
+
+def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=SETTLE_SECONDS):
+    """One row per engine and batch: a dict with the timing figures (µs).
+
+    Each row starts after a pause of ``settle_seconds``: OpenMP (torch) and
+    onnxruntime worker threads spin for a while after their last call, and on this
+    2-core machine they would slow whatever is timed next (measured: the first row
+    after the engines' cross-check ran 1.3 to 1.8 times slower than the same call
+    timed a second later)."""
     rows = []
     for b in batches:
         feed = inputs.batch(b)
         for e in engines:
             with threads(e.single, torch_too=e.torch):
                 fn = e.setup(feed)
-                t = time_calls(fn, rounds, max_seconds)
+                time.sleep(settle_seconds)
+                t = time_calls(fn, rounds, max_seconds, warmup_seconds=WARMUP_SECONDS)
             med = float(np.median(t))
             row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t),
                        median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
