@@ -458,7 +458,7 @@ def test_weight_file_round_trip(tmp_path, model):
     ("format", "not a QTG weight file (format 'something-else'"),
     ("missing", "missing weight arrays ['gru.weight_hh']"),
     ("extra", "unexpected arrays ['extra']"),
-    ("shape", "array 'out.weight' has shape (48, 95), expected (48, 96)"),
+    ("shape", "array 'out.weight' has shape (48, {G1}), expected (48, {G})"),
     ("dtype", "array 'out.bias' has dtype float64, expected float32"),
     ("nan", "array 'out.bias' holds NaN or inf"),
     ("hash", "weights hash mismatch"),
@@ -473,6 +473,7 @@ def test_weight_file_round_trip(tmp_path, model):
     ("pickle", "not a QTG weight file (.npz)"),
 ])
 def test_weight_file_errors(tmp_path, model, case, message):
+    message = message.format(G=model.config["gru"], G1=model.config["gru"] - 1)
     arrays = {k: np.array(v) for k, v in model.weights.items()}
     meta = json.loads(json.dumps(model.meta))
     path = tmp_path / f"{case}.npz"
@@ -485,7 +486,7 @@ def test_weight_file_errors(tmp_path, model, case, message):
     elif case == "extra":
         arrays["extra"] = np.zeros(3, np.float32)
     elif case == "shape":
-        arrays["out.weight"] = arrays["out.weight"][:, :95]
+        arrays["out.weight"] = arrays["out.weight"][:, :-1]  # (latent, gru - 1)
     elif case == "dtype":
         arrays["out.bias"] = arrays["out.bias"].astype(np.float64)
     elif case == "nan":
