@@ -432,7 +432,7 @@ def _to_world(out, frame, dtype):
     """Model-space transitions ``(B, T, D)`` back in the world frame of
     :func:`_to_model_space`: pose vectors ``(B, T, D)`` of ``dtype``."""
     T7, offset = frame
-    world = out.astype(dtype)
+    world = out.astype(dtype, copy=False)  # float32: ``out`` itself (a fresh array of this call)
     world[..., :7] = np.matmul(out[..., :7], T7.transpose(0, 2, 1)) + offset
     return world
 
