@@ -121,93 +121,90 @@ def _parse_hierarchy(path, lines):
     if i >= len(lines) or lines[i].split()[0] != "HIERARCHY":
         raise BVHError(path, i + 1, "expected 'HIERARCHY' at the start of the file")
     i += 1
-    while i < len(lines):
-        lineno = i + 1
-        line_tokens = lines[i].split()
-        i += 1
-        for tokens in _statements(line_tokens):
-            key = tokens[0]
-            if pending is not None and key != "{":
-                what = "End Site" if pending == -2 else repr(names[pending])
-                raise BVHError(path, lineno, f"expected '{{' after {what}, got {key!r}")
-            if key in ("ROOT", "JOINT"):
-                if key == "ROOT" and (stack or names):
-                    raise BVHError(path, lineno, "a second ROOT, or a ROOT inside a joint (only one skeleton per file)")
-                if key == "JOINT" and not stack:
-                    raise BVHError(path, lineno, "JOINT outside of any ROOT")
-                if len(tokens) < 2:
-                    raise BVHError(path, lineno, f"{key} without a name")
-                if stack and stack[-1] == -2:
-                    raise BVHError(path, lineno, "JOINT inside an End Site")
-                names.append(" ".join(tokens[1:]))
-                parents.append(stack[-1] if stack else -1)
-                offsets.append(None)
-                channels.append([])
-                pending = len(names) - 1
-            elif key == "End":
-                if tokens[1:] != ["Site"]:
-                    raise BVHError(path, lineno, f"expected 'End Site', got {' '.join(tokens)!r}")
-                if not stack:
-                    raise BVHError(path, lineno, "End Site outside of any joint")
-                if stack[-1] == -2:
-                    raise BVHError(path, lineno, "End Site inside an End Site")
-                end_sites.append([stack[-1], None])
-                pending = -2
-            elif key == "{":
-                if len(tokens) > 1:
-                    raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after '{{'")
-                if pending is None:
-                    raise BVHError(path, lineno, "'{' without a ROOT, JOINT or End Site before it")
-                stack.append(pending)
-                pending = None
-            elif key == "}":
-                if not stack:
-                    raise BVHError(path, lineno, "unbalanced braces: '}' without a matching '{'")
-                if len(tokens) > 1:
-                    raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after '}}'")
-                closed = stack.pop()
-                if closed >= 0 and offsets[closed] is None:
-                    raise BVHError(path, lineno, f"joint {names[closed]!r} has no OFFSET")
-                if closed == -2 and end_sites[-1][1] is None:
-                    raise BVHError(path, lineno, "End Site has no OFFSET")
-            elif key == "OFFSET":
-                if not stack:
-                    raise BVHError(path, lineno, "OFFSET outside of any joint")
-                values = _floats(path, lineno, tokens[1:], "OFFSET")
-                if len(values) != 3:
-                    raise BVHError(path, lineno, f"OFFSET needs 3 values, got {len(values)}")
-                if stack[-1] == -2:
-                    end_sites[-1][1] = np.array(values)
-                else:
-                    offsets[stack[-1]] = values
-            elif key == "CHANNELS":
-                if not stack or stack[-1] == -2:
-                    raise BVHError(path, lineno, "CHANNELS outside of a joint")
-                if len(tokens) < 2 or not tokens[1].isdigit():
-                    raise BVHError(path, lineno, "CHANNELS needs a count")
-                count = int(tokens[1])
-                chans = tokens[2:]
-                if len(chans) != count:
-                    raise BVHError(path, lineno, f"CHANNELS says {count} channels but lists {len(chans)}")
-                for c in chans:
-                    if c not in CHANNEL_NAMES:
-                        raise BVHError(path, lineno, f"unknown channel {c!r} (known: {', '.join(CHANNEL_NAMES)})")
-                if len(set(chans)) != len(chans):
-                    raise BVHError(path, lineno, "a channel is listed twice")
-                n_rot = sum(c.endswith("rotation") for c in chans)
-                if n_rot not in (0, 3):
-                    raise BVHError(path, lineno, f"a joint needs 0 or 3 rotation channels, got {n_rot}")
-                channels[stack[-1]] = chans
-            elif key == "MOTION":
-                if len(tokens) > 1:
-                    raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after MOTION")
-                if stack:
-                    raise BVHError(path, lineno, f"unbalanced braces: {len(stack)} '{{' not closed before MOTION")
-                if not names:
-                    raise BVHError(path, lineno, "no ROOT before MOTION")
-                return names, parents, offsets, channels, end_sites, i - 1
+    statements = ((n, tokens) for n, line in enumerate(lines[i:], start=i + 1) for tokens in _statements(line.split()))
+    for lineno, tokens in statements:
+        key = tokens[0]
+        if pending is not None and key != "{":
+            what = "End Site" if pending == -2 else repr(names[pending])
+            raise BVHError(path, lineno, f"expected '{{' after {what}, got {key!r}")
+        if key in ("ROOT", "JOINT"):
+            if key == "ROOT" and (stack or names):
+                raise BVHError(path, lineno, "a second ROOT, or a ROOT inside a joint (only one skeleton per file)")
+            if key == "JOINT" and not stack:
+                raise BVHError(path, lineno, "JOINT outside of any ROOT")
+            if len(tokens) < 2:
+                raise BVHError(path, lineno, f"{key} without a name")
+            if stack and stack[-1] == -2:
+                raise BVHError(path, lineno, "JOINT inside an End Site")
+            names.append(" ".join(tokens[1:]))
+            parents.append(stack[-1] if stack else -1)
+            offsets.append(None)
+            channels.append([])
+            pending = len(names) - 1
+        elif key == "End":
+            if tokens[1:] != ["Site"]:
+                raise BVHError(path, lineno, f"expected 'End Site', got {' '.join(tokens)!r}")
+            if not stack:
+                raise BVHError(path, lineno, "End Site outside of any joint")
+            if stack[-1] == -2:
+                raise BVHError(path, lineno, "End Site inside an End Site")
+            end_sites.append([stack[-1], None])
+            pending = -2
+        elif key == "{":
+            if len(tokens) > 1:
+                raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after '{{'")
+            if pending is None:
+                raise BVHError(path, lineno, "'{' without a ROOT, JOINT or End Site before it")
+            stack.append(pending)
+            pending = None
+        elif key == "}":
+            if not stack:
+                raise BVHError(path, lineno, "unbalanced braces: '}' without a matching '{'")
+            if len(tokens) > 1:
+                raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after '}}'")
+            closed = stack.pop()
+            if closed >= 0 and offsets[closed] is None:
+                raise BVHError(path, lineno, f"joint {names[closed]!r} has no OFFSET")
+            if closed == -2 and end_sites[-1][1] is None:
+                raise BVHError(path, lineno, "End Site has no OFFSET")
+        elif key == "OFFSET":
+            if not stack:
+                raise BVHError(path, lineno, "OFFSET outside of any joint")
+            values = _floats(path, lineno, tokens[1:], "OFFSET")
+            if len(values) != 3:
+                raise BVHError(path, lineno, f"OFFSET needs 3 values, got {len(values)}")
+            if stack[-1] == -2:
+                end_sites[-1][1] = np.array(values)
             else:
-                raise BVHError(path, lineno, f"unexpected {key!r} in HIERARCHY")
+                offsets[stack[-1]] = values
+        elif key == "CHANNELS":
+            if not stack or stack[-1] == -2:
+                raise BVHError(path, lineno, "CHANNELS outside of a joint")
+            if len(tokens) < 2 or not tokens[1].isdigit():
+                raise BVHError(path, lineno, "CHANNELS needs a count")
+            count = int(tokens[1])
+            chans = tokens[2:]
+            if len(chans) != count:
+                raise BVHError(path, lineno, f"CHANNELS says {count} channels but lists {len(chans)}")
+            for c in chans:
+                if c not in CHANNEL_NAMES:
+                    raise BVHError(path, lineno, f"unknown channel {c!r} (known: {', '.join(CHANNEL_NAMES)})")
+            if len(set(chans)) != len(chans):
+                raise BVHError(path, lineno, "a channel is listed twice")
+            n_rot = sum(c.endswith("rotation") for c in chans)
+            if n_rot not in (0, 3):
+                raise BVHError(path, lineno, f"a joint needs 0 or 3 rotation channels, got {n_rot}")
+            channels[stack[-1]] = chans
+        elif key == "MOTION":
+            if len(tokens) > 1:
+                raise BVHError(path, lineno, f"unexpected {' '.join(tokens[1:])!r} after MOTION")
+            if stack:
+                raise BVHError(path, lineno, f"unbalanced braces: {len(stack)} '{{' not closed before MOTION")
+            if not names:
+                raise BVHError(path, lineno, "no ROOT before MOTION")
+            return names, parents, offsets, channels, end_sites, lineno - 1
+        else:
+            raise BVHError(path, lineno, f"unexpected {key!r} in HIERARCHY")
     if stack:
         raise BVHError(path, len(lines), f"unbalanced braces: {len(stack)} '{{' not closed at the end of the file")
     raise BVHError(path, len(lines), "no MOTION section")
