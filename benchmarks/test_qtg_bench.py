@@ -31,9 +31,10 @@ def test_qtg_bench_json(tmp_path, capsys):
                    "--engines", "onnxruntime,baselines", "--json", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "| engine |" in text and "blas" in text
+    assert "| engine |" in text and "blas" in text and "one small NumPy call" in text
     doc = json.loads(out.read_text())
     assert doc["version"] == bench.JSON_VERSION
+    assert 0 < doc["ufunc_call_us"] < 1000 and doc["sgemm_gflops_1thread"] > 0
     rows = doc["rows"]
     engines = {(r["engine"], r["threads"]) for r in rows}
     assert {("onnxruntime", "1"), ("onnxruntime", "default")} <= engines

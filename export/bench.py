@@ -427,6 +427,20 @@ SETTLE_SECONDS = 0.3  # pause before each row: the previous engine's spinning th
 WARMUP_SECONDS = 0.2
 
 
+def ufunc_call_us(n=64, calls=2000, repeats=7):
+    """This machine's cost of one small NumPy call in µs: ``np.add`` on ``n`` float32
+    with ``out=``, the kind of call the runtime's loop makes 8 times a step (best of
+    ``repeats`` batches of ``calls`` calls). Batch-1 latency follows it."""
+    a, out = np.ones(n, np.float32), np.empty(n, np.float32)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            np.add(a, a, out)
+        best = min(best, time.perf_counter() - t0)
+    return best / calls * 1e6
+
+
 def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=SETTLE_SECONDS):
     """One row per engine and batch: a dict with the timing figures (µs).
 
@@ -500,7 +514,7 @@ def add_bench_arguments(p):
     p.add_argument("--onnx", help="ONNX graph of the same model (default: MODEL with .onnx)")
     p.add_argument("--data", help="dataset cache for the input windows, or 'sample' (default: cache/bandai.npz, else the sample clips)")
     p.add_argument("--batch", default="1,64,256", help="batch sizes, comma-separated (default 1,64,256)")
-    p.add_argument("--rounds", type=int, default=300, help="timed calls per row, at most (default 300)")
+    p.add_argument("--rounds", type=int, default=1000, help="timed calls per row, at most (default 1000: at batch 1 about 0.2 to 0.4 s, so a row spans the machine's moment-to-moment swings)")
     p.add_argument("--max-time", dest="max_time", type=float, default=1.0,
                    help="seconds per row after which timing stops (with at least 10 calls; default 1)")
     p.add_argument("--engines", help="comma-separated subset: numpy,onnxruntime,torch,baselines (default all)")
@@ -563,6 +577,7 @@ def run_bench(a):
     info = blas_info()
     sgemm = sgemm_gflops()
     floor_us = 2.0 * macs / (sgemm * 1e3)
+    call_us = ufunc_call_us()
     print(f"qtg bench: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}, numpy {np.__version__}")
     for line in describe_blas(info):
@@ -579,6 +594,7 @@ def run_bench(a):
     print(f"inputs: {inputs.source}")
     print(f"single-thread sgemm (numpy, 512^3 float32): {sgemm:.1f} GFLOP/s -> arithmetic floor "
           f"{floor_us:.1f} µs per transition")
+    print(f"one small NumPy call (np.add on 64 float32, out=): {call_us:.2f} µs (the batch-1 runtime makes about 300 a transition)")
     if agreement:
         print("same outputs: " + ", ".join(f"max |{k}| = {v:.1e}" for k, v in agreement.items()))
     for n in notes:
@@ -599,6 +615,7 @@ def run_bench(a):
                        threadpool_info=info, environment=env),
                    model=dict(config=config, macs_per_transition=macs, npz=shown(npz), onnx=shown(onnx_path), torch=torch_source),
                    inputs=inputs.source, max_differences=agreement, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
+                   ufunc_call_us=call_us,
                    budget_us=BUDGET_US, notes=notes, rows=rows)
         bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
         print(f"wrote {a.json}")
