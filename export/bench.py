@@ -444,11 +444,12 @@ def ufunc_call_us(n=64, calls=2000, repeats=7):
 def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=SETTLE_SECONDS):
     """One row per engine and batch: a dict with the timing figures (µs).
 
-    Each row starts after a pause of ``settle_seconds``: OpenMP (torch) and
-    onnxruntime worker threads spin for a while after their last call, and on this
-    2-core machine they would slow whatever is timed next (measured: the first row
-    after the engines' cross-check ran 1.3 to 1.8 times slower than the same call
-    timed a second later)."""
+    Each row starts after a pause of ``settle_seconds``, so that the worker threads
+    of the previous engine (torch's OpenMP pool, onnxruntime's), which spin for a
+    while after their last call, are idle on this 2-core machine. (Without it the
+    first row, right after the engines' cross-check, ran 1.3 to 1.8 times slower
+    than the next row, the same call, in 3 of 6 runs; with it, in 1 of 7, which is
+    no more often than between any two rows here: the machine's own swings.)"""
     rows = []
     for b in batches:
         feed = inputs.batch(b)
