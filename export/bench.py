@@ -448,7 +448,7 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
     of the previous engine (torch's OpenMP pool, onnxruntime's), which spin for a
     while after their last call, are idle on this 2-core machine. (Without it the
     first row, right after the engines' cross-check, ran 1.3 to 1.8 times slower
-    than the next row, the same call, in 3 of 6 runs; with it, in 1 of 7, which is
+    than the next row, the same call, in 3 of 6 runs; with it, in 2 of 14, which is
     no more often than between any two rows here: the machine's own swings.)"""
     rows = []
     for b in batches:
