@@ -289,6 +289,12 @@ def test_generate_float32_in_float32_out(model, sample):
     r64, q64 = model.generate_transition(*args)
     assert r32.dtype == q32.dtype == np.float32 and r64.dtype == np.float64
     np.testing.assert_allclose(r32, r64, atol=2e-3)
+    # Each call returns arrays of its own: a later call (other windows) leaves them as they were.
+    assert len(root) >= 6
+    kept = r32.copy(), q32.copy()
+    model.generate_transition(*(a.astype(np.float32) for a in world_context(root, rot, slice(3, 6))))
+    np.testing.assert_array_equal(r32, kept[0])
+    np.testing.assert_array_equal(q32, kept[1])
 
 
 def test_module_level_generate(model, sample):
