@@ -123,7 +123,7 @@ class QTG(nn.Module):
 
     kind = "qtg"
 
-    def __init__(self, pose_size, latent=48, hidden=192, gru=64, base="hermite", transition=30,
+    def __init__(self, pose_size, latent=48, hidden=192, gru=48, base="hermite", transition=30,
                  root_mean=None, root_std=None, window="none"):
         super().__init__()
         self.config = dict(pose_size=pose_size, latent=latent, hidden=hidden, gru=gru, base=base, transition=transition,

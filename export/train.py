@@ -37,7 +37,7 @@ CHECKPOINT_VERSION = 1
 def default_args():
     return dict(model="qtg", epochs=1000, batch=32, lr=1e-4, beta1=0.5, beta2=0.9, weight_decay=0.0,
                 stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0,
-                latent=48, hidden=192, gru=64, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
+                latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
                 progress=True, val_max_windows=None, lr_decay_epochs=None)
 
 
