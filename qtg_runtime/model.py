@@ -54,6 +54,10 @@ META_KEY = "meta"
 # with the thread.
 _CHUNK = 64
 _CACHED_SIZES = 4
+# Every array of the fast path starts on a 64-byte boundary (a cache line, and the
+# width of the widest SIMD loads): the same step product ran ~7% slower at batch 1
+# when its matrix started 16 bytes past one, as plain allocations may.
+_ALIGN = 64
 
 
 # ----------------------------------------------------------------------------- file format
@@ -335,23 +339,26 @@ class Model:
         _lead_shape("target_rot", qt, (2, J, 4), lead, self.joint_names)
         dtype = np.float64 if np.dtype(np.float64) in (pr.dtype, qp.dtype, tr.dtype, qt.dtype) else np.float32
         B = math.prod(lead)
-        world = np.empty((B, 4, D))  # pose vectors of the 4 context frames, world space
-        world[:, :2, :3] = pr.reshape(B, 2, 3)
-        world[:, 2:, :3] = tr.reshape(B, 2, 3)
-        world[:, :2, 3:] = qp.reshape(B, 2, 4 * J)
-        world[:, 2:, 3:] = qt.reshape(B, 2, 4 * J)
-        if not math.isfinite(np.add.reduce(world, None)):
-            for name, a in (("past_root", pr), ("past_rot", qp), ("target_root", tr), ("target_rot", qt)):
-                _check_finite(a, name)
         if B == 0:
             return np.zeros(lead + (T, 3), dtype), np.zeros(lead + (T, J, 4), dtype)
-        q = world[..., 3:].reshape(B, 4, J, 4)
-        norm2 = np.einsum("...i,...i->...", q, q)
+        # The 4 context frames in float64: every rotation (B, 4, J, 4), and the root's
+        # [position, rotation] (B, 4, 7), which the heading transform acts on.
+        rot = np.empty((B, 4, J, 4))
+        rot[:, :2] = qp.reshape(B, 2, J, 4)
+        rot[:, 2:] = qt.reshape(B, 2, J, 4)
+        root = np.empty((B, 4, 7))
+        root[:, :2, :3] = pr.reshape(B, 2, 3)
+        root[:, 2:, :3] = tr.reshape(B, 2, 3)
+        root[:, :, 3:] = rot[:, :, 0]
+        if not (math.isfinite(np.add.reduce(rot, None)) and math.isfinite(np.add.reduce(root, None))):
+            for name, a in (("past_root", pr), ("past_rot", qp), ("target_root", tr), ("target_rot", qt)):
+                _check_finite(a, name)
+        norm2 = _vecdot(rot, rot)  # (B, 4, J)
         if norm2.min() < 1e-12:
             b, f, j = np.argwhere(norm2 < 1e-12)[0]
             where = f"frame {f % 2}, joint {j} ({self.joint_names[j]})" + (f", batch item {np.unravel_index(b, lead)}" if lead else "")
             raise ValueError(f"{'past_rot' if f < 2 else 'target_rot'}: zero-norm quaternion at {where}")
-        context, frame = _to_model_space(world, norm2)
+        context, frame = _to_model_space(root, rot, norm2)
         out = _to_world(self._forward(context), frame, dtype)
         return out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))
 
@@ -396,35 +403,46 @@ _ORIGIN = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
 _HALF = np.array([1.0, 0.5])
 
 
-def _to_model_space(world, norm2):
+def _einsum_vecdot(a, b):
+    """Dot products over the last axis: ``(..., n), (..., n) -> (...)``."""
+    return np.einsum("...i,...i->...", a, b)
+
+
+_vecdot = getattr(np, "vecdot", _einsum_vecdot)  # np.vecdot (numpy >= 2.0) is one call too, and faster
+
+
+def _to_model_space(root, rot, norm2):
     """Relativise context frames to the first, as :func:`qtg_runtime.space.relativise`
     and then :func:`qtg_runtime.space.canonical_signs` do, in few NumPy calls.
 
-    world ``(B, 4, D)`` float64 pose vectors (any quaternion scale), norm2 ``(B, 4, J)``
-    their quaternions' squared norms. Returns ``(context (B, 4, D) float32 with unit,
-    canonically signed quaternions, frame)``; ``frame = (T7 (B, 7, 7), offset (B, 1, 7))``
-    maps ``[root position, root quaternion]``: ``local = (world - offset) @ T7``.
+    root ``(B, 4, 7)`` float64 ``[position, rotation]`` of the root in the 4 context
+    frames; rot ``(B, 4, J, 4)`` float64 rotations of every joint (the root's too; any
+    scale; overwritten), norm2 ``(B, 4, J)`` their squared norms. Returns ``(context
+    (B, 4, D) float32 with unit, canonically signed quaternions, frame)``;
+    ``frame = (T7 (B, 7, 7), offset (B, 1, 7))`` maps ``[root position, root
+    quaternion]``: ``local = (world - offset) @ T7``.
     """
-    B, J = norm2.shape[0], norm2.shape[2]
-    q0 = world[:, 0, 3:7]
+    B, J = rot.shape[0], rot.shape[2]
+    q0 = root[:, 0, 3:]
     f = np.add.reduce((q0 @ _HEADING).reshape(B, 2, 4) * q0[:, None], axis=-1)  # (fx, fz)
     angle = np.arctan2(f[:, 0], f[:, 1])[:, None] * _HALF  # (a, a/2)
     T7 = (np.concatenate((np.cos(angle), np.sin(angle)), axis=1) @ _FRAME).reshape(B, 7, 7)
     T7[:, 1, 1] = 1.0
-    offset = world[:, :1, :7] * _ORIGIN  # ground point under the first root
-    local = world.copy()
-    np.matmul(world[:, :, :7] - offset, T7, out=local[:, :, :7])
+    offset = root[:, :1] * _ORIGIN  # ground point under the first root
+    local = np.matmul(root - offset, T7)
+    rot[:, :, 0] = local[:, :, 3:]
     # Signs: w >= 0 on frame 0, then each frame nearest the one before; and unit length.
-    q = local[..., 3:].reshape(B, 4, J, 4)
     flip = np.empty((B, 4, J), bool)
-    np.less(q[:, 0, :, 0], 0.0, out=flip[:, 0])
-    np.less(np.add.reduce(q[:, 1:] * q[:, :-1], axis=-1), 0.0, out=flip[:, 1:])
+    np.less(rot[:, 0, :, 0], 0.0, out=flip[:, 0])
+    np.less(_vecdot(rot[:, 1:], rot[:, :-1]), 0.0, out=flip[:, 1:])
     np.logical_xor.accumulate(flip, axis=1, out=flip)
-    scale = 1.0 / np.sqrt(norm2)
+    scale = np.sqrt(norm2)
+    np.divide(1.0, scale, out=scale)
     np.negative(scale, out=scale, where=flip)
-    context = np.empty(world.shape, np.float32)
+    np.multiply(rot, scale[..., None], out=rot)
+    context = np.empty((B, 4, 3 + 4 * J), np.float32)
     context[..., :3] = local[..., :3]
-    np.multiply(q, scale[..., None], out=context[..., 3:].reshape(B, 4, J, 4))
+    context[..., 3:] = rot.reshape(B, 4, 4 * J)
     return context, (T7, offset)
 
 
@@ -597,7 +615,7 @@ def _fold(weights, cfg):
     f["quat_spread"] = S.T.copy()
     f["quat_spread"][J, :3] = 1.0
     f["quat_spread"][J, D:] = 1.0  # (J + 1, DP)
-    fold = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in f.items()}
+    fold = {k: _aligned(v) for k, v in f.items()}
     for v in fold.values():
         v.flags.writeable = False
     if np.all(window == 1.0):
@@ -623,7 +641,7 @@ def _workspace(fold, B):
     DP = fold["dec2"].shape[1]
 
     def zeros(*shape):
-        return np.zeros(shape, np.float32)
+        return _aligned(np.zeros(shape, np.float32))
 
     ws = dict(centred=zeros(B * 4, D + 1), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=zeros(B * 4, L),
               x0=zeros(B, 3 * L + 1), z=zeros(B, T, L + 1), h1=zeros(B * T, H), h1_tmp=zeros(B * T, H),
@@ -639,10 +657,10 @@ def _workspace(fold, B):
               x0_diff=ws["x0"][:, :3 * L].reshape(B, 3, L), z2=ws["z"].reshape(B * T, L + 1),
               y_bt=ws["y"].reshape(B, T, DP), y_d=ws["y"][:, :D], norm_d=ws["norm"][:, :D],
               ext_diff=ws["ext"][:, :3, :D], ext_c1=ws["ext"][:, 3, :D])
-    buf = np.zeros((T + 2, width, B), np.float32)
+    buf = zeros(T + 2, width, B)
     offsets = buf[2:, 4 * G:4 * G + L].transpose(2, 0, 1)  # (B, T, L): o_1 .. o_T
     if B == 1:
-        M = np.array(fold["M"])  # private copy: row S - 1 gets the call's constants
+        M = _aligned(fold["M"])  # private copy: row S - 1 gets the call's constants
         ws.update(M=M, M_const=M[S - 1, :3 * G], tv1=ws["x0"][0, 2 * L:], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=np.ones(2 * G, np.float32),
                   last_in=buf[T, 3 * G:3 * G + S, 0], last_out=buf[T + 1, 4 * G:4 * G + L, 0],
                   e2=e[0, 2], offsets=offsets[0], z_out=ws["z"][0, :, :L], ext2=ws["ext"][0],
@@ -660,6 +678,16 @@ def _workspace(fold, B):
                       q[2 * G:3 * G], q[3 * G:4 * G], buf[k][3 * G:4 * G]))
     ws.update(buf=buf, first=steps[0][3:], steps=steps[1:])
     return ws
+
+
+def _aligned(a):
+    """A C-contiguous float32 copy of ``a`` that starts on an ``_ALIGN``-byte boundary."""
+    a = np.asarray(a, dtype=np.float32)
+    raw = np.empty(a.size + _ALIGN // 4, np.float32)
+    skip = (-raw.ctypes.data % _ALIGN) // 4
+    out = raw[skip:skip + a.size].reshape(a.shape)
+    out[...] = a
+    return out
 
 
 def _run_fast(f, context, ws, out):

@@ -529,6 +529,29 @@ def test_missing_weight_file(tmp_path):
         rm.load_model(tmp_path / "nothing.npz")
 
 
+def test_fast_path_arrays_are_aligned(model, sample):
+    """Every matrix and buffer of the fast path starts on a 64-byte boundary, at batch 1
+    (which uses a private step matrix) and above."""
+    windows, _, _ = sample
+    ctx = context_of(windows)
+    for B in (1, 5):
+        model.run(ctx[:B, :2], ctx[:B, 2:])
+        ws = model._workspace(B)
+        names = ["M", "buf", "centred", "a", "a_tmp", "e", "x0", "z", "h1", "h1_tmp", "y", "yy", "norm", "norm_j", "ext", "blend"]
+        arrays = {k: ws[k] for k in names}
+        arrays.update({f"fold {k}": v for k, v in model._fold.items() if isinstance(v, np.ndarray)})
+        misaligned = {k: a.ctypes.data % rm._ALIGN for k, a in arrays.items() if a.ctypes.data % rm._ALIGN}
+        assert not misaligned, (B, misaligned)
+
+
+def test_einsum_vecdot_matches_numpy_vecdot():
+    """The numpy < 2.0 fallback for np.vecdot gives the same numbers, broadcasting included."""
+    rng = np.random.default_rng(3)
+    a, b = rng.standard_normal((5, 4, 21, 4)), rng.standard_normal((4, 1, 4))
+    np.testing.assert_allclose(rm._einsum_vecdot(a, b), np.vecdot(a, b), rtol=1e-12)
+    assert rm._einsum_vecdot(a, b).shape == (5, 4, 21)
+
+
 # ----------------------------------------------------------------------------- threads
 
 def test_threads_match_serial(model, sample):
