@@ -25,6 +25,32 @@ def test_time_calls_counts_rounds():
     assert len(calls) == 3 + 7  # 3 warm-up calls at least, then the timed ones
 
 
+def test_measure_interleaves_the_engines():
+    """Each engine is timed in `passes` blocks, the engines taking turns in a rotated
+    order; a row gathers all its blocks' calls; setup runs once per engine and batch."""
+    log, setups = [], []
+
+    def engine(name):
+        def setup(feed):
+            setups.append((name, len(feed["past"])))
+            return lambda: log.append(name)
+        return bench.Engine(name, True, setup, macs=10)
+
+    engines = [engine(n) for n in ("a", "b", "c")]
+    inputs = bench.load_inputs(4, "sample")
+    ticks = []
+    rows = bench.measure(engines, inputs, [1, 2], rounds=6, max_seconds=10, settle_seconds=0, passes=3,
+                         progress=ticks.append)
+    assert sorted(setups) == [(n, b) for n in "abc" for b in (1, 2)]
+    assert len(ticks) == 2 * 3 * 3 and "pass 3/3" in ticks[-1]
+    assert [(r["engine"], r["batch"], r["rounds"], r["passes"], len(r["pass_medians_us"])) for r in rows] == \
+        [(n, b, 6, 3, 3) for b in (1, 2) for n in "abc"]
+    # Block order, from the calls made: at least 3 warm-up + 2 timed calls per block.
+    blocks = [n for i, n in enumerate(log) if i == 0 or log[i - 1] != n]
+    assert blocks[:9] == ["a", "b", "c", "a", "c", "b", "c", "a", "b"]
+    assert all(log.count(n) >= 2 * 3 * 5 for n in "abc")
+
+
 def test_qtg_bench_json(tmp_path, capsys):
     out = tmp_path / "bench.json"
     rc = cli.main(["bench", "--batch", "1,3", "--rounds", "3", "--max-time", "0", "--data", "sample",
@@ -41,7 +67,7 @@ def test_qtg_bench_json(tmp_path, capsys):
     assert {r["batch"] for r in rows} == {1, 3}
     macs = doc["model"]["macs_per_transition"]
     for r in rows:
-        assert r["rounds"] >= 3
+        assert r["rounds"] >= 3 and r["passes"] == doc["passes"] == 3
         assert r["per_transition_us"] == pytest.approx(r["median_us"] / r["batch"])
         assert r["budget_ratio"] == pytest.approx(r["median_us"] / r["batch"] / 330.0)
         if r["engine"] == "onnxruntime":

@@ -425,6 +425,7 @@ def sgemm_gflops(n=512, seconds=0.5):
 
 SETTLE_SECONDS = 0.3  # pause before each row: the previous engine's spinning thread pools go idle
 WARMUP_SECONDS = 0.2
+PASSES = 3  # interleaved passes over the engines at each batch size (see measure)
 
 
 def ufunc_call_us(n=64, calls=2000, repeats=7):
@@ -441,33 +442,50 @@ def ufunc_call_us(n=64, calls=2000, repeats=7):
     return best / calls * 1e6
 
 
-def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=SETTLE_SECONDS):
+def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=SETTLE_SECONDS, passes=PASSES):
     """One row per engine and batch: a dict with the timing figures (µs).
+    ``progress(text)``, when given, is called after each timed block.
 
-    Each row starts after a pause of ``settle_seconds``, so that the worker threads
+    Interleaved: at each batch size every engine is timed in ``passes`` blocks of
+    ``rounds / passes`` calls (``max_seconds / passes`` seconds), the engines taking
+    turns, in a rotated order each pass; a row's median is over all its blocks' calls.
+    This machine's speed swings by up to 2x over minutes, so engines timed one after
+    the other can land in different phases of it; taking turns gives each engine the
+    same mix, and the per-pass medians (``pass_medians_us``) show the swing.
+
+    Each block starts after a pause of ``settle_seconds``, so that the worker threads
     of the previous engine (torch's OpenMP pool, onnxruntime's), which spin for a
     while after their last call, are idle on this 2-core machine. (Without it the
     first row, right after the engines' cross-check, ran 1.3 to 1.8 times slower
     than the next row, the same call, in 3 of 6 runs; with it, in 2 of 14, which is
     no more often than between any two rows here: the machine's own swings.)"""
+    passes = max(1, min(passes, rounds))
     rows = []
     for b in batches:
         feed = inputs.batch(b)
+        fns, times = {}, {id(e): [] for e in engines}
+        for k in range(passes):
+            order = engines[k % len(engines):] + engines[:k % len(engines)]
+            for e in (order if k % 2 == 0 else order[::-1]):
+                with threads(e.single, torch_too=e.torch):
+                    if id(e) not in fns:
+                        fns[id(e)] = e.setup(feed)
+                    time.sleep(settle_seconds)
+                    n = -(-rounds // passes)
+                    times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=WARMUP_SECONDS))
+                if progress:
+                    progress(f"batch {b}, pass {k + 1}/{passes}: {e.name} ({e.threads})")
         for e in engines:
-            with threads(e.single, torch_too=e.torch):
-                fn = e.setup(feed)
-                time.sleep(settle_seconds)
-                t = time_calls(fn, rounds, max_seconds, warmup_seconds=WARMUP_SECONDS)
+            t = np.concatenate(times[id(e)])
             med = float(np.median(t))
-            row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t),
+            row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t), passes=len(times[id(e)]),
                        median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
+                       pass_medians_us=[float(np.median(x)) for x in times[id(e)]],
                        per_transition_us=med / b, transitions_per_s=b / med * 1e6,
                        macs_per_transition=e.macs,
                        gflops=(2.0 * e.macs * b / (med * 1e3)) if e.macs else None,
                        budget_ratio=med / b / BUDGET_US)
             rows.append(row)
-            if progress:
-                progress(row)
     for r in rows:
         ort = [o for o in rows if o["engine"] == "onnxruntime" and o["batch"] == r["batch"]
                and o["threads"] == r["threads"]]
@@ -518,6 +536,9 @@ def add_bench_arguments(p):
     p.add_argument("--rounds", type=int, default=1000, help="timed calls per row, at most (default 1000: at batch 1 about 0.2 to 0.4 s, so a row spans the machine's moment-to-moment swings)")
     p.add_argument("--max-time", dest="max_time", type=float, default=1.0,
                    help="seconds per row after which timing stops (with at least 10 calls; default 1)")
+    p.add_argument("--passes", type=int, default=PASSES,
+                   help=f"time the engines in this many interleaved passes, taking turns (default {PASSES}); "
+                        "each row's median is over all its passes")
     p.add_argument("--engines", help="comma-separated subset: numpy,onnxruntime,torch,baselines (default all)")
     p.add_argument("--json", help="also write the rows and the machine description to this JSON file")
 
@@ -526,6 +547,8 @@ def run_bench(a):
     batches = parse_batches(a.batch)
     if a.rounds < 1:
         raise ValueError(f"--rounds must be at least 1, got {a.rounds}")
+    if a.passes < 1:
+        raise ValueError(f"--passes must be at least 1, got {a.passes}")
     wanted = set((a.engines or "numpy,onnxruntime,torch,baselines").split(","))
     unknown = wanted - {"numpy", "onnxruntime", "torch", "baselines"}
     if unknown:
@@ -600,9 +623,17 @@ def run_bench(a):
         print("same outputs: " + ", ".join(f"max |{k}| = {v:.1e}" for k, v in agreement.items()))
     for n in notes:
         print(f"note: {n}")
-    print(f"timing {len(engines)} engines x {len(batches)} batches ({a.rounds} rounds at most, {a.max_time:g} s per row)...",
-          file=sys.stderr)
-    rows = measure(engines, inputs, batches, a.rounds, a.max_time)
+    print(f"timing {len(engines)} engines x {len(batches)} batches ({a.rounds} rounds at most, {a.max_time:g} s per row, "
+          f"in {a.passes} interleaved passes)...", file=sys.stderr)
+    from tqdm import tqdm
+
+    with tqdm(total=len(batches) * a.passes * len(engines), unit="block", file=sys.stderr, leave=False,
+              disable=None) as bar:
+        def tick(text):
+            bar.set_postfix_str(text, refresh=False)
+            bar.update()
+
+        rows = measure(engines, inputs, batches, a.rounds, a.max_time, progress=tick, passes=a.passes)
     tmp.cleanup()
     print()
     print(format_table(rows))
@@ -616,7 +647,7 @@ def run_bench(a):
                        threadpool_info=info, environment=env),
                    model=dict(config=config, macs_per_transition=macs, npz=shown(npz), onnx=shown(onnx_path), torch=torch_source),
                    inputs=inputs.source, max_differences=agreement, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
-                   ufunc_call_us=call_us,
+                   ufunc_call_us=call_us, passes=a.passes,
                    budget_us=BUDGET_US, notes=notes, rows=rows)
         bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
         print(f"wrote {a.json}")
