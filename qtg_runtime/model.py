@@ -400,7 +400,8 @@ for (_r, _c), (_k, _sign) in {(0, 0): (0, 1), (2, 2): (0, 1), (0, 2): (2, 1), (2
                               (5, 3): (3, 1), (1 + 3, 6): (3, 1), (6, 4): (3, -1), (3, 5): (3, -1)}.items():
     _FRAME[_k, 7 * _r + _c] = _sign
 _ORIGIN = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-_HALF = np.array([1.0, 0.5])
+_HALF = np.array([1.0, 0.5, 1.0, 0.5])  # a -> (a, a/2, a, a/2); then sin x = cos(x - pi/2)
+_SHIFT = np.array([0.0, 0.0, -0.5 * np.pi, -0.5 * np.pi])
 
 
 def _einsum_vecdot(a, b):
@@ -424,9 +425,9 @@ def _to_model_space(root, rot, norm2):
     """
     B, J = rot.shape[0], rot.shape[2]
     q0 = root[:, 0, 3:]
-    f = np.add.reduce((q0 @ _HEADING).reshape(B, 2, 4) * q0[:, None], axis=-1)  # (fx, fz)
-    angle = np.arctan2(f[:, 0], f[:, 1])[:, None] * _HALF  # (a, a/2)
-    T7 = (np.concatenate((np.cos(angle), np.sin(angle)), axis=1) @ _FRAME).reshape(B, 7, 7)
+    f = _vecdot((q0 @ _HEADING).reshape(B, 2, 4), q0[:, None])  # (fx, fz)
+    trig = np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _HALF + _SHIFT)  # (cos a, cos a/2, sin a, sin a/2)
+    T7 = (trig @ _FRAME).reshape(B, 7, 7)
     T7[:, 1, 1] = 1.0
     offset = root[:, :1] * _ORIGIN  # ground point under the first root
     local = np.matmul(root - offset, T7)
@@ -436,8 +437,7 @@ def _to_model_space(root, rot, norm2):
     np.less(rot[:, 0, :, 0], 0.0, out=flip[:, 0])
     np.less(_vecdot(rot[:, 1:], rot[:, :-1]), 0.0, out=flip[:, 1:])
     np.logical_xor.accumulate(flip, axis=1, out=flip)
-    scale = np.sqrt(norm2)
-    np.divide(1.0, scale, out=scale)
+    scale = np.power(norm2, -0.5)
     np.negative(scale, out=scale, where=flip)
     np.multiply(rot, scale[..., None], out=rot)
     context = np.empty((B, 4, 3 + 4 * J), np.float32)
