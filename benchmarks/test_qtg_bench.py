@@ -67,7 +67,7 @@ def test_qtg_bench_json(tmp_path, capsys):
     assert {r["batch"] for r in rows} == {1, 3}
     macs = doc["model"]["macs_per_transition"]
     for r in rows:
-        assert r["rounds"] >= 3 and r["passes"] == doc["passes"] == 3
+        assert r["rounds"] >= 3 and r["passes"] == doc["passes"] == 3  # --rounds 3: one call per pass
         assert r["per_transition_us"] == pytest.approx(r["median_us"] / r["batch"])
         assert r["budget_ratio"] == pytest.approx(r["median_us"] / r["batch"] / 330.0)
         if r["engine"] == "onnxruntime":
@@ -78,6 +78,10 @@ def test_qtg_bench_json(tmp_path, capsys):
 def test_qtg_bench_rejects_bad_arguments(capsys):
     assert cli.main(["bench", "--batch", "0"]) == 2
     assert "--batch" in capsys.readouterr().err
+    assert cli.main(["bench", "--engines", "gpu"]) == 2
+    assert "--engines" in capsys.readouterr().err
+    assert cli.main(["bench", "--passes", "0"]) == 2
+    assert "--passes must be at least 1" in capsys.readouterr().err
     assert cli.main(["bench", "--engines", "gpu"]) == 2
     assert "--engines" in capsys.readouterr().err
     assert cli.main(["bench", "--model", "/nonexistent/x.npz"]) == 2

@@ -425,7 +425,7 @@ def sgemm_gflops(n=512, seconds=0.5):
 
 SETTLE_SECONDS = 0.3  # pause before each row: the previous engine's spinning thread pools go idle
 WARMUP_SECONDS = 0.2
-PASSES = 3  # interleaved passes over the engines at each batch size (see measure)
+PASSES = 5  # interleaved passes over the engines at each batch size (see measure)
 
 
 def ufunc_call_us(n=64, calls=2000, repeats=7):
@@ -472,7 +472,8 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
                         fns[id(e)] = e.setup(feed)
                     time.sleep(settle_seconds)
                     n = -(-rounds // passes)
-                    times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=WARMUP_SECONDS))
+                    warmup = WARMUP_SECONDS if k == 0 else WARMUP_SECONDS / 4  # later passes: already warm once
+                    times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=warmup))
                 if progress:
                     progress(f"batch {b}, pass {k + 1}/{passes}: {e.name} ({e.threads})")
         for e in engines:
@@ -549,6 +550,7 @@ def run_bench(a):
         raise ValueError(f"--rounds must be at least 1, got {a.rounds}")
     if a.passes < 1:
         raise ValueError(f"--passes must be at least 1, got {a.passes}")
+    passes = min(a.passes, a.rounds)  # at least one call per pass
     wanted = set((a.engines or "numpy,onnxruntime,torch,baselines").split(","))
     unknown = wanted - {"numpy", "onnxruntime", "torch", "baselines"}
     if unknown:
@@ -624,16 +626,16 @@ def run_bench(a):
     for n in notes:
         print(f"note: {n}")
     print(f"timing {len(engines)} engines x {len(batches)} batches ({a.rounds} rounds at most, {a.max_time:g} s per row, "
-          f"in {a.passes} interleaved passes)...", file=sys.stderr)
+          f"in {passes} interleaved passes)...", file=sys.stderr)
     from tqdm import tqdm
 
-    with tqdm(total=len(batches) * a.passes * len(engines), unit="block", file=sys.stderr, leave=False,
+    with tqdm(total=len(batches) * passes * len(engines), unit="block", file=sys.stderr, leave=False,
               disable=None) as bar:
         def tick(text):
             bar.set_postfix_str(text, refresh=False)
             bar.update()
 
-        rows = measure(engines, inputs, batches, a.rounds, a.max_time, progress=tick, passes=a.passes)
+        rows = measure(engines, inputs, batches, a.rounds, a.max_time, progress=tick, passes=passes)
     tmp.cleanup()
     print()
     print(format_table(rows))
@@ -647,7 +649,7 @@ def run_bench(a):
                        threadpool_info=info, environment=env),
                    model=dict(config=config, macs_per_transition=macs, npz=shown(npz), onnx=shown(onnx_path), torch=torch_source),
                    inputs=inputs.source, max_differences=agreement, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
-                   ufunc_call_us=call_us, passes=a.passes,
+                   ufunc_call_us=call_us, passes=passes,
                    budget_us=BUDGET_US, notes=notes, rows=rows)
         bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
         print(f"wrote {a.json}")
