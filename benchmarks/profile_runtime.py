@@ -186,53 +186,63 @@ def median_us(fn, rounds=2000):
     return float(np.median(bench.time_calls(fn, rounds, max_seconds=0.3, warmup_seconds=0.02)))
 
 
-def op_rows(cfg, B, loop):
-    """Each kind of NumPy call of the fast path at the model's shapes:
+def op_rows(model, B, loop):
+    """Each kind of NumPy call of the fast path at the shapes the runtime uses (its
+    folded matrices, padded as they are, and 64-byte aligned arrays):
     ``(op, shape, µs per call, calls per call of run)``; the loop's counts come from
     ``loop``, the calls :func:`count_numpy_calls` saw in ``_recurrence`` at a batch
     the runtime does not split."""
-    D, L, H, G, T = (cfg[k] for k in ("pose_size", "latent", "hidden", "gru", "transition"))
-    J = (D - 3) // 4
-    Q = 4 * G + L
+    f = model._fold
+    D, L, H, G, T = f["sizes"]
     rng = np.random.default_rng(0)
 
     def arr(*shape):
-        return rng.standard_normal(shape).astype(np.float32)
+        return rt._aligned(rng.standard_normal(shape) * 0.1)
+
+    def shape(a):
+        return "(" + ", ".join(map(str, a.shape)) + ")"
 
     products = loop["dot"] + loop["matmul"]
     other = sum(loop.values()) - products - loop["exp"] - loop["tanh"]
-    s, M, q = arr(B, G + L), arr(G + L, Q), np.empty((B, Q), np.float32)
+    M = f["M"]
+    s, q = arr(B, M.shape[0]), arr(B, M.shape[1])
     ru, ru2, g, g2, g3 = arr(B, 2 * G), arr(B, 2 * G), arr(B, G), arr(B, G), arr(B, G)
-    slab, slab2 = arr(B, Q) * 0.1, arr(B, Q) * 0.1
+    slab, slab2 = arr(B, M.shape[1]), arr(B, M.shape[1])
     slab_ru, slab_ru2 = slab[:, :2 * G], slab2[:, :2 * G]
     rows = [
-        ("step product `s @ M` (`np.dot` with `out`)", f"({B}, {G + L}) @ ({G + L}, {Q})",
+        ("step product `s @ M` (`np.dot` with `out`)", f"({B}, {M.shape[0]}) @ {shape(M)}",
          median_us(lambda: np.dot(s, M, q)), products),
         ("`exp` on the gates", f"({B}, {2 * G})", median_us(lambda: np.exp(ru, ru2)), loop["exp"]),
-        ("the same on a column slice of a (B, 4G + L) slab, as the loop works", f"({B}, {2 * G}) of ({B}, {Q})",
+        ("the same on a column slice of a (B, W) slab, as the loop works", f"({B}, {2 * G}) of ({B}, {M.shape[1]})",
          median_us(lambda: np.exp(slab_ru, slab_ru2)), 0),
         ("the loop's other ufuncs (`add`, `divide`, `subtract`; timed on the state)", f"({B}, {G})",
          median_us(lambda: np.add(g, g2, g3)), other),
         ("`tanh` on the state", f"({B}, {G})", median_us(lambda: np.tanh(g, g)), loop["tanh"]),
     ]
-    x, e1, e2 = arr(4 * B, D), arr(D, H), arr(H, L)
-    rows.append(("encoder layer 1", f"({4 * B}, {D}) @ ({D}, {H})", median_us(lambda: np.matmul(x, e1)), 1))
-    h = arr(4 * B, H)
-    rows.append(("encoder layer 2", f"({4 * B}, {H}) @ ({H}, {L})", median_us(lambda: np.matmul(h, e2)), 1))
-    o, d1, d2 = arr(T * B, L), arr(L, H), arr(H, D)
-    rows.append(("decoder layer 1, all frames", f"({T * B}, {L}) @ ({L}, {H})", median_us(lambda: np.matmul(o, d1)), 1))
-    a = arr(T * B, H)
-    a2, a3 = arr(T * B, H), arr(T * B, H)
-    rows.append(("element-wise on the decoder's hidden layer (biases, LeakyReLU)", f"({T * B}, {H})",
-                 median_us(lambda: np.add(a, a2, a3)), 4))
-    rows.append(("decoder layer 2, all frames", f"({T * B}, {H}) @ ({H}, {D})", median_us(lambda: np.matmul(a, d2)), 1))
-    y, y2, y3 = arr(T * B, D), arr(T * B, D), arr(T * B, D)
-    rows.append(("element-wise on the output (bias, blend, squares, unit quaternions)", f"({T * B}, {D})",
+
+    def product(what, rows_, right):
+        x, out = arr(rows_, right.shape[0]), arr(rows_, right.shape[1])
+        return (what, f"({rows_}, {right.shape[0]}) @ {shape(right)}", median_us(lambda: np.dot(x, right, out)), 1)
+
+    rows.append(product("encoder layer 1", 4 * B, f["enc1"]))
+    rows.append(product("encoder layer 2", 4 * B, f["enc2"]))
+    rows.append(product("step 0's gates (`N0`)", B, f["N0"]))
+    rows.append(product("the call's target-velocity term (`V1`; `V` above batch 1)", B, f["V1"]))
+    rows.append(product("the last offset (`M_o`)", B, f["M_o"]))
+    rows.append(product("decoder layer 1, all frames", T * B, f["dec1"]))
+    a, a2, a3 = arr(T * B, H), arr(T * B, H), arr(T * B, H)
+    rows.append(("element-wise on the decoder's hidden layer (LeakyReLU: 2 calls)", f"({T * B}, {H})",
+                 median_us(lambda: np.add(a, a2, a3)), 2))
+    rows.append(product("decoder layer 2, all frames", T * B, f["dec2"]))
+    DP = f["dec2"].shape[1]
+    y, y2, y3 = arr(T * B, DP), arr(T * B, DP), arr(T * B, DP)
+    rows.append(("element-wise on the output (window, blend, squares, unit quaternions)", f"({T * B}, {DP})",
                  median_us(lambda: np.add(y, y2, y3)), 4))
-    bl, ctx = arr(T, 4), arr(4, B * D)
-    rows.append(("blend of the context", f"({T}, 4) @ (4, {B * D})", median_us(lambda: np.matmul(bl, ctx)), 1))
-    qq, qs = arr(T * B, 4 * J), arr(4 * J, J)
-    rows.append(("quaternion norms", f"({T * B}, {4 * J}) @ ({4 * J}, {J})", median_us(lambda: np.matmul(qq, qs)), 1))
+    P, ext, blend = f["P"], arr(B, 7, DP), arr(B, T, DP)
+    rows.append(("blend of the context", f"{shape(P)} @ ({B}, 7, {DP})",
+                 median_us(lambda: np.matmul(P, ext, out=blend)), 1))
+    rows.append(product("quaternion norms", T * B, f["quat_sum"]))
+    rows.append(product("spread over the quaternions' columns", T * B, f["quat_spread"]))
     return rows
 
 
@@ -294,7 +304,7 @@ def main(argv=None):
             print(f"\n**ops at batch {B}, one thread** (the loop's call counts of batch 1)\n")
             print("| op | shapes | µs per call | calls | µs per call of `run` |\n|---|---|---:|---:|---:|")
             total = 0.0
-            for name, shape, us, n in op_rows(cfg, B, loop1):
+            for name, shape, us, n in op_rows(model, B, loop1):
                 total += us * n
                 print(f"| {name} | {shape} | {us:.2f} | {n} | {us * n:.1f} |")
             print(f"| sum | | | | {total:.1f} |")
