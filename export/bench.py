@@ -18,9 +18,10 @@ intra-op and one inter-op thread) and with the engine's default threading.
 
 What is timed is the call alone: sessions are created, models loaded and inputs
 prepared (real context windows of the dataset cache, or of the shipped sample
-clips) before the timed region. Each row starts after a 0.3 s pause (the previous
-engine's spinning worker threads go idle), is warmed up for 0.2 s, then timed call by call
-with ``time.perf_counter_ns``; the table gives the median and the 99th percentile
+clips) before the timed region. The engines are timed in interleaved passes (see
+:func:`measure`); each block starts after a 0.3 s busy pause (the previous engine's
+spinning worker threads go idle; see :func:`settle`), is warmed up, then timed call by
+call with ``time.perf_counter_ns``; the table gives the median and the 99th percentile
 per call, the median per transition and transitions per second, the model's MACs
 per transition (``qtg ops``: forward hooks on the torch model) and the achieved
 GFLOP/s (``2 * MACs * batch / median``), the median per transition over the
@@ -428,6 +429,19 @@ WARMUP_SECONDS = 0.2
 PASSES = 5  # interleaved passes over the engines at each batch size (see measure)
 
 
+def settle(seconds):
+    """Wait ``seconds`` busily, on this thread.
+
+    Not ``time.sleep``: on this virtual machine a core that has idled for a few tenths
+    of a second runs slower for a while after it wakes (``model.run`` at batch 1, 16
+    blocks of 200 calls each after a 0.3 s wait and a 0.05 s warm-up: block medians
+    160 to 322 µs, median 166 to 214, after a sleep; 157 to 172, median 161 to 162,
+    after a busy wait), while a game calls the runtime on a core that is busy."""
+    t_end = time.perf_counter() + seconds
+    while time.perf_counter() < t_end:
+        pass
+
+
 def ufunc_call_us(n=64, calls=2000, repeats=7):
     """This machine's cost of one small NumPy call in µs: ``np.add`` on ``n`` float32
     with ``out=``, the kind of call the runtime's loop makes 8 times a step (best of
@@ -453,9 +467,10 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
     the other can land in different phases of it; taking turns gives each engine the
     same mix, and the per-pass medians (``pass_medians_us``) show the swing.
 
-    Each block starts after a pause of ``settle_seconds``, so that the worker threads
-    of the previous engine (torch's OpenMP pool, onnxruntime's), which spin for a
-    while after their last call, are idle on this 2-core machine. (Without it the
+    Each block starts after a pause of ``settle_seconds`` (busy: see :func:`settle`),
+    so that the worker threads of the previous engine (torch's OpenMP pool,
+    onnxruntime's), which spin for a while after their last call, are idle on this
+    2-core machine. (Without it the
     first row, right after the engines' cross-check, ran 1.3 to 1.8 times slower
     than the next row, the same call, in 3 of 6 runs; with it, in 2 of 14, which is
     no more often than between any two rows here: the machine's own swings.)"""
@@ -470,7 +485,7 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
                 with threads(e.single, torch_too=e.torch):
                     if id(e) not in fns:
                         fns[id(e)] = e.setup(feed)
-                    time.sleep(settle_seconds)
+                    settle(settle_seconds)
                     n = -(-rounds // passes)
                     warmup = WARMUP_SECONDS if k == 0 else WARMUP_SECONDS / 4  # later passes: already warm once
                     times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=warmup))
