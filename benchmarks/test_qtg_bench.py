@@ -18,6 +18,12 @@ def test_parse_batches():
             bench.parse_batches(bad)
 
 
+def test_range():
+    assert bench._range([158.04, 255.3, 201.0]) == "158-255"
+    assert bench._range([15.66, 15.66]) == "15.7"
+    assert bench._range([980.0, 16940.2]) == "980-16,940"
+
+
 def test_time_calls_counts_rounds():
     calls = []
     t = bench.time_calls(lambda: calls.append(1), rounds=7, max_seconds=10, warmup_seconds=0)
@@ -68,6 +74,8 @@ def test_qtg_bench_json(tmp_path, capsys):
     macs = doc["model"]["macs_per_transition"]
     for r in rows:
         assert r["rounds"] >= 3 and r["passes"] == doc["passes"] == 3  # --rounds 3: one call per pass
+        lo, hi = min(r["pass_medians_us"]), max(r["pass_medians_us"])
+        assert lo <= r["median_us"] <= hi and r["pass_range"] == bench._range([lo, hi])
         assert r["per_transition_us"] == pytest.approx(r["median_us"] / r["batch"])
         assert r["budget_ratio"] == pytest.approx(r["median_us"] / r["batch"] / 330.0)
         if r["engine"] == "onnxruntime":

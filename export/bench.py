@@ -497,6 +497,7 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
             row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t), passes=len(times[id(e)]),
                        median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
                        pass_medians_us=[float(np.median(x)) for x in times[id(e)]],
+                       pass_range=_range(float(np.median(x)) for x in times[id(e)]),
                        per_transition_us=med / b, transitions_per_s=b / med * 1e6,
                        macs_per_transition=e.macs,
                        gflops=(2.0 * e.macs * b / (med * 1e3)) if e.macs else None,
@@ -513,11 +514,19 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
 
 COLUMNS = [  # (header, key, format)
     ("engine", "engine", "{:16s}"), ("threads", "threads", "{:>7s}"), ("batch", "batch", "{:>5d}"),
-    ("rounds", "rounds", "{:>6d}"), ("median µs", "median_us", "{:>10.1f}"), ("p99 µs", "p99_us", "{:>10.1f}"),
+    ("rounds", "rounds", "{:>6d}"), ("median µs", "median_us", "{:>10.1f}"), ("passes µs", "pass_range", "{}"),
+    ("p99 µs", "p99_us", "{:>10.1f}"),
     ("µs/trans", "per_transition_us", "{:>9.2f}"), ("trans/s", "transitions_per_s", "{:>10,.0f}"),
     ("MACs/trans", "macs_per_transition", "{:>11,d}"), ("GFLOP/s", "gflops", "{:>7.2f}"),
     ("×budget", "budget_ratio", "{:>7.3f}"), ("×ORT", "vs_onnxruntime", "{:>5.2f}"),
 ]
+
+
+def _range(values):
+    """``"lo-hi"`` of the values, to 3 significant digits (or one value)."""
+    v = sorted(values)
+    lo, hi = (f"{x:,.3g}" if x < 1000 else f"{x:,.0f}" for x in (v[0], v[-1]))
+    return lo if lo == hi else f"{lo}-{hi}"
 
 
 def format_table(rows):
