@@ -136,3 +136,18 @@ def test_size_sweep_sizes_and_json(tmp_path, capsys):
     assert (row["latent"], row["hidden"], row["gru"]) == (8, 16, 8)
     assert row["qtg_macs"] < row["rtn_macs"] and row["run_us"] > 0 and row["generate_us"] > 0
     assert "    8     16    8" in capsys.readouterr().out
+
+
+def test_swing_script(tmp_path, capsys):
+    """benchmarks/swing.py: a short continuous series and a pause comparison."""
+    import swing
+
+    out = tmp_path / "swing.json"
+    assert swing.main(["--seconds", "0", "--block", "3", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())["results"]["continuous"]
+    assert res["blocks"] >= 1 and 0 < res["min"] <= res["median"] <= res["max"]
+    calls = []
+    got = swing.pauses(lambda: calls.append(1), blocks=8, calls=2, pause=0.0, warmup=0.0)
+    assert [len(got["sleep"]), len(got["busy"])] == [4, 4] and len(calls) >= 16
+    assert swing.main(["--call", "generate", "--pauses", "--seconds", "0", "--block", "2"]) == 0
+    assert "sleep" in capsys.readouterr().out

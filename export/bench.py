@@ -425,7 +425,7 @@ def sgemm_gflops(n=512, seconds=0.5):
 
 
 SETTLE_SECONDS = 0.3  # pause before each row: the previous engine's spinning thread pools go idle
-WARMUP_SECONDS = 0.2
+WARMUP_SECONDS = 0.2  # each block: a core here runs slow for ~0.1-0.2 s after a pause (benchmarks/swing.py --pauses)
 PASSES = 5  # interleaved passes over the engines at each batch size (see measure)
 
 
@@ -487,8 +487,7 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
                         fns[id(e)] = e.setup(feed)
                     settle(settle_seconds)
                     n = -(-rounds // passes)
-                    warmup = WARMUP_SECONDS if k == 0 else WARMUP_SECONDS / 4  # later passes: already warm once
-                    times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=warmup))
+                    times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=WARMUP_SECONDS))
                 if progress:
                     progress(f"batch {b}, pass {k + 1}/{passes}: {e.name} ({e.threads})")
         for e in engines:
