@@ -151,3 +151,39 @@ def test_swing_script(tmp_path, capsys):
     assert [len(got["sleep"]), len(got["busy"])] == [4, 4] and len(calls) >= 16
     assert swing.main(["--call", "generate", "--pauses", "--seconds", "0", "--block", "2"]) == 0
     assert "sleep" in capsys.readouterr().out
+
+
+def test_summarize_runs(tmp_path, capsys):
+    """benchmarks/summarize_runs.py: the goal figures and counts of qtg bench JSON files."""
+    import summarize_runs
+
+    def doc(run, gen, ort1, run256, gen256, ort256, when):
+        rows = [dict(engine="numpy run", threads="1", batch=1, median_us=run),
+                dict(engine="numpy generate", threads="1", batch=1, median_us=gen),
+                dict(engine="onnxruntime", threads="1", batch=1, median_us=ort1),
+                dict(engine="numpy run", threads="default", batch=256, median_us=run256),
+                dict(engine="numpy generate", threads="default", batch=256, median_us=gen256),
+                dict(engine="onnxruntime", threads="default", batch=256, median_us=ort256)]
+        return dict(time=when, ufunc_call_us=0.3, rows=rows)
+
+    a, b = doc(150, 300, 500, 10.0, 20.0, 12.0, "2026-12-13T12:00:00"), doc(250, 340, 400, 12.0, 15.0, 12.0, "2026-12-13T12:30:00")
+    s = summarize_runs.summarize(a)
+    assert s["run_vs_ort"] == pytest.approx(0.3) and s["generate_tput"] == pytest.approx(0.6) and s["big"] == 256
+    paths = []
+    for i, d in enumerate((a, b)):
+        paths.append(tmp_path / f"{i}.json")
+        paths[-1].write_text(json.dumps(d))
+    assert summarize_runs.main([str(p) for p in paths]) == 0
+    out = capsys.readouterr().out
+    assert "| 12:00 | 0.30 | 150 | 300 | 500 | 0.30 | 0.60 | 1.20 | 0.60 |" in out
+    assert "| **median of 2** | | **200** | **320** |" in out
+    assert "| `model.run` batch 1 ≤ 200 µs | 200 | 1 of 2 |" in out
+    assert "default threads ≥ 0.8 | 0.70 | 1 of 2 |" in out  # generate: 0.6 and 0.8
+    with pytest.raises(ValueError, match="no rows"):
+        summarize_runs.summarize(dict(rows=[]))
+    with pytest.raises(ValueError, match="no row 'numpy generate'"):
+        summarize_runs.summarize(dict(rows=a["rows"][:1]))
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(SystemExit):
+        summarize_runs.main([str(tmp_path / "bad.json")])
+    assert "bad.json: no rows" in capsys.readouterr().err
