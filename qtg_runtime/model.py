@@ -19,7 +19,8 @@ The forward pass exists twice:
   next step *and* the next offset; the encoder, the output layer and the
   normalisation fold into constant matrices and per-call biases, and all ``T``
   frames are decoded with one product after the loop. A step is that product and
-  8 ufunc calls at batch 1 (9 above), on preallocated per-thread buffers; see
+  8 ufunc calls at batch 1 (9 above), on preallocated per-thread buffers; every
+  matrix and buffer starts on a 64-byte boundary (:func:`_aligned`); see
   :func:`_fold`, :func:`_workspace` and :func:`_recurrence`.
 
 Threads: a :class:`Model` is immutable and safe to call from many threads at once
