@@ -33,7 +33,7 @@ test: venv
 	$(VPY) -m pytest $(TEST_PATHS) $(QUICK_BENCH) -q
 
 bench: venv
-	$(VPY) -m pytest benchmarks --benchmark-only
+	$(VPY) -m pytest benchmarks --benchmark-only --benchmark-warmup=on
 
 clean-venv:
 	rm -rf $(VENV)
