@@ -413,6 +413,19 @@ def _einsum_vecdot(a, b):
 _vecdot = getattr(np, "vecdot", _einsum_vecdot)  # np.vecdot (numpy >= 2.0) is one call too, and faster
 
 
+def _heading_trig(q0):
+    """``(B, 4)`` ``[cos a, cos a/2, sin a, sin a/2]`` of the heading angle ``a`` of root
+    rotations ``q0`` ``(B, 4)`` (any scale): ``a = atan2(fx, fz)`` of the ground-plane
+    forward axis they give. One rotation is done on Python floats (a few NumPy calls
+    cost more than the arithmetic)."""
+    if len(q0) == 1:
+        w, x, y, z = q0[0].tolist()
+        a = math.atan2(2.0 * (x * z + w * y), w * w - x * x - y * y + z * z)
+        return np.array([[math.cos(a), math.cos(0.5 * a), math.sin(a), math.sin(0.5 * a)]])
+    f = _vecdot((q0 @ _HEADING).reshape(len(q0), 2, 4), q0[:, None])  # (fx, fz)
+    return np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _HALF + _SHIFT)
+
+
 def _to_model_space(root, rot, norm2):
     """Relativise context frames to the first, as :func:`qtg_runtime.space.relativise`
     and then :func:`qtg_runtime.space.canonical_signs` do, in few NumPy calls.
@@ -425,10 +438,7 @@ def _to_model_space(root, rot, norm2):
     quaternion]``: ``local = (world - offset) @ T7``.
     """
     B, J = rot.shape[0], rot.shape[2]
-    q0 = root[:, 0, 3:]
-    f = _vecdot((q0 @ _HEADING).reshape(B, 2, 4), q0[:, None])  # (fx, fz)
-    trig = np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _HALF + _SHIFT)  # (cos a, cos a/2, sin a, sin a/2)
-    T7 = (trig @ _FRAME).reshape(B, 7, 7)
+    T7 = (_heading_trig(root[:, 0, 3:]) @ _FRAME).reshape(B, 7, 7)
     T7[:, 1, 1] = 1.0
     offset = root[:, :1] * _ORIGIN  # ground point under the first root
     local = np.matmul(root - offset, T7)

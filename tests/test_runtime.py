@@ -544,6 +544,20 @@ def test_fast_path_arrays_are_aligned(model, sample):
         assert not misaligned, (B, misaligned)
 
 
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 32 - 1))
+def test_heading_of_one_rotation_matches_the_batched_formula(seed):
+    """The Python-float path for a single root rotation and the vectorised one agree,
+    and both give the heading of qtg_runtime.space.reference."""
+    rng = np.random.default_rng(seed)
+    q = rng.standard_normal((5, 4)) * rng.uniform(0.1, 10.0, size=(5, 1))
+    batched = rm._heading_trig(q)
+    single = np.concatenate([rm._heading_trig(q[i:i + 1]) for i in range(5)])
+    np.testing.assert_allclose(single, batched, rtol=0, atol=1e-14)
+    _, heading = space.reference(np.zeros((5, 3)), quat.normalize(q))  # (w, 0, y, 0): cos, sin of a/2
+    np.testing.assert_allclose(np.abs(batched[:, [1, 3]]), np.abs(heading[:, [0, 2]]), atol=1e-12)
+
+
 def test_einsum_vecdot_matches_numpy_vecdot():
     """The numpy < 2.0 fallback for np.vecdot gives the same numbers, broadcasting included."""
     rng = np.random.default_rng(3)
