@@ -39,8 +39,9 @@ def test_result_files_the_readmes_cite_are_in_the_repository():
     """Every benchmarks/results/ file (or glob) README.md and benchmarks/README.md point
     to exists, and is tracked by git (an ignore rule once hid them from commits)."""
     root = README.parent
-    tracked = set(subprocess.run(["git", "ls-files", "benchmarks/results"], cwd=root, capture_output=True,
-                                 text=True).stdout.split())
+    git = subprocess.run(["git", "ls-files", "benchmarks/results"], cwd=root, capture_output=True, text=True)
+    in_git = git.returncode == 0  # not in a source copy without .git
+    tracked = set(git.stdout.split())
     cited = set()
     for doc in (README, root / "benchmarks" / "README.md"):
         cited |= set(re.findall(r"benchmarks/results/([\w.?*-]+)", doc.read_text()))
@@ -48,6 +49,6 @@ def test_result_files_the_readmes_cite_are_in_the_repository():
     for pattern in sorted(cited):
         found = sorted(root.glob(f"benchmarks/results/{pattern}"))
         assert found, f"benchmarks/results/{pattern}: no such file"
-        if tracked:  # a git checkout (CI clones): the files must be committed
+        if in_git:  # a git checkout (CI clones): the files must be committed
             missing = [p.name for p in found if f"benchmarks/results/{p.name}" not in tracked]
             assert not missing, f"not committed: {missing}"
