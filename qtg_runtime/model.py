@@ -344,9 +344,7 @@ class Model:
             return np.zeros(lead + (T, 3), dtype), np.zeros(lead + (T, J, 4), dtype)
         # The 4 context frames in float64: every rotation (B, 4, J, 4), and the root's
         # [position, rotation] (B, 4, 7), which the heading transform acts on.
-        rot = np.empty((B, 4, J, 4))
-        rot[:, :2] = qp.reshape(B, 2, J, 4)
-        rot[:, 2:] = qt.reshape(B, 2, J, 4)
+        rot = np.concatenate((qp.reshape(B, 2, J, 4), qt.reshape(B, 2, J, 4)), axis=1, dtype=np.float64)
         root = np.empty((B, 4, 7))
         root[:, :2, :3] = pr.reshape(B, 2, 3)
         root[:, 2:, :3] = tr.reshape(B, 2, 3)
@@ -393,16 +391,17 @@ _HEADING = np.zeros((4, 8))
 _HEADING[[2, 3, 0, 1], [0, 1, 2, 3]] = 1.0
 _HEADING[[0, 1, 2, 3], [4, 5, 6, 7]] = [1.0, -1.0, -1.0, 1.0]
 # The 7x7 transform of [root position, root quaternion] as row vectors, from
-# [cos a, cos a/2, sin a, sin a/2]: positions turn by -a about +Y, the quaternion is
-# multiplied by inv(heading) from the left; entry (1, 1) is 1 (set apart).
-_FRAME = np.zeros((4, 49))
-for (_r, _c), (_k, _sign) in {(0, 0): (0, 1), (2, 2): (0, 1), (0, 2): (2, 1), (2, 0): (2, -1),
+# [cos a, cos a/2, sin a, sin a/2, 1]: positions turn by -a about +Y (height kept),
+# the quaternion is multiplied by inv(heading) from the left.
+_FRAME = np.zeros((5, 49))
+for (_r, _c), (_k, _sign) in {(0, 0): (0, 1), (2, 2): (0, 1), (0, 2): (2, 1), (2, 0): (2, -1), (1, 1): (4, 1),
                               (3, 3): (1, 1), (4, 4): (1, 1), (5, 5): (1, 1), (6, 6): (1, 1),
                               (5, 3): (3, 1), (1 + 3, 6): (3, 1), (6, 4): (3, -1), (3, 5): (3, -1)}.items():
     _FRAME[_k, 7 * _r + _c] = _sign
 _ORIGIN = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-_HALF = np.array([1.0, 0.5, 1.0, 0.5])  # a -> (a, a/2, a, a/2); then sin x = cos(x - pi/2)
-_SHIFT = np.array([0.0, 0.0, -0.5 * np.pi, -0.5 * np.pi])
+# a -> (a, a/2, a - pi/2, a/2 - pi/2, 0): their cosines are the five numbers above.
+_HALF = np.array([1.0, 0.5, 1.0, 0.5, 0.0])
+_SHIFT = np.array([0.0, 0.0, -0.5 * np.pi, -0.5 * np.pi, 0.0])
 
 
 def _einsum_vecdot(a, b):
@@ -414,14 +413,14 @@ _vecdot = getattr(np, "vecdot", _einsum_vecdot)  # np.vecdot (numpy >= 2.0) is o
 
 
 def _heading_trig(q0):
-    """``(B, 4)`` ``[cos a, cos a/2, sin a, sin a/2]`` of the heading angle ``a`` of root
+    """``(B, 5)`` ``[cos a, cos a/2, sin a, sin a/2, 1]`` of the heading angle ``a`` of root
     rotations ``q0`` ``(B, 4)`` (any scale): ``a = atan2(fx, fz)`` of the ground-plane
     forward axis they give. One rotation is done on Python floats (a few NumPy calls
     cost more than the arithmetic)."""
     if len(q0) == 1:
         w, x, y, z = q0[0].tolist()
         a = math.atan2(2.0 * (x * z + w * y), w * w - x * x - y * y + z * z)
-        return np.array([[math.cos(a), math.cos(0.5 * a), math.sin(a), math.sin(0.5 * a)]])
+        return np.array([[math.cos(a), math.cos(0.5 * a), math.sin(a), math.sin(0.5 * a), 1.0]])
     f = _vecdot((q0 @ _HEADING).reshape(len(q0), 2, 4), q0[:, None])  # (fx, fz)
     return np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _HALF + _SHIFT)
 
@@ -439,7 +438,6 @@ def _to_model_space(root, rot, norm2):
     """
     B, J = rot.shape[0], rot.shape[2]
     T7 = (_heading_trig(root[:, 0, 3:]) @ _FRAME).reshape(B, 7, 7)
-    T7[:, 1, 1] = 1.0
     offset = root[:, :1] * _ORIGIN  # ground point under the first root
     local = np.matmul(root - offset, T7)
     rot[:, :, 0] = local[:, :, 3:]
