@@ -1,17 +1,22 @@
 """How this machine's speed swings: one call timed in blocks, over and over.
 
 A shared virtual machine runs the same call at different speeds from one second to
-the next. This script times one NumPy-runtime call (batch 1, numpy's BLAS on one
-thread) in blocks of ``--block`` calls for ``--seconds`` seconds and prints the
-spread of the block medians; with ``--pauses`` it instead alternates a 0.3 s pause
-before each block, slept (``time.sleep``) or busy (:func:`qtg_export.bench.settle`),
-to show what an idle core costs the next block.
+the next. This script times one NumPy-runtime call (batch 1 by default, numpy's BLAS
+on one thread unless ``--default-threads``) in blocks of ``--block`` calls for
+``--seconds`` seconds and prints the spread of the block medians; with ``--pauses``
+it instead alternates a 0.3 s pause before each block, slept (``time.sleep``) or busy
+(:func:`qtg_export.bench.settle`), to show what an idle core costs the next block;
+with ``--neighbour`` it times an element-wise NumPy pass alone and beside a process
+that busy-loops on the other core.
 
-    .venv/bin/python benchmarks/swing.py [--call run|generate] [--seconds 20] [--block 200] [--pauses [--warmup S]] [--json OUT]
+    .venv/bin/python benchmarks/swing.py [--call run|generate] [--batch 1] [--default-threads]
+        [--seconds 20] [--block 200] [--pauses [--warmup S] | --neighbour] [--json OUT]
 """
 
 import argparse
+import contextlib
 import json
+import subprocess
 import sys
 import time
 
@@ -54,6 +59,25 @@ def pauses(fn, blocks, calls, pause=0.3, warmup=0.05):
     return out
 
 
+def neighbour(blocks=10, n=200_000, calls=200, seconds=1.5):
+    """``{"alone": [...], "beside a spinner": [...]}``: µs per ``np.multiply`` of ``n``
+    float64 (out=), medians of blocks of ``calls``; each second block runs while a
+    separate Python process busy-loops for ``seconds``."""
+    a = np.random.default_rng(0).random(n)
+    out = np.empty_like(a)
+    fn = lambda: np.multiply(a, 1.0001, out=out)  # noqa: E731
+    res = {"alone": [], "beside a spinner": []}
+    for _ in range(blocks):
+        res["alone"].append(block_median_us(fn, calls))
+        spin = subprocess.Popen([sys.executable, "-c", f"import time\nt = time.time() + {seconds}\nwhile time.time() < t: pass"])
+        try:
+            time.sleep(0.2)  # the spinner is up
+            res["beside a spinner"].append(block_median_us(fn, calls))
+        finally:
+            spin.wait()
+    return res
+
+
 def summary(values):
     p = np.percentile(values, [0, 25, 50, 75, 100])
     return dict(blocks=len(values), min=p[0], p25=p[1], median=p[2], p75=p[3], max=p[4])
@@ -65,37 +89,49 @@ def main(argv=None):
     p.add_argument("--call", choices=("run", "generate"), default="run")
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--block", type=int, default=200, help="calls per block (default 200)")
+    p.add_argument("--batch", type=int, default=1, help="transitions per call (default 1)")
+    p.add_argument("--default-threads", dest="default_threads", action="store_true",
+                   help="leave numpy's BLAS its default threads (default: one thread)")
     p.add_argument("--pauses", action="store_true", help="compare slept and busy pauses before each block")
+    p.add_argument("--neighbour", action="store_true",
+                   help="time an element-wise pass alone and beside a process busy-looping on the other core")
     p.add_argument("--warmup", type=float, default=0.05, help="seconds of warm-up calls after each pause (default 0.05)")
     p.add_argument("--json")
     a = p.parse_args(argv)
-    if a.block < 1 or a.seconds < 0:
-        p.error("--block must be at least 1 and --seconds not negative")
+    if a.block < 1 or a.seconds < 0 or a.batch < 1:
+        p.error("--block and --batch must be at least 1 and --seconds not negative")
+    if a.pauses and a.neighbour:
+        p.error("--pauses and --neighbour are two different measurements: give one")
     from threadpoolctl import threadpool_limits
 
-    model = bench.load_runtime(a.model or bench.SHIPPED_NPZ)
-    x = bench.load_inputs(1).batch(1)
-    if a.call == "run":
-        fn = lambda: model.run(x["past"], x["target"])  # noqa: E731
+    if a.neighbour:
+        res = {k: summary(v) for k, v in neighbour().items()}
+        what = "np.multiply of 200,000 float64, out=, blocks of 200 calls"
     else:
-        args = (x["past_root"], x["past_rot"], x["target_root"], x["target_rot"])
-        fn = lambda: model.generate_transition(*args)  # noqa: E731
-    with threadpool_limits(limits=1):
-        block_median_us(fn, 50)  # warm up
-        if a.pauses:
-            per_block = 0.3 + a.warmup + a.block * block_median_us(fn, 50) * 1e-6
-            res = {k: summary(v) for k, v in pauses(fn, max(8, 8 * round(a.seconds / per_block / 8)), a.block,
-                                                               warmup=a.warmup).items()}
+        model = bench.load_runtime(a.model or bench.SHIPPED_NPZ)
+        x = bench.load_inputs(a.batch).batch(a.batch)
+        if a.call == "run":
+            fn = lambda: model.run(x["past"], x["target"])  # noqa: E731
         else:
-            res = {"continuous": summary(series(fn, a.seconds, a.block))}
-    print(f"model.{a.call if a.call == 'run' else 'generate_transition'}, batch 1, one thread, "
-          f"blocks of {a.block} calls: block medians in µs")
+            args = (x["past_root"], x["past_rot"], x["target_root"], x["target_rot"])
+            fn = lambda: model.generate_transition(*args)  # noqa: E731
+        with contextlib.nullcontext() if a.default_threads else threadpool_limits(limits=1):
+            bench.time_calls(fn, rounds=3, max_seconds=0, warmup_seconds=0.2)  # warm up
+            if a.pauses:
+                per_block = 0.3 + a.warmup + a.block * block_median_us(fn, 3) * 1e-6
+                res = {k: summary(v) for k, v in pauses(fn, max(8, 8 * round(a.seconds / per_block / 8)), a.block,
+                                                               warmup=a.warmup).items()}
+            else:
+                res = {"continuous": summary(series(fn, a.seconds, a.block))}
+        what = (f"model.{a.call if a.call == 'run' else 'generate_transition'}, batch {a.batch}, "
+                f"{'default threads' if a.default_threads else 'one thread'}, blocks of {a.block} calls")
+    print(f"{what}: block medians in µs")
     for k, s in res.items():
-        print(f"  {k:10s} {s['blocks']:5d} blocks: min {s['min']:.0f}  p25 {s['p25']:.0f}  median {s['median']:.0f}  "
+        print(f"  {k:16s} {s['blocks']:5d} blocks: min {s['min']:.0f}  p25 {s['p25']:.0f}  median {s['median']:.0f}  "
               f"p75 {s['p75']:.0f}  max {s['max']:.0f}")
     if a.json:
         from qtg_runtime import bvh
-        bvh.atomic_write_bytes(a.json, (json.dumps(dict(call=a.call, block=a.block, results=res), indent=1) + "\n").encode())
+        bvh.atomic_write_bytes(a.json, (json.dumps(dict(what=what, results=res), indent=1) + "\n").encode())
     return 0
 
 

@@ -151,6 +151,12 @@ def test_swing_script(tmp_path, capsys):
     assert [len(got["sleep"]), len(got["busy"])] == [4, 4] and len(calls) >= 16
     assert swing.main(["--call", "generate", "--pauses", "--seconds", "0", "--block", "2"]) == 0
     assert "sleep" in capsys.readouterr().out
+    assert swing.main(["--batch", "3", "--default-threads", "--seconds", "0", "--block", "2"]) == 0
+    assert "batch 3, default threads" in capsys.readouterr().out
+    side = swing.neighbour(blocks=2, n=1000, calls=3, seconds=0.3)
+    assert [len(side["alone"]), len(side["beside a spinner"])] == [2, 2] and min(side["alone"]) > 0
+    with pytest.raises(SystemExit):
+        swing.main(["--pauses", "--neighbour"])
 
 
 def test_summarize_runs(tmp_path, capsys):
