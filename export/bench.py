@@ -424,7 +424,7 @@ def sgemm_gflops(n=512, seconds=0.5):
     return 2.0 * n ** 3 / (np.median(t) * 1e3)
 
 
-SETTLE_SECONDS = 0.3  # pause before each row: the previous engine's spinning thread pools go idle
+SETTLE_SECONDS = 0.3  # pause before each block: the previous engine's spinning thread pools go idle
 WARMUP_SECONDS = 0.2  # each block: a core here runs slow for ~0.1-0.2 s after a pause (benchmarks/swing.py --pauses)
 PASSES = 5  # interleaved passes over the engines at each batch size (see measure)
 
@@ -470,11 +470,11 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
     Each block starts after a pause of ``settle_seconds`` (busy: see :func:`settle`),
     so that the worker threads of the previous engine (torch's OpenMP pool,
     onnxruntime's), which spin for a while after their last call, are idle on this
-    2-core machine. (Without it the
-    first row, right after the engines' cross-check, ran 1.3 to 1.8 times slower
-    than the next row, the same call, in 3 of 6 runs; with it, in 2 of 14, which is
-    no more often than between any two rows here: the machine's own swings.)"""
+    2-core machine. (Without it the first row, right after the engines' cross-check,
+    ran 1.3 to 1.8 times slower than the next row, the same call, in 3 of 6 runs;
+    with it, in 2 of 14, no more often than between any two rows here.)"""
     passes = max(1, min(passes, rounds))
+    per_pass = -(-rounds // passes)
     rows = []
     for b in batches:
         feed = inputs.batch(b)
@@ -486,8 +486,8 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
                     if id(e) not in fns:
                         fns[id(e)] = e.setup(feed)
                     settle(settle_seconds)
-                    n = -(-rounds // passes)
-                    times[id(e)].append(time_calls(fns[id(e)], n, max_seconds / passes, warmup_seconds=WARMUP_SECONDS))
+                    times[id(e)].append(time_calls(fns[id(e)], per_pass, max_seconds / passes,
+                                                   warmup_seconds=WARMUP_SECONDS))
                 if progress:
                     progress(f"batch {b}, pass {k + 1}/{passes}: {e.name} ({e.threads})")
         for e in engines:

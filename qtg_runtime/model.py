@@ -56,8 +56,8 @@ META_KEY = "meta"
 _CHUNK = 64
 _CACHED_SIZES = 4
 # Every array of the fast path starts on a 64-byte boundary (a cache line, and the
-# width of the widest SIMD loads): the same step product ran ~7% slower at batch 1
-# when its matrix started 16 bytes past one, as plain allocations may.
+# width of the widest SIMD loads): a batch-1 call took ~8% longer when the step
+# matrix started 16 bytes past one, as plain (16-byte aligned) allocations may.
 _ALIGN = 64
 
 
@@ -399,9 +399,10 @@ for (_r, _c), (_k, _sign) in {(0, 0): (0, 1), (2, 2): (0, 1), (0, 2): (2, 1), (2
                               (5, 3): (3, 1), (1 + 3, 6): (3, 1), (6, 4): (3, -1), (3, 5): (3, -1)}.items():
     _FRAME[_k, 7 * _r + _c] = _sign
 _ORIGIN = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
-# a -> (a, a/2, a - pi/2, a/2 - pi/2, 0): their cosines are the five numbers above.
-_HALF = np.array([1.0, 0.5, 1.0, 0.5, 0.0])
-_SHIFT = np.array([0.0, 0.0, -0.5 * np.pi, -0.5 * np.pi, 0.0])
+# a -> a * _TRIG_SCALE + _TRIG_SHIFT = (a, a/2, a - pi/2, a/2 - pi/2, 0): their
+# cosines are the five numbers above.
+_TRIG_SCALE = np.array([1.0, 0.5, 1.0, 0.5, 0.0])
+_TRIG_SHIFT = np.array([0.0, 0.0, -0.5 * np.pi, -0.5 * np.pi, 0.0])
 
 
 def _einsum_vecdot(a, b):
@@ -422,7 +423,7 @@ def _heading_trig(q0):
         a = math.atan2(2.0 * (x * z + w * y), w * w - x * x - y * y + z * z)
         return np.array([[math.cos(a), math.cos(0.5 * a), math.sin(a), math.sin(0.5 * a), 1.0]])
     f = _vecdot((q0 @ _HEADING).reshape(len(q0), 2, 4), q0[:, None])  # (fx, fz)
-    return np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _HALF + _SHIFT)
+    return np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _TRIG_SCALE + _TRIG_SHIFT)
 
 
 def _to_model_space(root, rot, norm2):
