@@ -44,7 +44,7 @@ def test_result_files_the_readmes_cite_are_in_the_repository():
     tracked = set(git.stdout.split())
     cited = set()
     for doc in (README, root / "benchmarks" / "README.md"):
-        cited |= set(re.findall(r"benchmarks/results/([\w.?*-]+)", doc.read_text()))
+        cited |= set(re.findall(r"benchmarks/results/([\w.?*\[\]-]+)", doc.read_text()))
     assert cited, "no result files cited"
     for pattern in sorted(cited):
         found = sorted(root.glob(f"benchmarks/results/{pattern}"))
