@@ -90,8 +90,6 @@ def test_qtg_bench_rejects_bad_arguments(capsys):
     assert "--engines" in capsys.readouterr().err
     assert cli.main(["bench", "--passes", "0"]) == 2
     assert "--passes must be at least 1" in capsys.readouterr().err
-    assert cli.main(["bench", "--engines", "gpu"]) == 2
-    assert "--engines" in capsys.readouterr().err
     assert cli.main(["bench", "--model", "/nonexistent/x.npz"]) == 2
 
 

@@ -493,10 +493,10 @@ def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle
         for e in engines:
             t = np.concatenate(times[id(e)])
             med = float(np.median(t))
-            row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t), passes=len(times[id(e)]),
+            pass_medians = [float(np.median(x)) for x in times[id(e)]]
+            row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t), passes=len(pass_medians),
                        median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
-                       pass_medians_us=[float(np.median(x)) for x in times[id(e)]],
-                       pass_range=_range(float(np.median(x)) for x in times[id(e)]),
+                       pass_medians_us=pass_medians, pass_range=_range(pass_medians),
                        per_transition_us=med / b, transitions_per_s=b / med * 1e6,
                        macs_per_transition=e.macs,
                        gflops=(2.0 * e.macs * b / (med * 1e3)) if e.macs else None,
