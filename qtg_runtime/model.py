@@ -672,7 +672,7 @@ def _workspace(fold, B):
     offsets = buf[2:, 4 * G:4 * G + L].transpose(2, 0, 1)  # (B, T, L): o_1 .. o_T
     if B == 1:
         M = _aligned(fold["M"])  # private copy: row S - 1 gets the call's constants
-        ws.update(M=M, M_const=M[S - 1, :3 * G], tv1=ws["x0"][0, 2 * L:], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=np.ones(2 * G, np.float32),
+        ws.update(M=M, M_const=M[S - 1, :3 * G], tv1=ws["x0"][0, 2 * L:], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=_aligned(np.ones(2 * G)),
                   last_in=buf[T, 3 * G:3 * G + S, 0], last_out=buf[T + 1, 4 * G:4 * G + L, 0],
                   e2=e[0, 2], offsets=offsets[0], z_out=ws["z"][0, :, :L], ext2=ws["ext"][0],
                   blend_out=ws["blend"][0], y_add=ws["y"])

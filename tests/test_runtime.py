@@ -537,7 +537,7 @@ def test_fast_path_arrays_are_aligned(model, sample):
     for B in (1, 5):
         model.run(ctx[:B, :2], ctx[:B, 2:])
         ws = model._workspace(B)
-        names = ["M", "buf", "centred", "a", "a_tmp", "e", "x0", "z", "h1", "h1_tmp", "y", "yy", "norm", "norm_j", "ext", "blend"]
+        names = ["M", "buf", "centred", "a", "a_tmp", "e", "x0", "z", "h1", "h1_tmp", "y", "yy", "norm", "norm_j", "ext", "blend"] + (["one"] if B == 1 else [])
         arrays = {k: ws[k] for k in names}
         arrays.update({f"fold {k}": v for k, v in model._fold.items() if isinstance(v, np.ndarray)})
         misaligned = {k: a.ctypes.data % rm._ALIGN for k, a in arrays.items() if a.ctypes.data % rm._ALIGN}
