@@ -28,7 +28,7 @@ import zipfile
 
 import numpy as np
 
-from qtg_runtime import bvh, quat, skeleton, space
+from qtg_runtime import bvh, files, quat, skeleton, space
 
 CACHE_VERSION = 1
 # Entries every cache of CACHE_VERSION has.
@@ -347,11 +347,14 @@ class Dataset:
 
 def load(path):
     """Load a cache written by :func:`prepare` (no pickle); checks its version."""
+    # Names and headers are checked before any array is read; entries this code does not
+    # know are left unread. A damaged file is a ValueError naming it.
+    known = REQUIRED | {"license", "attribution", "root_mean", "root_std"}
     try:
-        with np.load(os.fspath(path), allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise ValueError(f"{path}: not a QTG dataset cache ({e})") from None
+        with files.NpzReader(path) as reader:
+            data = {k: reader.read(k) for k in reader.names if k in known}
+    except files.NpzError as e:
+        raise ValueError(f"{path}: not a QTG dataset cache ({e.detail})") from None
     if "version" not in data:
         raise ValueError(f"{path}: not a QTG dataset cache (no 'version' entry)")
     if int(data["version"]) != CACHE_VERSION:

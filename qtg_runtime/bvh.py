@@ -10,12 +10,11 @@ import dataclasses
 import gzip
 import io
 import os
-import tempfile
 import zlib
 
 import numpy as np
 
-from . import quat
+from . import files, quat
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 
@@ -381,21 +380,5 @@ def save(path, motion, precision=6):
     atomic_write_bytes(path, data)
 
 
-def atomic_write_bytes(path, data):
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
-    The file gets the usual permissions of a new file (0666 less the umask), not
-    the temporary file's 0600."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        umask = os.umask(0o22)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+# Kept for the modules that import it from here; the one definition is in qtg_runtime.files.
+atomic_write_bytes = files.atomic_write_bytes
