@@ -29,6 +29,10 @@ import zipfile
 import numpy as np
 
 from qtg_runtime import bvh, files, quat, skeleton, space
+# The clip <-> model conversion lives in the runtime; ``moving_joints`` here is the
+# default joint choice (every joint that moves and the static joints connecting them).
+from qtg_runtime.rig import clip_arrays, model_skeleton, nominal_fps, resample  # noqa: F401
+from qtg_runtime.rig import default_joints as moving_joints  # noqa: F401
 
 CACHE_VERSION = 1
 # Entries every cache of CACHE_VERSION has.
@@ -105,51 +109,6 @@ def iter_sources(source):
         raise ValueError(f"{source}: not a folder, a .tar archive or a .bvh file")
 
 
-def resample(root_pos, rot, fps_in, fps_out):
-    """Resample a clip ``(F, 3)``, ``(F, J, 4)`` from ``fps_in`` to ``fps_out``
-    (linear for positions, slerp for rotations)."""
-    F = root_pos.shape[0]
-    if abs(fps_in - fps_out) < 1e-3 or F < 2:
-        return root_pos, rot
-    t = np.arange(0.0, (F - 1) / fps_in + 1e-9, 1.0 / fps_out) * fps_in
-    i0 = np.minimum(np.floor(t).astype(int), F - 2)
-    a = t - i0
-    pos = root_pos[i0] * (1 - a[:, None]) + root_pos[i0 + 1] * a[:, None]
-    r = quat.slerp(rot[i0], rot[i0 + 1], np.broadcast_to(a[:, None], rot[i0].shape[:-1]))
-    return pos, r
-
-
-def nominal_fps(frame_time):
-    """Frames per second of a BVH ``Frame Time``: the nearest whole rate where the
-    time was evidently rounded (``0.0166667`` is 60 fps, not 59.9999), so that a long
-    clip's resampled frames do not drift off the source frames."""
-    fps = 1.0 / float(frame_time)
-    whole = round(fps)
-    return float(whole) if whole > 0 and abs(fps - whole) <= 1e-5 * fps else fps
-
-
-def moving_joints(motion, tol=1e-6):
-    """Names of the joints whose rotation changes over the clip."""
-    r = quat.abs(motion.rotations)
-    return [n for n, s in zip(motion.names, np.ptp(r, axis=0).max(axis=-1)) if s > tol]
-
-
-def model_skeleton(motion, joints):
-    """Parents and offsets of the model joints, the first being the root; each other
-    joint's parent must be a model joint."""
-    idx = [motion.index(n) for n in joints]
-    parents = []
-    for k, j in enumerate(idx):
-        if k == 0:
-            parents.append(-1)
-            continue
-        p = motion.parents[j]
-        if p not in idx[:k]:
-            raise ValueError(f"model joint {joints[k]!r}: its parent {motion.names[p]!r} is not a model joint listed before it")
-        parents.append(idx.index(p))
-    return idx, np.array(parents), motion.offsets[idx]
-
-
 def _same_skeleton(motion, name, skel, tol=1e-3):
     """Indices of the model joints in clip ``name``, checking that its model skeleton
     (parents, and offsets of every joint but the root) is the first clip's: the cache
@@ -167,15 +126,6 @@ def _same_skeleton(motion, name, skel, tol=1e-3):
         raise ValueError(f"{name}: joint {joints[j]!r} has offset {o[j].tolist()}, but {offsets[j].tolist()} "
                          f"in {first}; one cache holds one skeleton")
     return idx
-
-
-def clip_arrays(motion, idx):
-    """World-space root position ``(F, 3)``, and rotations ``(F, J, 4)`` whose root entry
-    is the root's global rotation and the rest local, of the model joints ``idx``."""
-    g_rot, g_pos = skeleton.forward_kinematics(motion.rotations, motion.positions, motion.parents)
-    rot = motion.rotations[:, idx].copy()
-    rot[:, 0] = g_rot[:, idx[0]]
-    return g_pos[:, idx[0]], quat.unroll(rot, axis=0)
 
 
 def prepare(source, out, config=None, progress=True):

@@ -91,6 +91,13 @@ def abs(q):
     return np.where(q[..., :1] < 0.0, -q, q)
 
 
+def align_signs(q, ref):
+    """``q`` ``(..., 4)`` with each quaternion's sign chosen nearest ``ref`` (broadcast
+    against ``q``): the same rotations, with ``dot(q, ref) >= 0``."""
+    q = np.asarray(q)
+    return np.where(np.sum(q * ref, axis=-1, keepdims=True) < 0.0, -q, q)
+
+
 def unroll(q, axis=0):
     """Hemisphere continuity along ``axis``: flip signs so that neighbours have a
     non-negative dot product. ``q`` is ``(..., 4)`` with time on ``axis``."""

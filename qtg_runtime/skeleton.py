@@ -64,3 +64,29 @@ def remove_heading(root_rot, forward=FORWARD):
     """``root_rot`` with its heading taken out: ``inv(heading) * root_rot``."""
     return quat.inv_mul(heading(root_rot, forward), root_rot)
 
+
+def ancestors(parents, j):
+    """The ancestors of joint ``j``, nearest first: its parent, its parent's parent, ...,
+    the root (an empty list for the root). parents ``(J,)``."""
+    chain = []
+    p = int(parents[j])
+    while p >= 0:
+        chain.append(p)
+        p = int(parents[p])
+    return chain
+
+
+def connected(parents, joints):
+    """The smallest subtree holding ``joints`` (indices): each joint and the joints on
+    its way up to the deepest ancestor they all share (that ancestor included, nothing
+    above it). Sorted indices, parents before children; an empty list for none."""
+    joints = sorted({int(j) for j in joints})
+    if not joints:
+        return []
+    chains = [[j] + ancestors(parents, j) for j in joints]
+    shared = set(chains[0]).intersection(*chains[1:])
+    top = max(shared)  # parents come before children: the deepest shared ancestor
+    keep = set()
+    for chain in chains:
+        keep.update(chain[:chain.index(top) + 1])
+    return sorted(keep)

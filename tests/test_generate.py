@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import qtg_runtime
-from qtg_export import cli, dataset
-from qtg_runtime import baselines, bvh, quat, skeleton, space
+from qtg_export import cli
+from qtg_runtime import baselines, bvh, quat, rig, skeleton, space
 
 WALK = "dataset-2_walk_normal_013.bvh.gz"
 RUN = "dataset-2_run_normal_001.bvh.gz"
@@ -199,13 +199,17 @@ def test_root_under_a_moving_parent(model, sample_dir, tmp_path):
 def test_a_60_fps_clip_is_resampled(model, sample_dir, tmp_path, capsys):
     C = bvh.load(sample_dir / TURN)
     F, J = C.positions.shape[:2]
-    pos, rot = dataset.resample(C.positions.reshape(F, -1), quat.unroll(C.rotations, axis=0), 30.0, 60.0)
+    pos, rot = rig.resample(C.positions.reshape(F, -1), quat.unroll(C.rotations, axis=0), 30.0, 60.0)
     fast = bvh.Motion(names=list(C.names), parents=C.parents, offsets=C.offsets, positions=pos.reshape(-1, J, 3),
                       rotations=rot, frame_time=1 / 60, channels=C.channels, end_sites=C.end_sites)
     bvh.save(tmp_path / "fast.bvh", fast)
     # File frame 80 at 60 fps is frame 40 at 30 fps.
     assert qtg("--clip", tmp_path / "fast.bvh", "--at", 80, "--out", tmp_path / "o.bvh") == 0
-    assert "frames 39-40" in capsys.readouterr().out
+    # Messages give the file's frame numbers: past 78, 80; target 80 + 2 * 31 = 142, 144.
+    printed = capsys.readouterr().out
+    assert "frames 78, 80 (a 60 fps file, resampled to 30 fps)" in printed
+    assert "frames 142, 144 (a 60 fps file" in printed and "ground truth, " in printed and "frames 78-144" in printed
+    assert "39-40" not in printed
     truth = bvh.load(tmp_path / "o.truth.bvh")
     assert abs(truth.frame_time - 1 / 30) < 1e-9
     assert np.allclose(fk(truth)[1], fk(C)[1][39:73], atol=1e-3)
