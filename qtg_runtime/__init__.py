@@ -13,9 +13,10 @@ loads another exported ``.npz``. See :mod:`qtg_runtime.model`.
 import threading
 
 from .model import Model, load_model
+from .rig import transition_between
 
 __version__ = "0.1.0"
-__all__ = ["Model", "load_model", "generate_transition", "default_model", "__version__"]
+__all__ = ["Model", "load_model", "generate_transition", "transition_between", "default_model", "__version__"]
 
 _default = None
 _default_lock = threading.Lock()
