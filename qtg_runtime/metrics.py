@@ -62,31 +62,18 @@ def mae(pred_pose, true_pose):
     return np.abs(pred - true).mean(axis=-1)
 
 
-def align_signs(q, ref):
-    """``q`` ``(..., 4)`` with each quaternion's sign chosen nearest ``ref`` (same
-    rotation, ``dot(q, ref) >= 0``)."""
-    q = np.asarray(q)
-    return np.where(np.sum(q * ref, axis=-1, keepdims=True) < 0.0, -q, q)
-
-
-def hemisphere(true_rot):
-    """The true global quaternions ``(..., T, J, 4)`` made hemisphere-consistent:
-    ``w >= 0`` on the first frame, then each frame nearest the one before it."""
-    q = quat.unroll(np.asarray(true_rot, np.float64), axis=-3)
-    return np.where(q[..., :1, :, :1] < 0.0, -q, q)
-
-
 def l2q(pred_rot, true_rot):
     """LaFAN1's L2Q per frame, ``(..., T)``: the Euclidean norm over all joints and
     components of the difference of global quaternions ``(..., T, J, 4)``.
 
     Both are unit quaternions; each predicted one is signed nearest its true one, so
     the value does not depend on the (arbitrary) sign of either; for truth made
-    hemisphere-consistent with :func:`hemisphere` this is LaFAN1's computation."""
+    hemisphere-consistent with :func:`qtg_runtime.space.canonical_signs` this is
+    LaFAN1's computation."""
     pred, true = _same_shape(pred_rot, true_rot, "quaternions")
     _check_last(pred, "quaternions", 4, 3, "(..., T, J, 4)")
     pred, true = quat.normalize(pred), quat.normalize(true)
-    pred = align_signs(pred, true)
+    pred = quat.align_signs(pred, true)
     return np.sqrt(np.sum((pred - true) ** 2, axis=(-2, -1)))
 
 
@@ -123,7 +110,8 @@ def npss(pred, true):
 
     ``pred``, ``true`` ``(N, T, F)`` sequences, or ``(N, T, J, 4)`` quaternions
     (flattened to ``F = 4 J``; pass global quaternions with the prediction signed
-    nearest the truth, see :func:`align_signs`, :func:`hemisphere`). Per sequence and
+    nearest the truth, see :func:`qtg_runtime.quat.align_signs` and
+    :func:`qtg_runtime.space.canonical_signs`). Per sequence and
     feature: the power spectrum (squared real part of the FFT over time) normalised to
     sum 1, its cumulative sum, and the L1 distance between the two cumulative sums
     (an earth mover's distance); averaged with the true total power as weights. A
@@ -158,21 +146,36 @@ def floor_heights(pos, feet, percentile=FLOOR_PERCENTILE):
     return np.percentile(h, percentile, axis=0)
 
 
-def foot_contacts(pos, feet, floor, height=CONTACT_HEIGHT_CM):
+def foot_contacts(pos, feet, floor, height=CONTACT_HEIGHT_CM, speed=None):
     """Contact and horizontal speed of the foot joints between consecutive frames.
 
     pos ``(..., T, J, 3)``; feet: joint indices; floor ``(len(feet),)`` from
-    :func:`floor_heights`. A foot joint is in contact over the step ``t-1 -> t`` when
-    its height is below ``floor + height`` cm at both frames. Returns
+    :func:`floor_heights`, or ``(..., len(feet))``, one floor per sequence. A foot
+    joint is in contact over the step ``t-1 -> t`` when its height is below
+    ``floor + height`` cm at both frames and, when ``speed`` is given, its horizontal
+    speed over the step is below ``speed`` cm per frame (a planted foot; the
+    default, None, labels by height alone). Returns
     ``(contact (..., T-1, len(feet)) bool, speed (..., T-1, len(feet)) cm per frame)``.
     """
     pos = np.asarray(pos, np.float64)
     _check_last(pos, "positions", 3, 3, "(..., T, J, 3)")
     f = pos[..., list(feet), :]
-    low = f[..., UP] < np.asarray(floor, np.float64) + height
+    floor = np.asarray(floor, np.float64)
+    if floor.ndim > 1:
+        floor = floor[..., None, :]  # one floor per sequence, the same over its frames
+    low = f[..., UP] < floor + height
+    v = horizontal_speed(f)
+    contact = low[..., 1:, :] & low[..., :-1, :]
+    if speed is not None:
+        contact &= v < speed
+    return contact, v
+
+
+def horizontal_speed(f):
+    """Horizontal (ground-plane) speed ``(..., T-1, K)`` in cm per frame of points
+    ``(..., T, K, 3)`` between consecutive frames."""
     step = np.diff(f, axis=-3)
-    horizontal = np.delete(step, UP, axis=-1)
-    return low[..., 1:, :] & low[..., :-1, :], np.linalg.norm(horizontal, axis=-1)
+    return np.linalg.norm(np.delete(step, UP, axis=-1), axis=-1)
 
 
 def foot_skate_cm(pos, feet, floor, height=CONTACT_HEIGHT_CM, speed=SKATE_SPEED_CM):
