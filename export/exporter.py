@@ -28,76 +28,31 @@ import tempfile
 
 import numpy as np
 
+from qtg_runtime import form, space
 from qtg_runtime import model as runtime_model
-from qtg_runtime import space
 
 OPSET = 17
 POSE_TOL = 1e-4  # largest absolute difference of pose vectors between engines
 POS_TOL_CM = 0.01  # largest difference of global joint positions (cm)
+GATE_TOL = 1e-4  # largest difference of the safety gate's confidence
+CHECK_LENGTHS = (1, 10, 60)  # lengths other than the graph's, compared between NumPy and torch
 SAMPLE_DIR = os.path.join(os.path.dirname(os.path.abspath(runtime_model.__file__)), "data", "sample")
 
 
 # ----------------------------------------------------------------------------- checkpoint
 
 def load_checkpoint(path):
-    """A training checkpoint, loaded safely.
+    """A QTG training checkpoint, loaded safely (:func:`qtg_export.checkpoint.load`)."""
+    from . import checkpoint
 
-    ``torch.load(weights_only=True)`` (no pickled code), also accepting the numpy
-    scalars that some checkpoints carry in their optimiser state. The file is copied
-    first, since a running training job may replace it while we read."""
-    import torch
-
-    from .train import CHECKPOINT_VERSION
-
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: no such checkpoint")
-    with tempfile.TemporaryDirectory() as tmp:
-        copy = os.path.join(tmp, "checkpoint.pt")
-        shutil.copyfile(path, copy)
-        safe = [np.dtype, type(np.dtype(np.float64)), type(np.dtype(np.float32)), type(np.dtype(np.int64))]
-        try:
-            from numpy._core.multiarray import scalar
-            safe.append(scalar)
-        except ImportError:  # numpy < 2
-            from numpy.core.multiarray import scalar
-            safe.append(scalar)
-        try:
-            with torch.serialization.safe_globals(safe):
-                ckpt = torch.load(copy, map_location="cpu", weights_only=True)
-        except Exception as e:  # unpickling errors come in several types
-            raise ValueError(f"{path}: cannot load the checkpoint safely: {str(e).splitlines()[0]}") from None
-    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {ckpt.get('version') if isinstance(ckpt, dict) else None!r}, "
-                         f"expected {CHECKPOINT_VERSION}")
-    if ckpt.get("kind") != "qtg":
-        raise ValueError(f"{path}: a {ckpt.get('kind')!r} checkpoint; only QTG models are exported")
-    return ckpt
+    return checkpoint.load(path, kind="qtg")
 
 
 def torch_from_checkpoint(ckpt):
-    """The torch QTG of a checkpoint, eval mode. Buffers that a checkpoint written
-    before they existed lacks (``window``) are made from the configuration."""
-    import inspect
+    """The torch QTG of a checkpoint, eval mode (:func:`qtg_export.checkpoint.build_model`)."""
+    from . import checkpoint
 
-    import torch
-
-    from .model import QTG
-
-    cfg = dict(ckpt["model_config"])
-    params = set(inspect.signature(QTG).parameters)
-    unknown = sorted(set(cfg) - params)
-    if unknown:
-        raise ValueError(f"checkpoint model_config has options this QTG does not know: {unknown}")
-    stats = ckpt["stats"]
-    model = QTG(**cfg, root_mean=np.array(stats["root_mean"]), root_std=np.array(stats["root_std"]))
-    state = {k: torch.as_tensor(v) for k, v in ckpt["model"].items()}
-    res = model.load_state_dict(state, strict=False)
-    derived = {"window", "blend", "norm.mean", "norm.std"}
-    bad = [k for k in res.missing_keys if k not in derived]
-    if res.unexpected_keys or bad:
-        raise ValueError(f"checkpoint weights do not fit the QTG (unexpected {res.unexpected_keys}, missing {bad})")
-    return model.eval()
+    return checkpoint.build_model(ckpt)
 
 
 def weights_and_meta(ckpt, source=None):
@@ -105,14 +60,16 @@ def weights_and_meta(ckpt, source=None):
     :mod:`qtg_runtime.model`."""
     model = torch_from_checkpoint(ckpt)
     weights = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
-    shapes = runtime_model.weight_shapes(model.config)
+    shapes = runtime_model.weight_shapes(model.config, runtime_model.FORMAT_VERSION)
     if set(weights) != set(shapes):
         raise ValueError(f"checkpoint weights {sorted(weights)} are not the QTG's {sorted(shapes)}")
     skel = ckpt["skeleton"]
     stats = ckpt["stats"]
     args = ckpt.get("args") or {}
     training = {k: ckpt.get(k) for k in ("epoch", "global_step", "best", "data") if ckpt.get(k) is not None}
-    training["best_metric"] = "mean of val and holdout MPJPE (cm)"
+    training["best_metric"] = ckpt.get("best_metric", "mean of val and holdout MPJPE (cm)")
+    if ckpt.get("calibration"):
+        training["calibration"] = ckpt["calibration"]
     training["args"] = {k: v for k, v in args.items() if isinstance(v, (int, float, str, bool)) or v is None}
     if source:
         training["checkpoint"] = os.path.basename(os.fspath(source))
@@ -121,7 +78,6 @@ def weights_and_meta(ckpt, source=None):
         model_config=dict(model.config),
         feedback="latent",
         base_blend=model.config["base"],
-        leaky_relu_slope=0.2,
         normalisation=dict(root_mean=[float(x) for x in np.float32(stats["root_mean"])],
                            root_std=[float(x) for x in np.float32(stats["root_std"])]),
         skeleton=dict(names=[str(n) for n in skel["names"]], parents=[int(p) for p in skel["parents"]],
@@ -165,45 +121,67 @@ def export_npz(ckpt, out, source=None):
     return meta
 
 
-def export_onnx(model, out, meta=None, opset=OPSET):
+def length_path(onnx_path, n):
+    """Where the graph of length ``n`` goes beside the default one: ``qtg.onnx`` ->
+    ``qtg-60.onnx``."""
+    stem, ext = os.path.splitext(os.fspath(onnx_path))
+    return f"{stem}-{n}{ext}"
+
+
+def export_onnx(model, out, meta=None, opset=OPSET, length=None):
     """Trace a torch QTG into one ONNX graph at ``out`` (atomically) and check it.
-    ``meta`` (the weight file's metadata) is stored as JSON in the model's
-    ``metadata_props`` under ``qtg_meta``."""
+
+    An ONNX graph has one transition length (the steps are unrolled): ``length``
+    (default: the model's). Outputs ``transition`` ``(B, N, D)`` and ``confidence``
+    ``(B,)`` (the safety gate). ``meta`` (the weight file's metadata) is stored as JSON
+    in the model's ``metadata_props`` under ``qtg_meta``, with the graph's length."""
     import warnings
 
     import onnx
     import torch
 
-    from qtg_runtime import bvh
+    from qtg_runtime import files
 
     D = model.config["pose_size"]
+    n = int(length or model.config["transition"])
     past, target = torch.zeros(2, space.PAST, D), torch.zeros(2, space.TARGET, D)
     past[..., 3::4] = target[..., 3::4] = 1.0  # identity quaternions
     model = model.eval()
+    with torch.no_grad():
+        model(past, target, length=n)  # makes the length's constants outside the trace
+
+    class Fixed(torch.nn.Module):  # the model at one length, with its confidence
+        def __init__(self):
+            super().__init__()
+            self.model = model
+
+        def forward(self, p, t):
+            return self.model(p, t, length=n, return_confidence=True)
+
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "model.onnx")
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-            torch.onnx.export(model, (past, target), path, dynamo=False, opset_version=opset,
-                              input_names=["past", "target"], output_names=["transition"],
-                              dynamic_axes={n: {0: "batch"} for n in ("past", "target", "transition")},
+            torch.onnx.export(Fixed(), (past, target), path, dynamo=False, opset_version=opset,
+                              input_names=["past", "target"], output_names=["transition", "confidence"],
+                              dynamic_axes={k: {0: "batch"} for k in ("past", "target", "transition", "confidence")},
                               do_constant_folding=True)
         graph = onnx.load(path)
     graph.doc_string = (f"QTG transition generator: past (B, {space.PAST}, {D}) and target (B, {space.TARGET}, {D}) "
-                        f"model-space pose vectors -> transition (B, {model.config['transition']}, {D}); "
+                        f"model-space pose vectors -> transition (B, {n}, {D}) and confidence (B,); "
                         "metadata_props['qtg_meta'] holds the skeleton, fps, normalisation and licence.")
     # The tracer loses the static size of the output's last axis (a Concat): state it.
     out_dims = graph.graph.output[0].type.tensor_type.shape.dim
-    for dim, size in zip(out_dims, ("batch", model.config["transition"], D)):
+    for dim, size in zip(out_dims, ("batch", n, D)):
         if isinstance(size, str):
             dim.dim_param = size
         else:
             dim.dim_value = size
     if meta is not None:
         entry = graph.metadata_props.add()
-        entry.key, entry.value = "qtg_meta", json.dumps(meta, sort_keys=True)
+        entry.key, entry.value = "qtg_meta", json.dumps(dict(meta, onnx_length=n), sort_keys=True)
     onnx.checker.check_model(graph, full_check=True)
-    bvh.atomic_write_bytes(out, graph.SerializeToString())
+    files.atomic_write_bytes(out, graph.SerializeToString())
     os.chmod(out, 0o644)
     return out
 
@@ -222,7 +200,10 @@ def onnx_meta(path):
 def add_export_arguments(p):
     p.add_argument("checkpoint", help="a QTG checkpoint (.pt) from `qtg train`")
     p.add_argument("--npz", help="write the NumPy weight file here (e.g. qtg_runtime/models/qtg.npz)")
-    p.add_argument("--onnx", help="write the ONNX graph here (e.g. qtg_runtime/models/qtg.onnx)")
+    p.add_argument("--onnx", help="write the ONNX graph here (e.g. qtg_runtime/models/qtg.onnx), at the model's default length")
+    p.add_argument("--onnx-lengths", dest="onnx_lengths", default="",
+                   help="also write graphs of these lengths beside it (e.g. 10,60 writes qtg-10.onnx, qtg-60.onnx): "
+                        "an ONNX graph has one length; the NumPy runtime takes any")
     p.add_argument("--no-check", dest="check", action="store_false",
                    help="skip the comparison of the written files (done when both are written)")
 
@@ -251,8 +232,11 @@ def run_export(a):
         runtime_model.load_model(a.npz)  # read back: every check the runtime makes
         print(f"wrote {a.npz} ({os.path.getsize(a.npz) / 1e6:.2f} MB, sha256 {meta['weights_sha256'][:16]}...)")
     if a.onnx:
-        export_onnx(torch_from_checkpoint(ckpt), a.onnx, meta)
-        print(f"wrote {a.onnx} ({os.path.getsize(a.onnx) / 1e6:.2f} MB, opset {OPSET})")
+        tm = torch_from_checkpoint(ckpt)
+        extra = [form.check_length(int(x), "--onnx-lengths") for x in a.onnx_lengths.split(",") if x.strip()]
+        for n, path in [(None, a.onnx)] + [(n, length_path(a.onnx, n)) for n in extra]:
+            export_onnx(tm, path, meta, length=n)
+            print(f"wrote {path} ({os.path.getsize(path) / 1e6:.2f} MB, opset {OPSET}, length {n or tm.transition})")
     if a.npz and a.onnx and a.check:
         report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint)
         print(format_report(report))
@@ -331,7 +315,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
     position diff in cm), ``engines``, ``skipped`` (what could not run, and why), ``ok``."""
     model = runtime_model.load_model(npz)
     D = model.pose_size
-    engines = {"numpy": model.run}
+    engines = {"numpy": lambda p, t: model.run(p, t, return_confidence=True)}
     skipped = {}
     try:
         import onnxruntime as ort
@@ -339,7 +323,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         sess = ort.InferenceSession(os.fspath(onnx_path), opts, providers=["CPUExecutionProvider"])
-        engines["onnxruntime"] = lambda p, t: sess.run(None, {"past": p, "target": t})[0]
+        engines["onnxruntime"] = lambda p, t: tuple(sess.run(None, {"past": p, "target": t}))
     except ImportError:
         skipped["onnxruntime"] = "onnxruntime is not installed"
     try:
@@ -352,7 +336,8 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
 
         def run_torch(p, t):
             with torch.inference_mode():
-                return tm(torch.from_numpy(p), torch.from_numpy(t)).numpy()
+                out, gate = tm(torch.from_numpy(p), torch.from_numpy(t), return_confidence=True)
+                return out.numpy(), gate.numpy()
 
         engines["torch"] = run_torch
     except ImportError:
@@ -365,10 +350,24 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
             past_all, target_all = random_windows(max(batches), D, seed)
         for B in batches:
             past, target = np.ascontiguousarray(past_all[:B]), np.ascontiguousarray(target_all[:B])
-            outs = {k: np.asarray(f(past, target)) for k, f in engines.items()}
+            results = {k: f(past, target) for k, f in engines.items()}
+            outs = {k: np.asarray(r[0]) for k, r in results.items()}
+            gates = {k: np.asarray(r[1], np.float64) for k, r in results.items()}
+            gate_diff = max(float(np.abs(g - gates["numpy"]).max()) for g in gates.values())
+            if gate_diff > GATE_TOL:
+                rows.append((f"{kind} B={B}", "confidence", gate_diff, 0.0, float("inf")))
             root_std = model.meta["normalisation"]["root_std"]
             for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
                 rows.append((f"{kind} B={B}", pair) + diffs)
+    if "torch" in engines:  # ONNX graphs have one length; the runtime and torch take any
+        past, target = random_windows(4, D, seed)
+        for n in CHECK_LENGTHS:
+            with torch.inference_mode():
+                ref = tm(torch.from_numpy(past), torch.from_numpy(target), length=n).numpy()
+            outs = {"numpy": model.run(past, target, length=n), "torch": ref}
+            root_std = model.meta["normalisation"]["root_std"]
+            for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
+                rows.append((f"random B=4 N={n}", pair) + diffs)
     if len(engines) < 2:
         skipped["comparison"] = "only one engine available: nothing to compare"
     ok = len(engines) >= 2 and all(dp <= POSE_TOL and dg <= POS_TOL_CM for _, _, dp, _, dg in rows)

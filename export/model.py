@@ -39,42 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from qtg_runtime.space import PAST, TARGET
-
-
-def blend_matrix(kind, T):
-    """``(T, 4)`` weights that make the classical blend from the 4 context frames
-    ``[past0, past1, target0, target1]``: ``blend = W @ context``.
-
-    Frame ``t = 1..T`` sits at ``s = t / (T + 1)`` between past1 (s = 0) and
-    target0 (s = 1). ``hermite`` uses the cubic Hermite basis with tangents
-    ``(past1 - past0) (T + 1)`` and ``(target1 - target0) (T + 1)``."""
-    s = np.arange(1, T + 1) / (T + 1)
-    W = np.zeros((T, 4))
-    if kind == "lerp":
-        W[:, 1], W[:, 2] = 1 - s, s
-    elif kind == "hermite":
-        h00 = 2 * s ** 3 - 3 * s ** 2 + 1
-        h10 = s ** 3 - 2 * s ** 2 + s
-        h01 = -2 * s ** 3 + 3 * s ** 2
-        h11 = s ** 3 - s ** 2
-        n = T + 1
-        W[:, 0] = -h10 * n
-        W[:, 1] = h00 + h10 * n
-        W[:, 2] = h01 - h11 * n
-        W[:, 3] = h11 * n
-    elif kind != "none":
-        raise ValueError(f"unknown blend {kind!r}: use 'hermite', 'lerp' or 'none'")
-    return W
-
-
-def seam_window(kind, T):
-    """``(T,)`` scale of the correction per transition frame: ``"sine"`` or ``"none"`` (ones)."""
-    if kind == "none":
-        return np.ones(T)
-    if kind == "sine":
-        return np.sin(np.pi * np.arange(1, T + 1) / (T + 1))
-    raise ValueError(f"unknown seam window {kind!r}: use 'sine' or 'none'")
+from qtg_runtime import form
 
 
 def normalize_quats(pose):
@@ -119,48 +84,96 @@ def mlp(sizes, last_zero=False):
 
 
 class QTG(nn.Module):
-    """The Quaternion Transition Generator; see the module docstring."""
+    """The Quaternion Transition Generator; see the module docstring.
+
+    ``transition`` is the default length; ``forward(past, target, length=N)`` makes any
+    ``N >= 1``. The time input is :func:`qtg_runtime.form.time_to_arrival` with
+    ``time_scale`` (default: ``transition``). ``gate=True`` applies the safety gate
+    (:mod:`qtg_runtime.form`) with the buffers ``gate_weight``, ``gate_bias``,
+    ``code_mean``, ``code_std``, which ``qtg_export.calibrate`` fits."""
 
     kind = "qtg"
 
     def __init__(self, pose_size, latent=48, hidden=192, gru=48, base="hermite", transition=30,
-                 root_mean=None, root_std=None, window="none"):
+                 root_mean=None, root_std=None, window="none", time_scale=None, gate=False):
         super().__init__()
+        time_scale = int(time_scale or transition)
         self.config = dict(pose_size=pose_size, latent=latent, hidden=hidden, gru=gru, base=base, transition=transition,
-                           window=window)
+                           window=window, time_scale=time_scale, gate=bool(gate))
         self.transition = transition
+        self.time_scale = time_scale
         self.base = base
+        self.window_kind = window
+        self.use_gate = bool(gate)
         self.norm = Normalizer(pose_size, root_mean, root_std)
         self.encoder = mlp([pose_size, hidden, latent])
         self.decoder = mlp([latent, hidden, pose_size], last_zero=base != "none")
         self.gru = nn.GRUCell(3 * latent + 1, gru)
         self.out = nn.Linear(gru, latent)
-        self.register_buffer("blend", torch.tensor(blend_matrix(base, transition), dtype=torch.float32))
-        self.register_buffer("window", torch.tensor(seam_window(window, transition), dtype=torch.float32))
+        self.register_buffer("gate_weight", torch.zeros(len(form.GATE_FEATURES)))
+        self.register_buffer("gate_bias", torch.zeros(1))
+        self.register_buffer("code_mean", torch.zeros(latent))
+        self.register_buffer("code_std", torch.ones(latent))
+        self._constants = {}
 
-    def latents(self, past, target):
-        """Latent trajectory ``(B, T, L)`` from normalised context ``(B, 2, D)`` each."""
-        z_prev, z = self.encoder(past).unbind(1)
-        z_target, z_target1 = self.encoder(target).unbind(1)
+    def blend(self, n):
+        """``(n, 4)`` blend weights (:func:`qtg_runtime.form.blend_matrix`)."""
+        return self._constant("blend", n, form.blend_matrix(self.base, n))
+
+    def window(self, n):
+        """``(n,)`` seam window (:func:`qtg_runtime.form.seam_window`)."""
+        return self._constant("window", n, form.seam_window(self.window_kind, n))
+
+    def _constant(self, name, n, value):
+        """A float32 tensor made once per length and kept (tracing for ONNX then sees a
+        constant, not a tensor made inside the graph)."""
+        key = (name, n)
+        if key not in self._constants:
+            self._constants[key] = torch.from_numpy(np.asarray(value, np.float32))
+        return self._constants[key]
+
+    def latents(self, codes, n):
+        """Latent trajectory ``(B, n, L)`` from the context's codes ``(B, 4, L)``."""
+        z_prev, z, z_target, z_target1 = codes.unbind(1)
         target_vel = z_target1 - z_target
-        h = past.new_zeros(past.shape[0], self.gru.hidden_size)
+        h = codes.new_zeros(codes.shape[0], self.gru.hidden_size)
         zs = []
-        for t in range(self.transition):
-            tau = past.new_full((past.shape[0], 1), 1.0 - t / self.transition)
-            x = torch.cat([z - z_prev, z_target - z, target_vel, tau], dim=-1)
+        for tau in form.time_to_arrival(n, self.time_scale):
+            x = torch.cat([z - z_prev, z_target - z, target_vel, codes.new_full((codes.shape[0], 1), float(tau))], dim=-1)
             h = self.gru(x, h)
             z_prev, z = z, z + self.out(h)
             zs.append(z)
         return torch.stack(zs, dim=1)
 
-    def forward(self, past, target):
-        """``(B, 2, D)``, ``(B, 2, D)`` model-space context -> ``(B, T, D)`` transition."""
-        p, g = self.norm(past), self.norm(target)
-        y = self.decoder(self.latents(p, g))
+    def gate_features(self, context, correction, codes, n):
+        """``(B, 7)`` gate inputs: :func:`qtg_runtime.form.gate_features` on normalised
+        tensors (context ``(B, 4, D)``, correction ``(B, n, D)``, codes ``(B, 4, L)``)."""
+        def log_rms(x, dims):
+            return 0.5 * torch.log((x * x).mean(dim=dims) + form.GATE_EPS)
+
+        vel = torch.cat([context[:, 1:2] - context[:, :1], context[:, 3:] - context[:, 2:3]], dim=1)
+        gap = context[:, 2] - context[:, 1]
+        zs = (codes - self.code_mean) / self.code_std
+        length = context.new_full((context.shape[0],), float(np.log(n / self.time_scale)))
+        return torch.stack([log_rms(correction[..., 3:], (1, 2)), log_rms(correction[..., :3], (1, 2)),
+                            log_rms(vel[..., 3:], (1, 2)), log_rms(vel[..., :3], (1, 2)), log_rms(gap[..., 3:], (1,)),
+                            0.5 * torch.log((zs * zs).mean(dim=(1, 2)) + form.GATE_EPS), length], dim=1)
+
+    def forward(self, past, target, length=None, return_confidence=False):
+        """``(B, 2, D)``, ``(B, 2, D)`` model-space context -> ``(B, n, D)`` transition
+        (``n = length``, default ``transition``); with ``return_confidence`` also the
+        gate ``(B,)`` (ones without a gate)."""
+        n = self.transition if length is None else form.check_length(length)
+        context = self.norm(torch.cat([past, target], dim=1))  # (B, 4, D)
+        codes = self.encoder(context)
+        y = self.decoder(self.latents(codes, n))
+        g = context.new_ones(context.shape[0])
         if self.base != "none":
-            context = torch.cat([p, g], dim=1)  # (B, 4, D)
-            y = y * self.window[:, None] + torch.einsum("tk,bkd->btd", self.blend, context)
-        return normalize_quats(self.norm.inverse(y))
+            if self.use_gate:
+                g = torch.sigmoid(self.gate_features(context, y, codes, n) @ self.gate_weight + self.gate_bias)
+            y = y * (self.window(n)[:, None] * g[:, None, None]) + torch.einsum("tk,bkd->btd", self.blend(n), context)
+        out = normalize_quats(self.norm.inverse(y))
+        return (out, g) if return_confidence else out
 
     def reconstruct(self, poses):
         """Auto-encoder reconstruction of normalised poses (used by the paper form)."""
@@ -188,7 +201,8 @@ class RTN(nn.Module):
         self.lstm = nn.LSTMCell(frame + 2 * small, lstm)
         self.decoder = mlp([lstm, *decoder, pose_size])
 
-    def forward(self, past, target):
+    def forward(self, past, target, length=None):
+        n = self.transition if length is None else form.check_length(length)
         p, g = self.norm(past), self.norm(target)
         goal = g[:, 0]
         t_enc = self.target_enc(goal)
@@ -200,7 +214,7 @@ class RTN(nn.Module):
         state = step(p[:, 0], None)
         x = p[:, 1]
         out = []
-        for _ in range(self.transition):
+        for _ in range(n):
             state = step(x, state)
             x = x + self.decoder(state[0])
             out.append(x)

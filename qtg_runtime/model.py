@@ -43,10 +43,12 @@ import threading
 
 import numpy as np
 
-from . import bvh, space
+from . import files, form, space
 
 FORMAT = "qtg-weights"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# Version 1 (30-frame models, no gate) is read too, and upgraded on load (_upgrade_v1).
+READABLE_VERSIONS = (1, 2)
 LEAKY_SLOPE = 0.2
 META_KEY = "meta"
 
@@ -63,10 +65,13 @@ _ALIGN = 64
 
 # ----------------------------------------------------------------------------- file format
 
-def weight_shapes(config):
-    """``{name: shape}`` of every array a QTG weight file holds, from ``model_config``."""
+def weight_shapes(config, version=FORMAT_VERSION):
+    """``{name: shape}`` of every array a QTG weight file of format ``version`` holds,
+    from ``model_config``. Version 2 computes the blend and the seam window for each
+    length (:mod:`qtg_runtime.form`) and holds the safety gate; version 1 stored the
+    blend and the window of its one length instead."""
     D, L, H, G, T = (int(config[k]) for k in ("pose_size", "latent", "hidden", "gru", "transition"))
-    return {
+    shapes = {
         "encoder.0.weight": (H, D), "encoder.0.bias": (H,),
         "encoder.2.weight": (L, H), "encoder.2.bias": (L,),
         "decoder.0.weight": (H, L), "decoder.0.bias": (H,),
@@ -75,9 +80,28 @@ def weight_shapes(config):
         "gru.bias_ih": (3 * G,), "gru.bias_hh": (3 * G,),
         "out.weight": (L, G), "out.bias": (L,),
         "norm.mean": (D,), "norm.std": (D,),
-        "blend": (T, space.PAST + space.TARGET),
-        "window": (T,),
     }
+    if version == 1:
+        return dict(shapes, blend=(T, space.PAST + space.TARGET), window=(T,))
+    return dict(shapes, gate_weight=(len(form.GATE_FEATURES),), gate_bias=(1,), code_mean=(L,), code_std=(L,))
+
+
+def _upgrade_v1(path, data, meta):
+    """A version-1 file as version 2: its time input ``1 - t / T`` is the time to
+    arrival with scale ``T``, its blend and window are the formulas' (checked), and it
+    has no gate."""
+    cfg = dict(meta["model_config"], time_scale=meta["model_config"]["transition"], gate=False)
+    T = cfg["transition"]
+    for name, want in (("blend", form.blend_matrix(cfg["base"], T)), ("window", form.seam_window(cfg.get("window", "none"), T))):
+        if cfg["base"] != "none" and not np.allclose(data[name], want, atol=1e-6):
+            raise ValueError(f"{path}: array {name!r} is not the {cfg['base']!r}/{cfg.get('window')!r} formula's")
+    data = {k: v for k, v in data.items() if k not in ("blend", "window")}
+    L = cfg["latent"]
+    data.update(gate_weight=np.zeros(len(form.GATE_FEATURES), np.float32), gate_bias=np.zeros(1, np.float32),
+                code_mean=np.zeros(L, np.float32), code_std=np.ones(L, np.float32))
+    upgraded = dict(meta, model_config=cfg, format_version=FORMAT_VERSION, weights_sha256=weights_hash(data),
+                    upgraded_from=dict(format_version=1, weights_sha256=meta["weights_sha256"]))
+    return data, upgraded
 
 
 def weights_hash(weights):
@@ -102,7 +126,7 @@ def save(path, weights, meta):
     meta = dict(meta, format=FORMAT, format_version=FORMAT_VERSION, weights_sha256=weights_hash(arrays))
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays, **{META_KEY: np.array(json.dumps(meta, sort_keys=True))})
-    bvh.atomic_write_bytes(path, buf.getvalue())
+    files.atomic_write_bytes(path, buf.getvalue())
     os.chmod(path, 0o644)
     return meta
 
@@ -112,37 +136,42 @@ def read(path):
     (or FileNotFoundError) naming the file and what is wrong."""
     path = os.fspath(path)
     try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
+        with files.NpzReader(path, max_bytes=2 ** 28) as reader:  # a few MB are real; larger arrays are refused unread
+            # The metadata first: it says which arrays, of which shapes, the file must hold;
+            # every name and header is checked before any weight is read.
+            if META_KEY not in reader.names:
+                raise ValueError(f"{path}: not a QTG weight file: no {META_KEY!r} entry")
+            text = str(reader.read(META_KEY, files.Entry(shape=(), kinds="U")))
+            try:
+                meta = json.loads(text)
+            except (ValueError, RecursionError) as e:
+                raise ValueError(f"{path}: the {META_KEY!r} entry is not JSON: {e}") from None
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+                raise ValueError(f"{path}: not a QTG weight file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
+            if meta.get("format_version") not in READABLE_VERSIONS:
+                raise ValueError(f"{path}: weight file format version {meta.get('format_version')!r}; "
+                                 f"this runtime reads versions {READABLE_VERSIONS}: re-export it with `qtg export`")
+            _check_meta(path, meta)
+            expected = weight_shapes(meta["model_config"], meta["format_version"])
+            missing = sorted(set(expected) - set(reader.names))
+            if missing:
+                raise ValueError(f"{path}: missing weight arrays {missing}")
+            extra = sorted(set(reader.names) - set(expected) - {META_KEY})
+            if extra:
+                raise ValueError(f"{path}: unexpected arrays {extra}")
+            for name, shape in expected.items():
+                dtype, got, _, stream = reader.header(name)
+                stream.close()
+                if dtype != np.float32:
+                    raise ValueError(f"{path}: array {name!r} has dtype {dtype}, expected float32")
+                if got != shape:
+                    raise ValueError(f"{path}: array {name!r} has shape {got}, expected {shape}")
+            data = {name: reader.read(name, files.Entry(shape=shape, dtype=np.float32)) for name, shape in expected.items()}
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such model file") from None
-    except (OSError, ValueError, EOFError) as e:
-        raise ValueError(f"{path}: not a QTG weight file (.npz): {e}") from None
-    if META_KEY not in data:
-        raise ValueError(f"{path}: not a QTG weight file: no {META_KEY!r} entry")
-    try:
-        meta = json.loads(str(data.pop(META_KEY)))
-    except ValueError as e:
-        raise ValueError(f"{path}: the {META_KEY!r} entry is not JSON: {e}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a QTG weight file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: weight file format version {meta.get('format_version')!r}; "
-                         f"this runtime reads version {FORMAT_VERSION}: re-export it with `qtg export`")
-    _check_meta(path, meta)
-    expected = weight_shapes(meta["model_config"])
-    missing = sorted(set(expected) - set(data))
-    if missing:
-        raise ValueError(f"{path}: missing weight arrays {missing}")
-    extra = sorted(set(data) - set(expected))
-    if extra:
-        raise ValueError(f"{path}: unexpected arrays {extra}")
-    for name, shape in expected.items():
-        a = data[name]
-        if a.dtype != np.float32:
-            raise ValueError(f"{path}: array {name!r} has dtype {a.dtype}, expected float32")
-        if a.shape != shape:
-            raise ValueError(f"{path}: array {name!r} has shape {a.shape}, expected {shape}")
+    except files.NpzError as e:
+        raise ValueError(f"{path}: not a QTG weight file (.npz): {e.detail}") from None
+    for name, a in data.items():
         if not np.isfinite(a).all():
             raise ValueError(f"{path}: array {name!r} holds NaN or inf")
     digest = weights_hash(data)
@@ -153,6 +182,8 @@ def read(path):
     mean, std = _norm_vectors(meta, D)
     if not (np.array_equal(data["norm.mean"], mean) and np.array_equal(data["norm.std"], std)):
         raise ValueError(f"{path}: arrays 'norm.mean'/'norm.std' disagree with meta['normalisation']")
+    if meta["format_version"] == 1:
+        data, meta = _upgrade_v1(path, data, meta)
     for a in data.values():
         a.flags.writeable = False
     return data, meta
@@ -172,6 +203,10 @@ def _check_meta(path, meta):
         need(isinstance(cfg.get(k), int) and cfg[k] > 0, f"model_config[{k!r}] = {cfg.get(k)!r}, expected a positive int")
     need(cfg.get("base") in ("hermite", "lerp", "none"), f"model_config['base'] = {cfg.get('base')!r}")
     need(cfg.get("window", "none") in ("none", "sine"), f"model_config['window'] = {cfg.get('window')!r}")
+    if meta.get("format_version") != 1:
+        need(isinstance(cfg.get("time_scale"), int) and cfg["time_scale"] > 0,
+             f"model_config['time_scale'] = {cfg.get('time_scale')!r}, expected a positive int")
+        need(cfg.get("gate") in (True, False), f"model_config['gate'] = {cfg.get('gate')!r}, expected true or false")
     need((cfg["pose_size"] - 3) % 4 == 0, f"pose_size {cfg['pose_size']} is not 3 + 4 J")
     J = (cfg["pose_size"] - 3) // 4
     skel = meta.get("skeleton")
@@ -248,7 +283,10 @@ class Model:
         self.attribution = meta.get("attribution")
         self.training = dict(meta.get("training") or {})
         self.sha256 = meta["weights_sha256"]
-        self._fold = _fold(weights, cfg)
+        self.has_gate = bool(cfg["gate"])
+        self._base = _fold(weights, cfg)
+        self._folds = {}  # length -> fold of that length (_fold_length), filled on first use
+        self._folds_lock = threading.Lock()
         self._local = threading.local()
 
     def __repr__(self):
@@ -258,22 +296,43 @@ class Model:
 
     # --- model space ---------------------------------------------------------
 
-    def run(self, past, target):
+    def run(self, past, target, length=None, return_confidence=False):
         """The transition between model-space context frames.
 
         past ``(B, 2, D)`` and target ``(B, 2, D)`` pose vectors in the relativised
         model space of :mod:`qtg_runtime.space` (any array-like; float32 is used).
-        Returns ``(B, T, D)`` float32 with unit quaternions. Leading dimensions other
-        than one batch axis are allowed: ``(..., 2, D)`` gives ``(..., T, D)``.
+        Returns ``(B, N, D)`` float32 with unit quaternions, ``N = length`` (default
+        :attr:`transition_length`). Leading dimensions other than one batch axis are
+        allowed: ``(..., 2, D)`` gives ``(..., N, D)``. With ``return_confidence``, also
+        the safety gate's weight on the learned correction, ``(...,)`` in ``[0, 1]``
+        (ones for a model without a gate).
         """
+        n = self._length(length)
         context, lead = self._context(past, target)
-        return self._forward(context).reshape(lead + (self.transition_length, self.pose_size))
+        out, gate = self._forward(context, n)
+        out = out.reshape(lead + (n, self.pose_size))
+        return (out, gate.reshape(lead)) if return_confidence else out
 
-    def run_reference(self, past, target):
+    def run_reference(self, past, target, length=None, return_confidence=False):
         """:meth:`run` done the plain way, in float64 (returns float64)."""
+        n = self._length(length)
         context, lead = self._context(past, target)
-        out = _reference(self.weights, self.config, context.astype(np.float64))
-        return out.reshape(lead + (self.transition_length, self.pose_size))
+        out, gate = _reference(self.weights, self.config, context.astype(np.float64), n)
+        out = out.reshape(lead + (n, self.pose_size))
+        return (out, gate.reshape(lead)) if return_confidence else out
+
+    def _length(self, length):
+        return self.transition_length if length is None else form.check_length(length)
+
+    def _fold_of(self, n):
+        """The fast path's matrices for length ``n`` (made once per length, then shared)."""
+        fold = self._folds.get(n)
+        if fold is None:
+            with self._folds_lock:
+                fold = self._folds.get(n)
+                if fold is None:
+                    fold = self._folds[n] = _fold_length(self._base, n)
+        return fold
 
     def _context(self, past, target):
         """``(context (B, 4, D) float32, leading shape)`` from validated inputs."""
@@ -293,32 +352,33 @@ class Model:
             _check_finite(target, "target")
         return context, lead
 
-    def _forward(self, context):
+    def _forward(self, context, n):
         """Fast path: ``context`` ``(B, 4, D)`` float32 ``[past0, past1, target0, target1]``
-        -> ``(B, T, D)`` float32. Large batches go in chunks of ``_CHUNK`` (their
-        buffers then stay in cache, and are reused)."""
+        -> ``(out (B, n, D) float32, gate (B,) float32)``. Large batches go in chunks of
+        ``_CHUNK`` (their buffers then stay in cache, and are reused)."""
         B = context.shape[0]
-        out = np.empty((B, self.transition_length, self.pose_size), np.float32)
-        if 0 < B <= _CHUNK:
-            return _run_fast(self._fold, context, self._workspace(B), out)
+        fold = self._fold_of(n)
+        out = np.empty((B, n, self.pose_size), np.float32)
+        gate = np.ones(B, np.float32)
         for i in range(0, B, _CHUNK):
             j = min(B, i + _CHUNK)
-            _run_fast(self._fold, context[i:j], self._workspace(j - i), out[i:j])
-        return out
+            _run_fast(fold, context[i:j], self._workspace(fold, j - i), out[i:j], gate[i:j])
+        return out, gate
 
-    def _workspace(self, B):
-        """This thread's buffers for chunk size ``B``."""
+    def _workspace(self, fold, B):
+        """This thread's buffers for chunk size ``B`` at the fold's length."""
         cache = self._local.__dict__
-        ws = cache.get(B)
+        key = (fold["sizes"][-1], B)
+        ws = cache.get(key)
         if ws is None:
             if len(cache) >= _CACHED_SIZES:
                 cache.pop(next(iter(cache)))
-            ws = cache[B] = _workspace(self._fold, B)
+            ws = cache[key] = _workspace(fold, B)
         return ws
 
     # --- world space ---------------------------------------------------------
 
-    def generate_transition(self, past_root, past_rot, target_root, target_rot):
+    def generate_transition(self, past_root, past_rot, target_root, target_rot, length=None, return_confidence=False):
         """The transition between two world-space context clips.
 
         past_root ``(..., 2, 3)``: root positions (cm) of the 2 frames before the gap;
@@ -327,12 +387,16 @@ class Model:
         target_root ``(..., 2, 3)`` and target_rot ``(..., 2, J, 4)``: the 2 frames
         after the gap. Quaternions need not be unit or sign-consistent.
 
-        Returns ``(root (..., T, 3), rot (..., T, J, 4))`` in the same world frame:
+        Returns ``(root (..., N, 3), rot (..., N, J, 4))`` in the same world frame,
+        ``N = length`` (default :attr:`transition_length`; any length from 1 frame):
         the inputs are relativised to the first past frame (position on the ground
         and heading), the model is run, and the result is put back. float64 inputs
-        give float64 results, otherwise float32.
+        give float64 results, otherwise float32. With ``return_confidence``, also the
+        safety gate's weight ``(...,)`` in ``[0, 1]`` on the learned correction (0: the
+        classical blend; ones for a model without a gate).
         """
-        J, T, D = self.num_joints, self.transition_length, self.pose_size
+        J, D = self.num_joints, self.pose_size
+        T = self._length(length)
         pr, qp, tr, qt = (np.asarray(a) for a in (past_root, past_rot, target_root, target_rot))
         lead = _lead_shape("past_root", pr, (2, 3), None)
         _lead_shape("past_rot", qp, (2, J, 4), lead, self.joint_names)
@@ -341,7 +405,8 @@ class Model:
         dtype = np.float64 if np.dtype(np.float64) in (pr.dtype, qp.dtype, tr.dtype, qt.dtype) else np.float32
         B = math.prod(lead)
         if B == 0:
-            return np.zeros(lead + (T, 3), dtype), np.zeros(lead + (T, J, 4), dtype)
+            empty = np.zeros(lead + (T, 3), dtype), np.zeros(lead + (T, J, 4), dtype)
+            return empty + (np.ones(lead, np.float32),) if return_confidence else empty
         # The 4 context frames in float64: every rotation (B, 4, J, 4), and the root's
         # [position, rotation] (B, 4, 7), which the heading transform acts on.
         rot = np.concatenate((qp.reshape(B, 2, J, 4), qt.reshape(B, 2, J, 4)), axis=1, dtype=np.float64)
@@ -358,8 +423,10 @@ class Model:
             where = f"frame {f % 2}, joint {j} ({self.joint_names[j]})" + (f", batch item {np.unravel_index(b, lead)}" if lead else "")
             raise ValueError(f"{'past_rot' if f < 2 else 'target_rot'}: zero-norm quaternion at {where}")
         context, frame = _to_model_space(root, rot, norm2)
-        out = _to_world(self._forward(context), frame, dtype)
-        return out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))
+        out, gate = self._forward(context, T)
+        out = _to_world(out, frame, dtype)
+        result = out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))
+        return result + (gate.reshape(lead),) if return_confidence else result
 
 
 def _lead_shape(name, a, tail, lead, joint_names=None):
@@ -477,10 +544,9 @@ def _sigmoid(x):
         return 1.0 / (1.0 + np.exp(-x))
 
 
-def _reference(weights, cfg, context):
-    """``QTG.forward`` transcribed: context ``(B, 4, D)`` -> ``(B, T, D)``, float64."""
+def _reference(weights, cfg, context, n):
+    """``QTG.forward`` transcribed: context ``(B, 4, D)`` -> ``(out (B, n, D), gate (B,))``, float64."""
     w = {k: np.asarray(v, np.float64) for k, v in weights.items()}
-    T = cfg["transition"]
     mean, std = w["norm.mean"], w["norm.std"]
 
     def encoder(x):
@@ -499,33 +565,37 @@ def _reference(weights, cfg, context):
         n = np.tanh(i_n + r * h_n)
         return (1.0 - u) * n + u * h
 
-    p = (context[:, :2] - mean) / std
-    g = (context[:, 2:] - mean) / std
-    z_prev, z = encoder(p[:, 0]), encoder(p[:, 1])
-    z_target, z_target1 = encoder(g[:, 0]), encoder(g[:, 1])
+    c = (context - mean) / std  # (B, 4, D), normalised
+    codes = encoder(c)  # (B, 4, L)
+    z_prev, z, z_target, z_target1 = (codes[:, k] for k in range(4))
     target_vel = z_target1 - z_target
     B = context.shape[0]
     h = np.zeros((B, w["gru.weight_hh"].shape[1]))
     zs = []
-    for t in range(T):
-        tau = np.full((B, 1), 1.0 - t / T)
-        x = np.concatenate([z - z_prev, z_target - z, target_vel, tau], axis=-1)
+    for tau in form.time_to_arrival(n, cfg["time_scale"]):
+        x = np.concatenate([z - z_prev, z_target - z, target_vel, np.full((B, 1), tau)], axis=-1)
         h = gru_cell(x, h)
         z_prev, z = z, z + h @ w["out.weight"].T + w["out.bias"]
         zs.append(z)
     y = decoder(np.stack(zs, axis=1))
+    gate = np.ones(B)
     if cfg["base"] != "none":
-        y = y * w["window"][:, None] + np.einsum("tk,bkd->btd", w["blend"], np.concatenate([p, g], axis=1))
+        if cfg["gate"]:
+            features = form.gate_features(context, y * std, codes, std[:3], w["code_mean"], w["code_std"], cfg["time_scale"])
+            gate = form.gate(features, w["gate_weight"], w["gate_bias"][0])
+        window = form.seam_window(cfg.get("window", "none"), n)
+        y = y * window[:, None] * gate[:, None, None] + np.einsum("tk,bkd->btd", form.blend_matrix(cfg["base"], n), c)
     y = y * std + mean
     root, q = y[..., :3], y[..., 3:].reshape(y.shape[:-1] + (-1, 4))
     q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-8)
-    return np.concatenate([root, q.reshape(y.shape[:-1] + (-1,))], axis=-1)
+    return np.concatenate([root, q.reshape(y.shape[:-1] + (-1,))], axis=-1), gate
 
 
 # ----------------------------------------------------------------------------- fast path
 
 def _fold(weights, cfg):
-    """The constant matrices of the fast path, float32 (computed in float64).
+    """The constant matrices of the fast path that do not depend on the length, float32
+    (computed in float64); :func:`_fold_length` adds those that do.
 
     The state of step ``t >= 1`` is ``s = [h_t, o_{t-1}, tau_t, 1]`` ``(G + L + 2)``;
     ``s @ M`` ``(G + L + 2, W)`` is ``q = [-a_r, -a_u, i_n, g_n, o_t, tau_{t+1}, 1, 0...]``:
@@ -539,7 +609,8 @@ def _fold(weights, cfg):
     (``h_0 = 0``) comes from the encoder: ``q_0 = [z1 - z0, z_target - z1, target_vel, 1] @ N0``.
     """
     w = {k: np.asarray(v, np.float64) for k, v in weights.items()}
-    D, L, H, G, T = (cfg[k] for k in ("pose_size", "latent", "hidden", "gru", "transition"))
+    D, L, H, G = (cfg[k] for k in ("pose_size", "latent", "hidden", "gru"))
+    scale = cfg["time_scale"]  # the time input falls by 1 / scale a step (form.time_to_arrival)
     mean, std = w["norm.mean"], w["norm.std"]
     W_ih, W_hh, b_ih, b_hh = w["gru.weight_ih"], w["gru.weight_hh"], w["gru.bias_ih"], w["gru.bias_hh"]
     W_o, b_o = w["out.weight"], w["out.bias"]
@@ -572,36 +643,27 @@ def _fold(weights, cfg):
     M[G + L + 1, r3] = sign * ((W_vel - W_off) @ b_o + b_ih + b_hh_ru)
     M[G + L + 1, g_] = b_hh[2 * G:]
     M[G + L + 1, o_] = -b_o
-    M[G + L + 1, tau_] = -1.0 / T
+    M[G + L + 1, tau_] = -1.0 / scale
     M[G + L + 1, one_] = 1.0
     f["M"] = M
     f["M_o"] = M[:, o_]
     f["V"] = gates(W_tv)  # (L, 3G): target_vel -> r/u/n columns
-    # Step 0: rows z1 - z0, z_target - z1, target_vel, 1.
+    # Step 0: rows z1 - z0, z_target - z1, target_vel, 1; the constant row's time terms
+    # depend on the length (_fold_length), the rest does not.
     N0 = np.zeros((3 * L + 1, width))
     N0[:L, r3] = gates(W_vel)
     N0[L:2 * L, r3] = gates(W_off)
     N0[L:2 * L, o_] = np.eye(L)
     N0[2 * L:3 * L, r3] = f["V"]
-    N0[3 * L, r3] = sign * (w_tau + b_ih + b_hh_ru)
+    N0[3 * L, r3] = sign * (b_ih + b_hh_ru)
     N0[3 * L, g_] = b_hh[2 * G:]
-    N0[3 * L, tau_] = 1.0 - 1.0 / T
     N0[3 * L, one_] = 1.0
-    f["N0"] = N0
     f["V1"] = np.vstack([f["V"], M[G + L + 1, r3]])  # (L + 1, 3G): [target_vel, 1] -> the constant row at batch 1
-    for k in ("M", "M_o", "V", "N0"):  # feature-major batches multiply from the left
+    for k in ("M", "M_o", "V"):  # feature-major batches multiply from the left
         f[k + "t"] = f[k].T
     # Decoder, rows [z', 1] with z' = e2 - o_t = z_t - b_e2.
     W_d1 = w["decoder.0.weight"]
     f["dec1"] = np.vstack([W_d1.T, W_d1 @ w["encoder.2.bias"] + w["decoder.0.bias"]])  # (L + 1, H)
-    # Output: (decoder(z) * window + blend @ norm(context)) * std + mean
-    #       = (W_d2 a) * std * window + P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean]
-    # with u = b_d2 * std: blend @ context is taken in difference form (the large
-    # Hermite tangent weights then multiply small numbers), and the per-frame bias
-    # (rank 2) rides in the same product.
-    W = w["blend"] if cfg["base"] != "none" else np.zeros_like(w["blend"])
-    window = w["window"] if cfg["base"] != "none" else np.ones(T)
-    rowsum = W.sum(1)
     # Output rows are padded to DP columns (a multiple of 32: the product is faster);
     # the last pad column is exactly 1 (from P's last column). The quaternion norms
     # are y^2 @ S (one column per joint, and one that picks that 1), then @ S^T spreads
@@ -611,13 +673,18 @@ def _fold(weights, cfg):
     dec2 = np.zeros((H, DP))
     dec2[:, :D] = (w["decoder.2.weight"] * std[:, None]).T
     f["dec2"] = dec2
-    f["P"] = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, window, 1.0 - rowsum, np.ones(T)], axis=1)  # (T, 7)
     P_const = np.zeros((3, DP))
     P_const[0, :D] = w["decoder.2.bias"] * std
     P_const[1, :D] = mean
     P_const[2, DP - 1] = 1.0
-    f["P_const"] = P_const  # the last three rows of the right side
-    f["window"] = window[:, None]  # (T, 1)
+    f["P_const"] = P_const  # the last three rows of the right side of the output product
+    f["dec_bias"] = P_const[0]  # (DP,): with a gate, the decoder's bias is added before it
+    # Gate constants (form.gate_features on the fast path's arrays): the encoder's codes
+    # here lack its last bias, so it moves into their mean.
+    f["root_inv_std"] = 1.0 / std[:3]
+    f["code_shift"] = w["code_mean"] - w["encoder.2.bias"]
+    f["code_inv_std"] = 1.0 / w["code_std"]
+    f["gate_weight"] = w["gate_weight"]
     J = (D - 3) // 4
     S = np.zeros((DP, J + 1))
     S[3:D, :J] = np.kron(np.eye(J), np.ones((4, 1)))
@@ -629,9 +696,41 @@ def _fold(weights, cfg):
     fold = {k: _aligned(v) for k, v in f.items()}
     for v in fold.values():
         v.flags.writeable = False
+    fold.update(sizes=(D, L, H, G), base=cfg["base"], window_kind=cfg.get("window", "none"), time_scale=scale,
+                gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_bias=float(w["gate_bias"][0]),
+                N0_time=(sign * w_tau, tau_), N0_base=N0)
+    return fold
+
+
+def _fold_length(base, n):
+    """The fold of length ``n``: :func:`_fold`'s matrices (shared) and the ones that
+    depend on ``n``: step 0's matrix ``N0`` (its time input ``n / S`` and the next step's
+    ``(n - 1) / S``), the output product ``P`` (the blend of ``n`` frames and the seam
+    window) and the window."""
+    D, L, H, G = base["sizes"]
+    S = base["time_scale"]
+    r_sign_w_tau, tau_ = base["N0_time"]
+    N0 = base["N0_base"].astype(np.float64)
+    N0[3 * L, :3 * G] += r_sign_w_tau * (n / S)
+    N0[3 * L, tau_] = (n - 1) / S
+    # Output: (decoder(z) * window + blend @ norm(context)) * std + mean
+    #       = (W_d2 a) * std * window + P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean]
+    # with u = b_d2 * std: blend @ context is taken in difference form (the large
+    # Hermite tangent weights then multiply small numbers), and the per-frame bias
+    # (rank 2) rides in the same product. With a gate the bias is added before the
+    # gate instead (its column of P is 0).
+    W = form.blend_matrix(base["base"], n)
+    window = form.seam_window(base["window_kind"], n) if base["base"] != "none" else np.ones(n)
+    rowsum = W.sum(1)
+    bias_col = np.zeros(n) if base["gate"] else window
+    P = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, bias_col, 1.0 - rowsum, np.ones(n)], axis=1)  # (n, 7)
+    fold = dict(base)
+    for k, v in (("N0", N0), ("N0t", N0.T), ("P", P), ("window", window[:, None])):
+        fold[k] = _aligned(v)
+        fold[k].flags.writeable = False
     if np.all(window == 1.0):
         fold["window"] = None
-    fold["sizes"] = (D, L, H, G, T)
+    fold["sizes"] = (D, L, H, G, n)
     return fold
 
 
@@ -701,9 +800,10 @@ def _aligned(a):
     return out
 
 
-def _run_fast(f, context, ws, out):
-    """``context`` ``(B, 4, D)`` float32 -> ``out`` ``(B, T, D)`` float32; see :func:`_fold`.
-    Every intermediate is in ``ws`` (:func:`_workspace`)."""
+def _run_fast(f, context, ws, out, gate):
+    """``context`` ``(B, 4, D)`` float32 -> ``out`` ``(B, T, D)`` float32 and, with a gate,
+    ``gate`` ``(B,)`` (left as it is without one); see :func:`_fold`. Every intermediate
+    is in ``ws`` (:func:`_workspace`)."""
     D, L, H, G, T = f["sizes"]
     B = context.shape[0]
     dot, matmul, add, subtract, multiply, maximum = np.dot, np.matmul, np.add, np.subtract, np.multiply, np.maximum
@@ -731,7 +831,13 @@ def _run_fast(f, context, ws, out):
     h1 = dot(ws["z2"], f["dec1"], ws["h1"])
     maximum(h1, multiply(h1, LEAKY_SLOPE, ws["h1_tmp"]), out=h1)
     y = dot(h1, f["dec2"], ws["y"])
-    if f["window"] is not None:
+    if f["gate"]:
+        add(y, f["dec_bias"], y)
+        g = _gate(f, context, ws["y_bt"], ws["e"].reshape(B, 4, L))
+        gate[:] = g
+        g = g[:, None, None]
+        multiply(ws["y_bt"], g if f["window"] is None else multiply(f["window"], g), ws["y_bt"])
+    elif f["window"] is not None:
         multiply(ws["y_bt"], f["window"], ws["y_bt"])
     # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean, pad one].
     subtract(context[:, 1:], context[:, :-1], ws["ext_diff"])
@@ -745,6 +851,28 @@ def _run_fast(f, context, ws, out):
     dot(norm, f["quat_spread"], ws["norm"])
     np.divide(ws["y_d"], ws["norm_d"], out.reshape(B * T, D))
     return out
+
+
+def _gate(f, context, y, e):
+    """The safety gate ``(B,)`` (:func:`qtg_runtime.form.gate_features` and
+    :func:`~qtg_runtime.form.gate`) on the fast path's arrays: context ``(B, 4, D)``,
+    the correction ``y`` ``(B, T, DP)`` in model-space units (its padding columns are
+    0), the codes without the encoder's last bias ``e`` ``(B, 4, L)``."""
+    D, L, H, G, T = f["sizes"]
+    sq = np.square(y[:, :, :D])
+    vel = np.concatenate((context[:, 1:2] - context[:, :1], context[:, 3:] - context[:, 2:3]), axis=1)
+    vel_sq = np.square(vel)
+    z = (e - f["code_shift"]) * f["code_inv_std"]
+    feats = np.empty((len(context), 7))
+    feats[:, 0] = sq[..., 3:].sum(axis=(1, 2)) / (T * (D - 3))
+    feats[:, 1] = np.square(y[:, :, :3] * f["root_inv_std"]).sum(axis=(1, 2)) / (T * 3)
+    feats[:, 2] = vel_sq[..., 3:].sum(axis=(1, 2)) / (2 * (D - 3))
+    feats[:, 3] = np.square(vel[..., :3] * f["root_inv_std"]).sum(axis=(1, 2)) / 6
+    feats[:, 4] = np.square(context[:, 2, 3:] - context[:, 1, 3:]).sum(axis=1) / (D - 3)
+    feats[:, 5] = np.square(z).sum(axis=(1, 2)) / (4 * L)
+    feats[:, :6] = 0.5 * np.log(feats[:, :6] + form.GATE_EPS)
+    feats[:, 6] = math.log(T / f["time_scale"])
+    return form.gate(feats, f["gate_weight"], f["gate_bias"]).astype(np.float32)
 
 
 def _recurrence(first, steps, M, one, v):

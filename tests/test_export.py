@@ -23,7 +23,8 @@ SHIPPED = os.path.join(os.path.dirname(qtg_runtime.__file__), "models")
 
 
 def make_checkpoint(ds, seed=0, window="sine", base="hermite", old=False, **sizes):
-    """A checkpoint dict as train.train writes it (``old``: from before the seam window)."""
+    """A checkpoint dict as train.train writes it (``old``: from before the seam window, the
+    variable length and the gate: it stored the 30-frame blend matrix as a buffer)."""
     torch.manual_seed(seed)
     D = 3 + 4 * len(ds.joint_names)
     model = QTG(D, base=base, window=window, transition=ds.transition, root_mean=ds.root_mean,
@@ -34,8 +35,11 @@ def make_checkpoint(ds, seed=0, window="sine", base="hermite", old=False, **size
     state = {k: v.clone() for k, v in model.state_dict().items()}
     config = dict(model.config)
     if old:
-        del state["window"]
-        del config["window"]
+        for k in ("gate_weight", "gate_bias", "code_mean", "code_std"):
+            del state[k]
+        state["blend"] = model.blend(ds.transition).clone()
+        for k in ("window", "time_scale", "gate"):
+            del config[k]
     optimizer = {"state": {}, "param_groups": [{"lr": np.float64(1e-3), "betas": (0.5, 0.9)}]}
     return dict(version=CHECKPOINT_VERSION, kind="qtg", model_config=config, model=state, optimizer=optimizer,
                 args=dict(model="qtg", epochs=5, lr=1e-3, base=base), epoch=3, step_in_epoch=0, global_step=99,
@@ -97,7 +101,8 @@ def test_onnx_graph(exported):
     assert max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx")) >= 17
     dims = {v.name: [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim]
             for v in list(graph.graph.input) + list(graph.graph.output)}
-    assert dims == {"past": ["batch", 2, 87], "target": ["batch", 2, 87], "transition": ["batch", 30, 87]}
+    assert dims == {"past": ["batch", 2, 87], "target": ["batch", 2, 87], "transition": ["batch", 30, 87],
+                    "confidence": ["batch"]}
     assert all(v.type.tensor_type.elem_type == onnx.TensorProto.FLOAT for v in graph.graph.input)
     assert not any(n.op_type in ("Loop", "Scan") for n in graph.graph.node)  # unrolled: one flat graph
     meta = exporter.onnx_meta(onnx_path)
@@ -143,7 +148,7 @@ def test_export_checkpoint_from_before_the_window(ds, tmp_path):
     torch.save(ckpt, path)
     assert cli.main(["export", str(path), "--npz", str(tmp_path / "old.npz")]) == 0
     m = rm.load_model(tmp_path / "old.npz")
-    np.testing.assert_array_equal(m.weights["window"], np.ones(30, np.float32))
+    assert m.config["window"] == "none" and m.config["time_scale"] == 30 and m.config["gate"] is False
     past, target = exporter.random_windows(3, 87)
     with torch.no_grad():
         ref = model(torch.from_numpy(past), torch.from_numpy(target)).numpy()
@@ -165,7 +170,7 @@ def test_export_errors(ds, tmp_path, capsys):
     assert "checkpoint version 99" in capsys.readouterr().err
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert cli.main(["export", str(tmp_path / "junk.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
-    assert "cannot load the checkpoint safely" in capsys.readouterr().err
+    assert "junk.pt: not a readable QTG checkpoint" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
 
 

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import qtg_runtime
 from qtg_runtime import model as rm
-from qtg_runtime import quat, space
+from qtg_runtime import form, quat, space
 
 FAST_TOL = 1e-5  # fast path vs float64 reference, model units
 
@@ -48,7 +48,7 @@ def random_weights(cfg, rng, scale=1.0):
     w["norm.std"] = np.ones(D, np.float32)
     w["norm.mean"][:3] = [4.0, 89.0, 81.0]
     w["norm.std"][:3] = [13.8, 2.8, 67.4]
-    w["window"] = np.sin(np.pi * np.arange(1, cfg["transition"] + 1) / (cfg["transition"] + 1)).astype(np.float32)
+    w["code_std"] = np.abs(w["code_std"]) + 0.5  # positive, like the statistics of real codes
     return w
 
 
@@ -156,7 +156,7 @@ def test_untrained_correction_gives_the_blend(model, sample):
     meta = dict(model.meta, weights_sha256=rm.weights_hash(w))
     m0 = rm.Model(w, meta)
     ctx = context_of(sample[0])[:16].astype(np.float64)
-    blend = np.asarray(w["blend"], np.float64)
+    blend = form.blend_matrix(model.config["base"], 30)
     mean = np.asarray(w["norm.mean"], np.float64)
     expect = np.einsum("tk,bkd->btd", blend, ctx) + (1.0 - blend.sum(1))[:, None] * mean
     q = expect[..., 3:].reshape(16, 30, -1, 4)
@@ -168,11 +168,11 @@ def test_untrained_correction_gives_the_blend(model, sample):
 # ----------------------------------------------------------------------------- random models
 
 CONFIGS = [
-    dict(pose_size=87, latent=48, hidden=192, gru=96, base="hermite", transition=30, window="sine"),
-    dict(pose_size=87, latent=48, hidden=192, gru=96, base="lerp", transition=30, window="none"),
-    dict(pose_size=87, latent=48, hidden=192, gru=96, base="none", transition=30, window="none"),
-    dict(pose_size=23, latent=16, hidden=40, gru=24, base="hermite", transition=7, window="none"),
-    dict(pose_size=11, latent=8, hidden=12, gru=8, base="lerp", transition=2, window="sine"),
+    dict(pose_size=87, latent=48, hidden=192, gru=96, base="hermite", transition=30, window="sine", time_scale=30, gate=True),
+    dict(pose_size=87, latent=48, hidden=192, gru=96, base="lerp", transition=30, window="none", time_scale=30, gate=False),
+    dict(pose_size=87, latent=48, hidden=192, gru=96, base="none", transition=30, window="none", time_scale=30, gate=False),
+    dict(pose_size=23, latent=16, hidden=40, gru=24, base="hermite", transition=7, window="none", time_scale=10, gate=True),
+    dict(pose_size=11, latent=8, hidden=12, gru=8, base="lerp", transition=2, window="sine", time_scale=2, gate=False),
 ]
 
 
@@ -184,10 +184,16 @@ def test_fast_matches_reference_on_random_models(tmp_path, cfg):
     rng = np.random.default_rng(2)
     for B in (1, 3, 70):
         ctx = random_context(B, cfg["pose_size"], rng)
-        fast = m.run(ctx[:, :2], ctx[:, 2:])
-        ref = m.run_reference(ctx[:, :2], ctx[:, 2:])
-        assert fast.shape == (B, cfg["transition"], cfg["pose_size"])
-        assert model_units(fast, ref, m) < FAST_TOL, B
+        for n in (None, 1, 13, 60):
+            fast, gate = m.run(ctx[:, :2], ctx[:, 2:], length=n, return_confidence=True)
+            ref, ref_gate = m.run_reference(ctx[:, :2], ctx[:, 2:], length=n, return_confidence=True)
+            assert fast.shape == (B, n or cfg["transition"], cfg["pose_size"]) and gate.shape == (B,)
+            assert model_units(fast, ref, m) < FAST_TOL, (B, n)
+            np.testing.assert_allclose(gate, ref_gate, atol=1e-5)
+            if cfg["gate"]:  # random gate weights: the gate is somewhere inside (0, 1), not pinned at 1
+                assert (gate < 0.999).any() and (gate > 0.001).all(), gate
+            else:
+                assert (gate == 1.0).all()
 
 
 def test_saturated_gates_are_exact_and_quiet(tmp_path):
@@ -460,7 +466,7 @@ def test_weight_file_round_trip(tmp_path, model):
 
 
 @pytest.mark.parametrize("case, message", [
-    ("version", "weight file format version 2; this runtime reads version 1"),
+    ("version", "weight file format version 3; this runtime reads versions (1, 2)"),
     ("format", "not a QTG weight file (format 'something-else'"),
     ("missing", "missing weight arrays ['gru.weight_hh']"),
     ("extra", "unexpected arrays ['extra']"),
@@ -484,7 +490,7 @@ def test_weight_file_errors(tmp_path, model, case, message):
     meta = json.loads(json.dumps(model.meta))
     path = tmp_path / f"{case}.npz"
     if case == "version":
-        meta["format_version"] = 2
+        meta["format_version"] = 3
     elif case == "format":
         meta["format"] = "something-else"
     elif case == "missing":
@@ -536,10 +542,11 @@ def test_fast_path_arrays_are_aligned(model, sample):
     ctx = context_of(windows)
     for B in (1, 5):
         model.run(ctx[:B, :2], ctx[:B, 2:])
-        ws = model._workspace(B)
+        fold = model._fold_of(30)
+        ws = model._workspace(fold, B)
         names = ["M", "buf", "centred", "a", "a_tmp", "e", "x0", "z", "h1", "h1_tmp", "y", "yy", "norm", "norm_j", "ext", "blend"] + (["one"] if B == 1 else [])
         arrays = {k: ws[k] for k in names}
-        arrays.update({f"fold {k}": v for k, v in model._fold.items() if isinstance(v, np.ndarray)})
+        arrays.update({f"fold {k}": v for k, v in fold.items() if isinstance(v, np.ndarray) and k != "N0_base"})
         misaligned = {k: a.ctypes.data % rm._ALIGN for k, a in arrays.items() if a.ctypes.data % rm._ALIGN}
         assert not misaligned, (B, misaligned)
 

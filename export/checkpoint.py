@@ -1,0 +1,102 @@
+"""Training checkpoints: the one place they are written, read and turned into models.
+
+A checkpoint is a ``torch.save`` dict of tensors and plain values (weights, optimiser,
+epoch, step in the epoch, random state, configuration, skeleton, licence), version
+:data:`VERSION`. It is read with ``torch.load(weights_only=True)``: no pickled code runs.
+"""
+
+import io
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+from qtg_runtime import files
+
+VERSION = 1
+# Buffers a model computes from its configuration, or that a checkpoint written
+# before they existed lacks (blend and window were stored by 30-frame-only models).
+DERIVED = {"blend", "window", "gate_weight", "gate_bias", "code_mean", "code_std"}
+REQUIRED = ("version", "kind", "model_config", "model", "stats")
+
+
+def save(obj, path):
+    """``torch.save`` through the project's atomic writer (temporary file, rename)."""
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    files.atomic_write_bytes(path, buf.getvalue())
+
+
+def _safe_globals():
+    """The NumPy types older checkpoints carry in their optimiser state (the only
+    extra types ``weights_only`` loading allows)."""
+    try:
+        from numpy._core.multiarray import scalar
+    except ImportError:  # numpy < 2
+        from numpy.core.multiarray import scalar
+    return [scalar, np.dtype, type(np.dtype(np.float64)), type(np.dtype(np.float32)), type(np.dtype(np.int64))]
+
+
+def load(path, kind=None):
+    """A checkpoint dict, loaded safely, or a ValueError naming the file and what is
+    wrong (damaged, not a checkpoint, another version, another model kind). The file is
+    copied first: a running training job may replace it while we read."""
+    import torch
+
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ValueError(f"{path}: is a folder, expected a checkpoint file (.pt)")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no such checkpoint")
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = os.path.join(tmp, "checkpoint.pt")
+        shutil.copyfile(path, copy)
+        try:
+            with torch.serialization.safe_globals(_safe_globals()):
+                ckpt = torch.load(copy, map_location="cpu", weights_only=True)
+        except Exception as e:  # a damaged file fails in many ways (OSError, RuntimeError, UnpicklingError, ...)
+            first = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise ValueError(f"{path}: not a readable QTG checkpoint ({first})") from None
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{path}: not a QTG checkpoint (a {type(ckpt).__name__}, expected a dict)")
+    if ckpt.get("version") != VERSION:
+        raise ValueError(f"{path}: checkpoint version {ckpt.get('version')!r}, expected {VERSION}")
+    missing = [k for k in REQUIRED if k not in ckpt]
+    if missing:
+        raise ValueError(f"{path}: not a complete QTG checkpoint (missing {', '.join(missing)})")
+    if kind is not None and ckpt["kind"] != kind:
+        raise ValueError(f"{path}: a {ckpt['kind']!r} checkpoint; only {kind!r} models are accepted here"
+                         + (" (only QTG models are exported)" if kind == "qtg" else ""))
+    return ckpt
+
+
+def build_model(ckpt, path="checkpoint"):
+    """The model (QTG or RTN) of a checkpoint, in eval mode. Buffers in :data:`DERIVED`
+    may be missing (made from the configuration) or extra (ignored)."""
+    import torch
+
+    from .model import build
+
+    kw = dict(ckpt["model_config"])
+    if ckpt["kind"] == "rtn":
+        kw["decoder"] = tuple(kw["decoder"])
+    stats = ckpt["stats"]
+    try:
+        model = build(ckpt["kind"], **kw, root_mean=np.array(stats["root_mean"]), root_std=np.array(stats["root_std"]))
+    except TypeError as e:
+        raise ValueError(f"{path}: its model_config does not fit a {ckpt['kind']} model ({e})") from None
+    state = {k: torch.as_tensor(v) for k, v in ckpt["model"].items() if k not in ("blend", "window")}
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    bad = set(missing) - DERIVED
+    if unexpected or bad:
+        raise ValueError(f"{path}: its weights do not fit a {ckpt['kind']} model: missing {sorted(bad)}, "
+                         f"unexpected {sorted(unexpected)}")
+    return model.eval()
+
+
+def load_model(path, kind=None):
+    """:func:`build_model` of :func:`load`."""
+    return build_model(load(path, kind), path)
