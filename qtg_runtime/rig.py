@@ -432,13 +432,16 @@ def transition(model, a, a_frame, b, b_frame, place="align", method="qtg", lengt
         raise ValueError(f"{method} returned shapes {root.shape}, {rot.shape}; expected ({T}, 3), ({T}, {len(a_idx)}, 4)")
 
     # Source skeleton: past frames from A, target frames from B (moved), in-betweens blended.
-    b_src_rot, b_src_pos = b.rotations[target], b.positions[target]
+    # On A's skeleton: A's bone lengths; B's local positions only where A has position channels.
+    b_src_rot, b_src_pos = b.rotations[target], np.repeat(a.positions[a_frame][None], TARGET, 0)
     if b.names != a.names:
         # B has another skeleton with the model's joints: B's model joints go onto A's,
         # A's other joints are held from A's last past frame.
         b_src_rot = np.repeat(a.rotations[a_frame][None], TARGET, 0)
-        b_src_pos = np.repeat(a.positions[a_frame][None], TARGET, 0)
         b_src_rot[:, a_idx] = b.rotations[target][:, b_idx]
+    else:
+        moved = position_channels(a)
+        b_src_pos[:, moved] = b.positions[target][:, moved]
     mid_rot, mid_pos = blend_source(a.rotations[a_frame], a.positions[a_frame], b_src_rot[0], b_src_pos[0], T)
     base_rot = np.concatenate([a.rotations[past], mid_rot, b_src_rot])
     base_pos = np.concatenate([a.positions[past], mid_pos, b_src_pos])
@@ -454,6 +457,14 @@ def transition(model, a, a_frame, b, b_frame, place="align", method="qtg", lengt
 
 
 place_frames = place  # the name ``transition`` uses (its ``place`` argument shadows the function)
+
+
+def position_channels(motion):
+    """``(S,)`` bool: the joints of ``motion`` with position channels (the root only
+    when ``motion.channels`` is None, as :func:`qtg_runtime.bvh.save` writes it)."""
+    if motion.channels is None:
+        return np.asarray(motion.parents) < 0
+    return np.array([any(c.endswith("position") for c in chans) for chans in motion.channels])
 
 
 def as_motion(clip, what):

@@ -121,3 +121,14 @@ def test_forward_kinematics_rejects_bad_skeletons():
         skeleton.forward_kinematics(local_rot, local_pos, np.array([-1, 0, 1]))
     with pytest.raises(ValueError, match="parent"):
         skeleton.forward_kinematics(local_rot, local_pos, np.array([-1, 2, 0, 0]))
+
+
+def test_ancestors_and_connected_subtree():
+    # 0 root; 1 static under the root; 2, 3 under 1; 4 under 3; 5 under the root; 6 under 5.
+    parents = np.array([-1, 0, 1, 1, 3, 0, 6 - 1])
+    assert skeleton.ancestors(parents, 4) == [3, 1, 0] and skeleton.ancestors(parents, 0) == []
+    # 2 and 4 meet at 1: the subtree is 1, 2, 3, 4 (3 joins as the link to 4), nothing above 1.
+    assert skeleton.connected(parents, [4, 2]) == [1, 2, 3, 4]
+    # 4 and 6 meet at the root: 5 links 6, 1 and 3 link 4.
+    assert skeleton.connected(parents, [6, 4]) == [0, 1, 3, 4, 5, 6]
+    assert skeleton.connected(parents, [4]) == [4] and skeleton.connected(parents, []) == []
