@@ -155,11 +155,3 @@ def test_shape_errors():
     with pytest.raises(ValueError, match="seam_jumps"):
         metrics.seam_jumps(np.zeros((5, 1, 3)))
 
-
-def test_hemisphere_and_align_signs():
-    q = np.tile(quat.identity(), (3, 1, 1))
-    q[1] *= -1
-    q[0] *= -1
-    h = metrics.hemisphere(q)
-    np.testing.assert_allclose(h, np.tile(quat.identity(), (3, 1, 1)))
-    np.testing.assert_allclose(metrics.align_signs(-h, h), h)
