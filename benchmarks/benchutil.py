@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from qtg_export import bench
+from qtg_export import timing
 
 BATCHES = [1, 64, 256]
 THREADS = ["1", "default"]
@@ -15,7 +15,7 @@ def run_benchmark(benchmark, fn, batch, threads="1", torch_too=False, **info):
     The group is the batch size, so one table row per engine at each batch."""
     benchmark.group = f"batch {batch}"
     benchmark.extra_info.update(batch=batch, threads=threads, **info)
-    with bench.threads(threads == "1", torch_too=torch_too):
+    with timing.threads(threads == "1", torch_too=torch_too):
         return benchmark(fn)
 
 

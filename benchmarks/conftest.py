@@ -17,8 +17,10 @@ import os
 
 import pytest
 
+import qtg_runtime
 from benchutil import BATCHES, THREADS
 from qtg_export import bench
+from qtg_runtime.model import default_path
 
 
 @pytest.fixture(scope="session")
@@ -34,26 +36,24 @@ def feeds(inputs):
 
 
 @pytest.fixture(scope="session")
-def model_npz(tmp_path_factory):
-    """The shipped NumPy weight file, or (before a model ships) a random-init QTG of
-    the default sizes written to a temporary file: time depends on the sizes only."""
-    if os.path.exists(bench.SHIPPED_NPZ):
-        return bench.SHIPPED_NPZ
-    pytest.importorskip("torch")
-    return bench.random_npz(str(tmp_path_factory.mktemp("model") / "random.npz"))
+def model_npz():
+    """The shipped NumPy weight file."""
+    return default_path()
 
 
 @pytest.fixture(scope="session")
 def runtime_model(model_npz):
     """The NumPy runtime model (``qtg_runtime.load_model``)."""
-    return bench.load_runtime(model_npz)
+    return qtg_runtime.load_model(model_npz)
 
 
 @pytest.fixture(scope="session")
 def torch_qtg(model_npz):
-    """``(model, how it was obtained)``: the torch QTG with the same weights."""
+    """The torch QTG with the same weights."""
     pytest.importorskip("torch")
-    return bench.torch_model(model_npz)
+    from qtg_export import exporter
+
+    return exporter.torch_from_npz(model_npz)
 
 
 @pytest.fixture(scope="session")
@@ -64,7 +64,9 @@ def onnx_path(model_npz, torch_qtg, tmp_path_factory):
     if os.path.exists(path):
         return path
     pytest.importorskip("onnx")
-    return bench.export_onnx(torch_qtg[0], str(tmp_path_factory.mktemp("onnx") / "qtg.onnx"))
+    from qtg_export import exporter
+
+    return exporter.export_onnx(torch_qtg, str(tmp_path_factory.mktemp("onnx") / "qtg.onnx"))
 
 
 @pytest.fixture(scope="session")

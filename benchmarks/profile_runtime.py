@@ -30,7 +30,9 @@ import time
 
 import numpy as np
 
-from qtg_export import bench, ops
+import qtg_runtime
+from qtg_export import bench, exporter, ops, timing
+from qtg_runtime import model as runtime_model
 from qtg_runtime import model as rt
 
 
@@ -183,7 +185,7 @@ def count_numpy_calls(model, fn):
 # --- ops -----------------------------------------------------------------------------
 
 def median_us(fn, rounds=2000):
-    return float(np.median(bench.time_calls(fn, rounds, max_seconds=0.3, warmup_seconds=0.02)))
+    return float(np.median(timing.time_calls(fn, rounds, max_seconds=0.3, warmup_seconds=0.02)))
 
 
 def op_rows(model, B, loop):
@@ -250,33 +252,26 @@ def op_rows(model, B, loop):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--model", default=None, help="NumPy weight file (default: the shipped model, else a random-init one)")
+    p.add_argument("--model", default=None, help="NumPy weight file (default: the shipped model)")
     p.add_argument("--batch", default="1,256")
     p.add_argument("--rounds", type=int, default=300)
     p.add_argument("--data", default=None, help="dataset cache for the inputs (default cache/bandai.npz, else the sample)")
     a = p.parse_args(argv)
-    from threadpoolctl import threadpool_limits
-
     batches = bench.parse_batches(a.batch)
-    import tempfile
-    tmp = tempfile.TemporaryDirectory()
-    path = a.model or (bench.SHIPPED_NPZ if os.path.exists(bench.SHIPPED_NPZ) else None)
-    if path is None:
-        path = bench.random_npz(os.path.join(tmp.name, "random.npz"))
-        print("(no shipped model: a random-init QTG of the default sizes)")
-    model = bench.load_runtime(path)
+    path = a.model or runtime_model.default_path()
+    model = qtg_runtime.load_model(path)
     cfg = model.config
     T = cfg["transition"]
-    macs, _ = ops.macs_per_transition(bench.torch_from_npz(path))
+    macs, _ = ops.macs_per_transition(exporter.torch_from_npz(path))
     inputs = bench.load_inputs(max(batches), a.data)
-    print(f"model {os.path.relpath(path) if not path.startswith(tmp.name) else 'random-init'}: "
+    print(f"model {os.path.relpath(path)}: "
           f"pose {cfg['pose_size']}, latent {cfg['latent']}, hidden {cfg['hidden']}, gru {cfg['gru']}; "
           f"{macs:,d} MACs per transition; inputs {inputs.source}; load average {os.getloadavg()[0]:.2f}")
-    for line in bench.describe_blas(bench.blas_info()):
+    for line in timing.describe_blas(timing.blas_info()):
         print(f"  {line}")
 
-    with threadpool_limits(limits=1):
-        sgemm = bench.sgemm_gflops()
+    with timing.threads(True):
+        sgemm = timing.sgemm_gflops()
         print(f"\nsingle-thread sgemm: {sgemm:.1f} GFLOP/s; floor = 2 x {macs:,d} / {sgemm:.1f} GFLOP/s = "
               f"{2 * macs / (sgemm * 1e3):.1f} µs per transition")
         f1 = inputs.batch(1)
@@ -308,7 +303,6 @@ def main(argv=None):
                 total += us * n
                 print(f"| {name} | {shape} | {us:.2f} | {n} | {us * n:.1f} |")
             print(f"| sum | | | | {total:.1f} |")
-    tmp.cleanup()
     return 0
 
 

@@ -21,8 +21,9 @@ import tempfile
 
 import numpy as np
 
-from qtg_export import bench, ops
-from qtg_runtime import bvh
+import qtg_runtime
+from qtg_export import bench, ops, timing
+from qtg_runtime import files
 
 SIZES = [  # (latent, hidden, gru)
     (32, 128, 64),
@@ -34,16 +35,14 @@ SIZES = [  # (latent, hidden, gru)
 
 
 def measure(latent, hidden, gru, rounds, inputs):
-    from threadpoolctl import threadpool_limits
-
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "m.npz")
         bench.random_npz(path, latent=latent, hidden=hidden, gru=gru)
-        model = bench.load_runtime(path)
+        model = qtg_runtime.load_model(path)
         x = inputs.batch(1)
-        with threadpool_limits(limits=1):
-            run = bench.time_calls(lambda: model.run(x["past"], x["target"]), rounds, max_seconds=2.0)
-            gen = bench.time_calls(lambda: model.generate_transition(x["past_root"], x["past_rot"], x["target_root"],
+        with timing.threads(True):
+            run = timing.time_calls(lambda: model.run(x["past"], x["target"]), rounds, max_seconds=2.0)
+            gen = timing.time_calls(lambda: model.generate_transition(x["past_root"], x["past_rot"], x["target_root"],
                                                                      x["target_rot"]), rounds, max_seconds=2.0)
     macs = ops.count(latent=latent, hidden=hidden, gru=gru)
     return dict(latent=latent, hidden=hidden, gru=gru, qtg_macs=macs["qtg"], rtn_macs=macs["rtn"],
@@ -64,7 +63,7 @@ def main(argv=None):
         print(f"{r['latent']:6d} {r['hidden']:6d} {r['gru']:4d} {r['qtg_macs']:11,d} {100 * r['qtg_macs'] / r['rtn_macs']:7.1f}% "
               f"{r['run_us']:8.1f} {r['generate_us']:11.1f}")
     if a.json:
-        bvh.atomic_write_bytes(a.json, (json.dumps(rows, indent=1) + "\n").encode())
+        files.atomic_write_bytes(a.json, (json.dumps(rows, indent=1) + "\n").encode())
     return 0
 
 

@@ -27,8 +27,12 @@ GOALS = [  # (column, label, test)
 
 
 def row_of(doc, engine, threads, batch):
+    """The row of ``engine`` at ``batch`` and the model's own transition length
+    (rows without a length, from JSON version 1, are at the model's length)."""
+    length = ((doc.get("model") or {}).get("config") or {}).get("transition")
     for r in doc["rows"]:
-        if r["engine"] == engine and r["threads"] == threads and r["batch"] == batch:
+        if (r["engine"] == engine and r["threads"] == threads and r["batch"] == batch
+                and r.get("length", length) == length):
             return r
     raise ValueError(f"no row {engine!r} ({threads} threads) at batch {batch}")
 

@@ -5,7 +5,7 @@ the next. This script times one NumPy-runtime call (batch 1 by default, numpy's 
 on one thread unless ``--default-threads``) in blocks of ``--block`` calls for
 ``--seconds`` seconds and prints the spread of the block medians; with ``--pauses``
 it instead alternates a 0.3 s pause before each block, slept (``time.sleep``) or busy
-(:func:`qtg_export.bench.settle`), to show what an idle core costs the next block;
+(:func:`qtg_export.timing.settle`), to show what an idle core costs the next block;
 with ``--neighbour`` it times an element-wise NumPy pass alone and beside a process
 that busy-loops on the other core.
 
@@ -14,7 +14,6 @@ that busy-loops on the other core.
 """
 
 import argparse
-import contextlib
 import json
 import subprocess
 import sys
@@ -22,25 +21,17 @@ import time
 
 import numpy as np
 
-from qtg_export import bench
-
-
-def block_median_us(fn, calls):
-    """Median µs per call over ``calls`` consecutive calls of ``fn()``."""
-    clock = time.perf_counter_ns
-    t = np.empty(calls)
-    for i in range(calls):
-        t0 = clock()
-        fn()
-        t[i] = clock() - t0
-    return float(np.median(t)) / 1e3
+import qtg_runtime
+from qtg_export import bench, timing
+from qtg_runtime import files
+from qtg_runtime import model as runtime_model
 
 
 def series(fn, seconds, calls):
     """Block medians (µs) of ``fn`` for about ``seconds`` seconds (at least one block)."""
     out, t_end = [], time.perf_counter() + seconds
     while not out or time.perf_counter() < t_end:
-        out.append(block_median_us(fn, calls))
+        out.append(timing.block_median_us(fn, calls))
     return out
 
 
@@ -51,11 +42,9 @@ def pauses(fn, blocks, calls, pause=0.3, warmup=0.05):
     out = {"sleep": [], "busy": []}
     for k in range(blocks):
         kind = ("sleep", "busy")[(k // 4) % 2]
-        (time.sleep if kind == "sleep" else bench.settle)(pause)
-        t_end = time.perf_counter() + warmup
-        while time.perf_counter() < t_end:
-            fn()
-        out[kind].append(block_median_us(fn, calls))
+        (time.sleep if kind == "sleep" else timing.settle)(pause)
+        timing.warm_up(fn, warmup, min_calls=0, max_calls=None)
+        out[kind].append(timing.block_median_us(fn, calls))
     return out
 
 
@@ -68,11 +57,11 @@ def neighbour(blocks=10, n=200_000, calls=200, seconds=1.5):
     fn = lambda: np.multiply(a, 1.0001, out=out)  # noqa: E731
     res = {"alone": [], "beside a spinner": []}
     for _ in range(blocks):
-        res["alone"].append(block_median_us(fn, calls))
+        res["alone"].append(timing.block_median_us(fn, calls))
         spin = subprocess.Popen([sys.executable, "-c", f"import time\nt = time.time() + {seconds}\nwhile time.time() < t: pass"])
         try:
             time.sleep(0.2)  # the spinner is up
-            res["beside a spinner"].append(block_median_us(fn, calls))
+            res["beside a spinner"].append(timing.block_median_us(fn, calls))
         finally:
             spin.wait()
     return res
@@ -102,23 +91,21 @@ def main(argv=None):
         p.error("--block and --batch must be at least 1 and --seconds not negative")
     if a.pauses and a.neighbour:
         p.error("--pauses and --neighbour are two different measurements: give one")
-    from threadpoolctl import threadpool_limits
-
     if a.neighbour:
         res = {k: summary(v) for k, v in neighbour().items()}
         what = "np.multiply of 200,000 float64, out=, blocks of 200 calls"
     else:
-        model = bench.load_runtime(a.model or bench.SHIPPED_NPZ)
+        model = qtg_runtime.load_model(a.model or runtime_model.default_path())
         x = bench.load_inputs(a.batch).batch(a.batch)
         if a.call == "run":
             fn = lambda: model.run(x["past"], x["target"])  # noqa: E731
         else:
             args = (x["past_root"], x["past_rot"], x["target_root"], x["target_rot"])
             fn = lambda: model.generate_transition(*args)  # noqa: E731
-        with contextlib.nullcontext() if a.default_threads else threadpool_limits(limits=1):
-            bench.time_calls(fn, rounds=3, max_seconds=0, warmup_seconds=0.2)  # warm up
+        with timing.threads(not a.default_threads):
+            timing.warm_up(fn, 0.2)
             if a.pauses:
-                per_block = 0.3 + a.warmup + a.block * block_median_us(fn, 3) * 1e-6
+                per_block = 0.3 + a.warmup + a.block * timing.block_median_us(fn, 3) * 1e-6
                 res = {k: summary(v) for k, v in pauses(fn, max(8, 8 * round(a.seconds / per_block / 8)), a.block,
                                                                warmup=a.warmup).items()}
             else:
@@ -130,8 +117,7 @@ def main(argv=None):
         print(f"  {k:16s} {s['blocks']:5d} blocks: min {s['min']:.0f}  p25 {s['p25']:.0f}  median {s['median']:.0f}  "
               f"p75 {s['p75']:.0f}  max {s['max']:.0f}")
     if a.json:
-        from qtg_runtime import bvh
-        bvh.atomic_write_bytes(a.json, (json.dumps(dict(what=what, results=res), indent=1) + "\n").encode())
+        files.atomic_write_bytes(a.json, (json.dumps(dict(what=what, results=res), indent=1) + "\n").encode())
     return 0
 
 

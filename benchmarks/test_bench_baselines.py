@@ -4,15 +4,14 @@ import numpy as np
 import pytest
 
 from benchutil import BATCHES, T, run_benchmark
+from qtg_export.methods import BASELINES
 
-baselines = pytest.importorskip("qtg_runtime.baselines")
 
-
-@pytest.mark.parametrize("name", ["interpolation", "inertialization"])
+@pytest.mark.parametrize("name", list(BASELINES))
 @pytest.mark.parametrize("batch", BATCHES)
 def test_baseline(benchmark, feeds, batch, name):
     b = feeds[batch]
-    fn = getattr(baselines, name)
+    fn = BASELINES[name]
     args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
     root, rot = run_benchmark(benchmark, lambda: fn(*args), batch, "1", engine=name)
     J = b["past_rot"].shape[-2]

@@ -10,12 +10,12 @@ torch = pytest.importorskip("torch")
 @pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("batch", BATCHES)
 def test_torch_eager(benchmark, torch_qtg, feeds, pose_size, batch, threads):
-    model, source = torch_qtg
+    model = torch_qtg
     past, target = torch.from_numpy(feeds[batch]["past"]), torch.from_numpy(feeds[batch]["target"])
 
     def call():
         with torch.inference_mode():
             return model(past, target)
 
-    out = run_benchmark(benchmark, call, batch, threads, torch_too=True, engine="torch", weights=source)
+    out = run_benchmark(benchmark, call, batch, threads, torch_too=True, engine="torch")
     check_transition(out.numpy(), batch, pose_size)

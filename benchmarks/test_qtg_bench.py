@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from benchutil import BATCHES  # noqa: F401  (the same module set-up as the benchmarks)
@@ -24,13 +25,6 @@ def test_range():
     assert bench._range([980.0, 16940.2]) == "980-16,940"
 
 
-def test_time_calls_counts_rounds():
-    calls = []
-    t = bench.time_calls(lambda: calls.append(1), rounds=7, max_seconds=10, warmup_seconds=0)
-    assert t.shape == (7,) and (t >= 0).all()
-    assert len(calls) == 3 + 7  # 3 warm-up calls at least, then the timed ones
-
-
 def test_measure_interleaves_the_engines():
     """Each engine is timed in `passes` blocks, the engines taking turns in a rotated
     order; a row gathers all its blocks' calls; setup runs once per engine and batch."""
@@ -51,6 +45,7 @@ def test_measure_interleaves_the_engines():
     assert len(ticks) == 2 * 3 * 3 and "pass 3/3" in ticks[-1]
     assert [(r["engine"], r["batch"], r["rounds"], r["passes"], len(r["pass_medians_us"])) for r in rows] == \
         [(n, b, 6, 3, 3) for b in (1, 2) for n in "abc"]
+    assert all(r["length"] is None and r["vs_onnxruntime"] is None for r in rows)
     # Block order, from the calls made: at least 3 warm-up + 2 timed calls per block.
     blocks = [n for i, n in enumerate(log) if i == 0 or log[i - 1] != n]
     assert blocks[:9] == ["a", "b", "c", "a", "c", "b", "c", "a", "b"]
@@ -71,6 +66,7 @@ def test_qtg_bench_json(tmp_path, capsys):
     engines = {(r["engine"], r["threads"]) for r in rows}
     assert {("onnxruntime", "1"), ("onnxruntime", "default")} <= engines
     assert {r["batch"] for r in rows} == {1, 3}
+    assert doc["lengths"] == [30] and {r["length"] for r in rows} == {30}
     macs = doc["model"]["macs_per_transition"]
     for r in rows:
         assert r["rounds"] >= 3 and r["passes"] == doc["passes"] == 3  # --rounds 3: one call per pass
@@ -83,6 +79,45 @@ def test_qtg_bench_json(tmp_path, capsys):
             assert r["gflops"] == pytest.approx(2 * macs * r["batch"] / (r["median_us"] * 1e3))
 
 
+def test_engines_at_several_lengths():
+    """--lengths: the NumPy engines and the baselines at each length (length= passed
+    only when it is not the model's own), onnxruntime and torch at the model's only."""
+    import qtg_runtime
+
+    model = qtg_runtime.load_model()
+    T = model.transition_length
+    feed = bench.load_inputs(2, "sample").batch(2)
+    for engine in bench.numpy_engines(model, 1, T) + bench.baseline_engines(T):
+        out = engine.setup(feed)()
+        assert engine.length == T and np.shape(out[0] if isinstance(out, tuple) else out)[1] == T
+    short = [e for e in bench.baseline_engines(10)]
+    assert [e.length for e in short] == [10, 10]
+    assert all(e.setup(feed)()[0].shape == (2, 10, 3) for e in short)
+    assert bench.macs_at(model.config, T) == 1_784_160 or bench.macs_at(model.config, T) > 0
+    assert bench.macs_at(model.config, 10) < bench.macs_at(model.config, T) < bench.macs_at(model.config, 60)
+
+
+def test_lengths_need_the_runtime_argument():
+    """A runtime without length= refuses other lengths with a clear error, and runs its own."""
+
+    class OldModel:
+        transition_length = 30
+
+        def run(self, past, target):
+            return "run"
+
+        def generate_transition(self, past_root, past_rot, target_root, target_rot):
+            return "generate"
+
+    bench.check_lengths(OldModel(), [30])
+    with pytest.raises(ValueError, match="--lengths 10,30: .*Model.run has no length= argument"):
+        bench.check_lengths(OldModel(), [10, 30])
+    assert bench.parse_lengths("10, 30,60") == [10, 30, 60]
+    for bad in ("", "0", "ten"):
+        with pytest.raises(ValueError, match="--lengths"):
+            bench.parse_lengths(bad)
+
+
 def test_qtg_bench_rejects_bad_arguments(capsys):
     assert cli.main(["bench", "--batch", "0"]) == 2
     assert "--batch" in capsys.readouterr().err
@@ -91,6 +126,8 @@ def test_qtg_bench_rejects_bad_arguments(capsys):
     assert cli.main(["bench", "--passes", "0"]) == 2
     assert "--passes must be at least 1" in capsys.readouterr().err
     assert cli.main(["bench", "--model", "/nonexistent/x.npz"]) == 2
+    assert cli.main(["bench", "--lengths", "10,x"]) == 2
+    assert "--lengths" in capsys.readouterr().err
 
 
 def test_profile_script_stages_and_call_counts(runtime_model, feeds):

@@ -1,6 +1,6 @@
 """``qtg bench``: every engine side by side, in one run, on the same model and inputs.
 
-    qtg bench [--model MODEL.npz] [--batch 1,64,256] [--json OUT.json] [--rounds N]
+    qtg bench [--model MODEL.npz] [--batch 1,64,256] [--lengths 30] [--json OUT.json] [--rounds N]
 
 Engines (each at every batch size):
 
@@ -12,28 +12,29 @@ Engines (each at every batch size):
 - ``interpolation`` and ``inertialization``: the classical baselines
   (:mod:`qtg_runtime.baselines`), for scale.
 
-Each model engine runs twice: on one thread (threadpoolctl limits every BLAS and
-OpenMP pool to 1, torch gets ``set_num_threads(1)``, onnxruntime a session with one
-intra-op and one inter-op thread) and with the engine's default threading.
+Each model engine runs twice: on one thread and with the engine's default threading
+(:func:`qtg_export.timing.threads`; onnxruntime gets a session with one intra-op and
+one inter-op thread). ``--lengths`` times the NumPy engines and the baselines at
+several transition lengths (frames); onnxruntime and torch run the model's own
+length only (their graph and module are built for it).
 
 What is timed is the call alone: sessions are created, models loaded and inputs
 prepared (real context windows of the dataset cache, or of the shipped sample
-clips) before the timed region. The engines are timed in interleaved passes (see
-:func:`measure`); each block starts after a 0.3 s busy pause (the previous engine's
-spinning worker threads go idle; see :func:`settle`), is warmed up, then timed call by
-call with ``time.perf_counter_ns``; the table gives the median and the 99th percentile
-per call, the median per transition and transitions per second, the model's MACs
-per transition (``qtg ops``: forward hooks on the torch model) and the achieved
-GFLOP/s (``2 * MACs * batch / median``), the median per transition over the
-0.33 ms budget, and the time per call over onnxruntime's at the same batch and
-threading (below 1: faster than onnxruntime).
+clips) before the timed region. The engines are timed in interleaved passes, each
+block after a busy pause and a warm-up (:mod:`qtg_export.timing`); the table gives
+the median and the 99th percentile per call, the median per transition and
+transitions per second, the model's MACs per transition (``qtg ops``: forward hooks
+on the torch model) and the achieved GFLOP/s (``2 * MACs * batch / median``), the
+median per transition over the 0.33 ms budget, and the time per call over
+onnxruntime's at the same batch, length and threading (below 1: faster).
 
 Top level imports only numpy, the standard library and ``qtg_runtime``; torch,
 onnxruntime and threadpoolctl are imported inside functions.
 """
 
-import contextlib
 import dataclasses
+import functools
+import inspect
 import json
 import os
 import platform
@@ -43,14 +44,17 @@ import time
 
 import numpy as np
 
-from qtg_runtime import bvh, space
+import qtg_runtime
+from qtg_runtime import files, space
+from qtg_runtime import model as runtime_model
+
+from . import exporter, methods, timing
 
 BUDGET_US = 330.0  # the paper's 0.33 ms per 30-frame transition
-JSON_VERSION = 1
+JSON_VERSION = 2   # 2: rows carry the transition length ("length")
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHIPPED_NPZ = os.path.join(REPO, "qtg_runtime", "models", "qtg.npz")
 DEFAULT_CACHE = os.path.join(REPO, "cache", "bandai.npz")
-SAMPLE_DIR = os.path.join(REPO, "qtg_runtime", "data", "sample")
+ENGINE_KINDS = ("numpy", "onnxruntime", "torch", "baselines")
 
 
 # --- inputs --------------------------------------------------------------------
@@ -79,24 +83,30 @@ class Inputs:
                 for k in ("past", "target", "past_root", "past_rot", "target_root", "target_rot")}
 
 
+def sample_dataset():
+    """The shipped sample clips prepared into a temporary dataset cache and loaded
+    (a fraction of a second): a :class:`qtg_export.dataset.Dataset`."""
+    from . import dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "sample.npz")
+        dataset.prepare(exporter.SAMPLE_DIR, path, dataset.Config(), progress=False)
+        return dataset.load(path)
+
+
 def load_inputs(n, data=None, split="test", stride=10):
     """Up to ``n`` real context windows (see :class:`Inputs`).
 
     ``data``: a dataset cache (``qtg prepare``); default ``cache/bandai.npz`` when
-    present, else (or with ``data="sample"``) the shipped sample clips prepared
-    into a temporary cache (a fraction of a second). Windows of ``split`` are used
-    when it has any, else of every split."""
+    present, else (or with ``data="sample"``) the shipped sample clips
+    (:func:`sample_dataset`). Windows of ``split`` are used when it has any, else
+    of every split."""
     from . import dataset
 
     if data is None and os.path.exists(DEFAULT_CACHE):
         data = DEFAULT_CACHE
     if data is None or data == "sample":
-        with tempfile.TemporaryDirectory() as tmp:
-            path = os.path.join(tmp, "sample.npz")
-            dataset.prepare(SAMPLE_DIR, path, dataset.Config(), progress=False)
-            ds = dataset.load(path)
-            source = "shipped sample clips"
-            return _windows(ds, n, split, stride, source)
+        return _windows(sample_dataset(), n, split, stride, "shipped sample clips")
     if not os.path.exists(data):
         raise ValueError(f"--data: no dataset cache at {data}")
     return _windows(dataset.load(data), n, split, stride, os.path.relpath(data))
@@ -120,52 +130,6 @@ def _windows(ds, n, split, stride, source):
         source=f"{source}, {len(index)} {split} windows")
 
 
-# --- threads -------------------------------------------------------------------
-
-_TORCH_DEFAULT_THREADS = None
-
-
-@contextlib.contextmanager
-def threads(single, torch_too=False):
-    """Run the body on one thread (``single``) or with the default threading.
-
-    One thread: threadpoolctl limits every BLAS and OpenMP pool of the process to 1
-    (how the runtime is meant to run at batch 1), and torch's intra-op pool too when
-    ``torch_too``. Default: nothing is limited and torch keeps its start-up count."""
-    global _TORCH_DEFAULT_THREADS
-    torch = None
-    if torch_too:
-        import torch
-        if _TORCH_DEFAULT_THREADS is None:
-            _TORCH_DEFAULT_THREADS = torch.get_num_threads()
-    with contextlib.ExitStack() as stack:
-        if single:
-            from threadpoolctl import threadpool_limits
-            stack.enter_context(threadpool_limits(limits=1))
-        if torch is not None:
-            before = torch.get_num_threads()
-            torch.set_num_threads(1 if single else _TORCH_DEFAULT_THREADS)
-            stack.callback(torch.set_num_threads, before)
-        yield
-
-
-def blas_info():
-    """What numpy's (and the process's) thread pools are: threadpoolctl's report."""
-    from threadpoolctl import threadpool_info
-
-    return threadpool_info()
-
-
-def describe_blas(info):
-    rows = []
-    for lib in info:
-        extra = ", ".join(f"{k} {lib[k]}" for k in ("architecture", "threading_layer") if lib.get(k))
-        rows.append(f"{lib['user_api']}: {lib['internal_api']} {lib.get('version') or ''} "
-                    f"({os.path.basename(lib['filepath'])}), {lib['num_threads']} threads"
-                    + (f", {extra}" if extra else ""))
-    return rows
-
-
 # --- the engines ---------------------------------------------------------------
 
 @dataclasses.dataclass
@@ -178,25 +142,45 @@ class Engine:
     setup: object
     macs: int = None      # per transition; None for the baselines
     torch: bool = False   # the engine is torch (threads() also pins torch's pool)
+    length: int = None    # frames per transition; None: not stated
 
     @property
     def threads(self):
         return "1" if self.single else "default"
 
+    @property
+    def label(self):
+        frames = "" if self.length is None else f", {self.length} frames"
+        return f"{self.name} ({self.threads}{frames})"
 
-def numpy_engines(model, macs):
-    """``model.run`` and ``model.generate_transition`` of the NumPy runtime."""
 
-    def run(b):
+def check_lengths(model, lengths):
+    """A ValueError when ``lengths`` asks for another length than the model's and
+    this runtime's ``Model.run`` / ``generate_transition`` take no ``length=``."""
+    other = [n for n in lengths if n != model.transition_length]
+    for fn in (model.run, model.generate_transition):
+        if other and "length" not in inspect.signature(fn).parameters:
+            raise ValueError(f"--lengths {','.join(map(str, lengths))}: this qtg_runtime's Model.{fn.__name__} has no "
+                             f"length= argument; it generates {model.transition_length} frames only")
+
+
+def numpy_engines(model, macs, length):
+    """``model.run`` and ``model.generate_transition`` of the NumPy runtime, at
+    ``length`` frames (``length=`` is passed only when not the model's own)."""
+    T = model.transition_length
+    run = methods.with_length(model.run, length, T)
+    generate = methods.with_length(model.generate_transition, length, T)
+
+    def setup_run(b):
         past, target = b["past"], b["target"]
-        return lambda: model.run(past, target)
+        return lambda: run(past, target)
 
-    def generate(b):
+    def setup_generate(b):
         args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
-        return lambda: model.generate_transition(*args)
+        return lambda: generate(*args)
 
-    return [Engine("numpy run", s, run, macs) for s in (True, False)] + \
-           [Engine("numpy generate", s, generate, macs) for s in (True, False)]
+    return [Engine("numpy run", s, setup_run, macs, length=length) for s in (True, False)] + \
+           [Engine("numpy generate", s, setup_generate, macs, length=length) for s in (True, False)]
 
 
 def ort_session(path, single):
@@ -211,7 +195,8 @@ def ort_session(path, single):
     return ort.InferenceSession(path, sess_options=so, providers=["CPUExecutionProvider"])
 
 
-def ort_engines(path, macs):
+def ort_engines(path, macs, length):
+    """onnxruntime on the graph at ``path`` (which generates ``length`` frames)."""
     engines = []
     for single in (True, False):
         sess = ort_session(path, single)
@@ -223,11 +208,12 @@ def ort_engines(path, macs):
             feeds = {names[0]: b["past"], names[1]: b["target"]}
             return lambda: sess.run(None, feeds)
 
-        engines.append(Engine("onnxruntime", single, setup, macs))
+        engines.append(Engine("onnxruntime", single, setup, macs, length=length))
     return engines
 
 
 def torch_engines(model, macs):
+    """The torch QTG, eager under ``torch.inference_mode()``, at its own length."""
     import torch
 
     def setup(b):
@@ -238,151 +224,34 @@ def torch_engines(model, macs):
                 return model(past, target)
         return call
 
-    return [Engine("torch", s, setup, macs, torch=True) for s in (True, False)]
+    return [Engine("torch", s, setup, macs, torch=True, length=model.transition) for s in (True, False)]
 
 
-def baseline_engines():
-    """Interpolation and inertialization of :mod:`qtg_runtime.baselines` (world-space
-    context, like ``generate_transition``), one thread; empty when that module is not there."""
-    try:
-        from qtg_runtime import baselines
-    except ImportError:
-        return []
+def baseline_engines(length):
+    """The baselines of :data:`qtg_export.methods.BASELINES` (world-space context,
+    like ``generate_transition``) at ``length`` frames, one thread."""
     engines = []
-    for name in ("interpolation", "inertialization"):
-        fn = getattr(baselines, name, None)
-        if fn is None:
-            continue
+    for name, fn in methods.BASELINES.items():
+        fn = methods.with_length(fn, length, qtg_runtime.baselines.LENGTH)
 
         def setup(b, fn=fn):
             args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
             return lambda: fn(*args)
 
-        engines.append(Engine(name, True, setup))
+        engines.append(Engine(name, True, setup, length=length))
     return engines
 
 
-# --- models ----------------------------------------------------------------------
-
-def torch_from_npz(path):
-    """The torch QTG holding the weights of a NumPy weight file (its arrays are named
-    after the QTG's ``state_dict``), in eval mode."""
-    import inspect
-
-    import torch
-
-    from qtg_runtime import model as runtime_model
-
-    from .model import QTG
-
-    weights, meta = runtime_model.read(path)
-    cfg = meta["model_config"]
-    params = set(inspect.signature(QTG).parameters)
-    norm = meta["normalisation"]
-    model = QTG(**{k: v for k, v in cfg.items() if k in params},
-                root_mean=np.array(norm["root_mean"]), root_std=np.array(norm["root_std"]))
-    res = model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()}, strict=False)
-    params = {k for k, _ in model.named_parameters()}
-    missing = [k for k in res.missing_keys if k in params]  # buffers made from the config may be absent
-    if res.unexpected_keys or missing:
-        raise ValueError(f"{path}: weights do not fit the torch QTG (unexpected {res.unexpected_keys}, missing {missing})")
-    return model.eval()
-
-
-def random_npz(path, ds=None, seed=0, **sizes):
-    """Write a randomly initialised QTG (default sizes, or ``sizes``) as a NumPy weight
-    file at ``path``, on the skeleton of the sample clips (or of dataset ``ds``), for
-    timing where no trained model exists: time depends on the sizes, not the weights.
-    The decoder's last layer gets random weights too (a trained one is not zero)."""
-    import torch
-
-    from qtg_runtime import model as runtime_model
-
-    from . import dataset, ops
-    from .model import QTG
-
-    if ds is None:
-        with tempfile.TemporaryDirectory() as tmp:
-            cache = os.path.join(tmp, "sample.npz")
-            dataset.prepare(SAMPLE_DIR, cache, dataset.Config(), progress=False)
-            ds = dataset.load(cache)
-    cfg, _ = ops.qtg_config(pose_size=3 + 4 * len(ds.joint_names), path=None, **sizes)
-    torch.manual_seed(seed)
-    model = QTG(**cfg, root_mean=ds.root_mean, root_std=ds.root_std).eval()
-    with torch.no_grad():
-        torch.nn.init.normal_(model.decoder[-1].weight, std=0.01)
-    names = runtime_model.weight_shapes(model.config)
-    weights = {k: v.detach().numpy() for k, v in model.state_dict().items() if k in names}
-    meta = dict(kind="qtg", feedback="latent", model_config=model.config, transition_length=model.transition,
-                skeleton=dict(names=list(ds.joint_names), parents=[int(p) for p in ds.parents],
-                              offsets=np.asarray(ds.offsets, float).tolist()),
-                normalisation=dict(root_mean=[float(x) for x in ds.root_mean], root_std=[float(x) for x in ds.root_std]),
-                fps=float(ds.fps), license=dataset.LICENSE, note="random initialisation, for timing only")
-    runtime_model.save(path, weights, meta)
-    return path
-
-
-def torch_model(npz_path, checkpoint=None):
-    """``(model, how it was obtained)``: the torch QTG for the weights of ``npz_path``
-    (rebuilt from the file), else of ``checkpoint`` (a ``.pt``), else a random-init QTG
-    of the default sizes."""
-    from .model import QTG
-
-    if npz_path and os.path.exists(npz_path):
-        return torch_from_npz(npz_path), f"rebuilt from {os.path.relpath(npz_path)}"
-    if checkpoint:
-        from .train import load_checkpoint, model_from_checkpoint
-        return model_from_checkpoint(load_checkpoint(checkpoint)), f"checkpoint {os.path.relpath(checkpoint)}"
-    from . import ops
-    import torch
-    cfg, source = ops.qtg_config(path=None)
-    torch.manual_seed(0)
-    return QTG(**cfg).eval(), f"random init, sizes from {source}"
-
-
-def export_onnx(model, path):
-    """Export a torch QTG to ONNX (dynamic batch) at ``path``: the exporter's
-    ``export_onnx`` (the graph ``qtg export`` ships) when there is one."""
-    try:
-        from .exporter import export_onnx as shipped_export
-    except ImportError:
-        shipped_export = None
-    if shipped_export is not None:
-        return shipped_export(model, path)
-    import warnings
-
-    import torch
-
-    from . import ops
-
-    past, target = ops.context(model.config["pose_size"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(model, (past, target), path, input_names=["past", "target"], output_names=["transition"],
-                          dynamic_axes={n: {0: "batch"} for n in ("past", "target", "transition")}, dynamo=False)
-    return path
-
-
-def load_runtime(npz_path):
-    """The NumPy runtime model of ``npz_path`` (``qtg_runtime.load_model``)."""
-    import qtg_runtime
-
-    load = getattr(qtg_runtime, "load_model", None)
-    if load is None:
-        from qtg_runtime.model import load_model as load
-    return load(npz_path)
-
-
-def engines_agree(engines, feed):
+def engines_agree(engines, feed, length):
     """Largest absolute differences of the model-space transitions of the model engines
-    against the first one (root translation in cm, quaternions), on the same inputs: a
-    check that every row runs the same model. ``generate_transition`` (world space) is
-    left out. Returns ``{"a - b": float}``."""
+    at ``length`` frames against the first one (root translation in cm, quaternions),
+    on the same inputs: a check that every row runs the same model.
+    ``generate_transition`` (world space) is left out. Returns ``{"a - b": float}``."""
     outs = {}
     for e in engines:
-        if e.macs is None or e.name == "numpy generate" or e.name in outs:
+        if e.macs is None or e.name == "numpy generate" or e.name in outs or e.length != length:
             continue
-        with threads(e.single, torch_too=e.torch):
+        with timing.threads(e.single, torch_too=e.torch):
             y = e.setup(feed)()
         y = y[0] if isinstance(y, (list, tuple)) else y
         outs[e.name] = np.asarray(y.numpy() if hasattr(y, "numpy") else y, np.float64)
@@ -390,131 +259,88 @@ def engines_agree(engines, feed):
     return {f"{names[0]} - {n}": float(np.abs(outs[names[0]] - outs[n]).max()) for n in names[1:]}
 
 
-# --- timing ----------------------------------------------------------------------
+# --- models ----------------------------------------------------------------------
 
-def time_calls(fn, rounds, max_seconds=1.0, warmup_seconds=0.1, min_rounds=10):
-    """Per-call times in µs ``(n,)`` of ``fn()``: warm up (at least 3 calls, about
-    ``warmup_seconds``), then time up to ``rounds`` calls, stopping early after
-    ``max_seconds`` once ``min_rounds`` are in."""
-    t_end = time.perf_counter() + warmup_seconds
-    for i in range(1000):
-        fn()
-        if i >= 2 and time.perf_counter() > t_end:
-            break
-    times = []
-    t_end = time.perf_counter() + max_seconds
-    clock = time.perf_counter_ns
-    while len(times) < rounds:
-        t0 = clock()
-        fn()
-        times.append(clock() - t0)
-        if len(times) >= min_rounds and time.perf_counter() > t_end:
-            break
-    return np.array(times, dtype=np.float64) / 1e3
+def random_npz(path, ds=None, seed=0, **sizes):
+    """Write a randomly initialised QTG (default sizes, or ``sizes``) as a NumPy weight
+    file at ``path``, on the skeleton of the sample clips (or of dataset ``ds``), for
+    timing where the sizes matter, not the weights. The decoder's last layer gets
+    random weights too (a trained one is not zero). The metadata is the exporter's
+    (:func:`qtg_export.exporter.weights_and_meta` of an untrained checkpoint)."""
+    import torch
 
+    from . import dataset, ops
+    from .model import QTG
 
-def sgemm_gflops(n=512, seconds=0.5):
-    """This machine's single-thread float32 matrix-product rate in GFLOP/s (numpy
-    ``A @ B`` of ``n x n``, BLAS limited to 1 thread with threadpoolctl; median)."""
-    rng = np.random.default_rng(0)
-    a, b = (rng.standard_normal((n, n)).astype(np.float32) for _ in range(2))
-    out = np.empty_like(a)
-    with threads(True):
-        t = time_calls(lambda: np.matmul(a, b, out=out), rounds=1000, max_seconds=seconds, min_rounds=5)
-    return 2.0 * n ** 3 / (np.median(t) * 1e3)
+    ds = sample_dataset() if ds is None else ds
+    cfg, _ = ops.qtg_config(pose_size=3 + 4 * len(ds.joint_names), path=None, **sizes)
+    torch.manual_seed(seed)
+    model = QTG(**cfg, root_mean=ds.root_mean, root_std=ds.root_std).eval()
+    with torch.no_grad():
+        torch.nn.init.normal_(model.decoder[-1].weight, std=0.01)
+    ckpt = dict(kind="qtg", model_config=model.config, model=model.state_dict(),
+                stats=dict(root_mean=ds.root_mean, root_std=ds.root_std),
+                skeleton=dict(names=list(ds.joint_names), parents=list(ds.parents), offsets=ds.offsets),
+                fps=float(ds.fps), license=dataset.LICENSE, attribution=dataset.ATTRIBUTION)
+    weights, meta = exporter.weights_and_meta(ckpt)
+    meta["training"] = dict(note="random initialisation, for timing only")
+    runtime_model.save(path, weights, meta)
+    return path
 
 
-SETTLE_SECONDS = 0.3  # pause before each block: the previous engine's spinning thread pools go idle
-WARMUP_SECONDS = 0.2  # each block: a core here runs slow for ~0.1-0.2 s after a pause (benchmarks/swing.py --pauses)
-PASSES = 5  # interleaved passes over the engines at each batch size (see measure)
+def macs_at(config, length):
+    """MACs per transition of a QTG of ``config`` generating ``length`` frames
+    (``qtg ops``: forward hooks, one forward at batch 1)."""
+    from . import ops
+    from .model import QTG
+
+    return ops.macs_per_transition(QTG(**dict(config, transition=length)).eval())[0]
 
 
-def settle(seconds):
-    """Wait ``seconds`` busily, on this thread.
+# --- measuring -------------------------------------------------------------------
 
-    Not ``time.sleep``: on this virtual machine a core that has idled for a few tenths
-    of a second runs slower for a while after it wakes (``model.run`` at batch 1, 16
-    blocks of 200 calls each after a 0.3 s wait and a 0.05 s warm-up: block medians
-    160 to 322 µs, median 166 to 214, after a sleep; 157 to 172, median 161 to 162,
-    after a busy wait), while a game calls the runtime on a core that is busy."""
-    t_end = time.perf_counter() + seconds
-    while time.perf_counter() < t_end:
-        pass
-
-
-def ufunc_call_us(n=64, calls=2000, repeats=7):
-    """This machine's cost of one small NumPy call in µs: ``np.add`` on ``n`` float32
-    with ``out=``, the kind of call the runtime's loop makes 8 times a step (best of
-    ``repeats`` batches of ``calls`` calls). Batch-1 latency follows it."""
-    a, out = np.ones(n, np.float32), np.empty(n, np.float32)
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            np.add(a, a, out)
-        best = min(best, time.perf_counter() - t0)
-    return best / calls * 1e6
-
-
-def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=SETTLE_SECONDS, passes=PASSES):
+def measure(engines, inputs, batches, rounds, max_seconds, progress=None, settle_seconds=timing.SETTLE_SECONDS,
+            passes=timing.PASSES):
     """One row per engine and batch: a dict with the timing figures (µs).
     ``progress(text)``, when given, is called after each timed block.
 
-    Interleaved: at each batch size every engine is timed in ``passes`` blocks of
-    ``rounds / passes`` calls (``max_seconds / passes`` seconds), the engines taking
-    turns, in a rotated order each pass; a row's median is over all its blocks' calls.
-    This machine's speed swings by up to 2x over minutes, so engines timed one after
-    the other can land in different phases of it; taking turns gives each engine the
-    same mix, and the per-pass medians (``pass_medians_us``) show the swing.
-
-    Each block starts after a pause of ``settle_seconds`` (busy: see :func:`settle`),
-    so that the worker threads of the previous engine (torch's OpenMP pool,
-    onnxruntime's), which spin for a while after their last call, are idle on this
-    2-core machine. (Without it the first row, right after the engines' cross-check,
-    ran 1.3 to 1.8 times slower than the next row, the same call, in 3 of 6 runs;
-    with it, in 2 of 14, no more often than between any two rows here.)"""
-    passes = max(1, min(passes, rounds))
-    per_pass = -(-rounds // passes)
+    At each batch size the engines are timed in ``passes`` interleaved blocks of
+    ``rounds / passes`` calls (:func:`qtg_export.timing.interleave`); a row's median is
+    over all its blocks' calls, and ``pass_medians_us`` keeps each block's median (how
+    far the machine's speed swung while it ran)."""
     rows = []
     for b in batches:
         feed = inputs.batch(b)
-        fns, times = {}, {id(e): [] for e in engines}
-        for k in range(passes):
-            order = engines[k % len(engines):] + engines[:k % len(engines)]
-            for e in (order if k % 2 == 0 else order[::-1]):
-                with threads(e.single, torch_too=e.torch):
-                    if id(e) not in fns:
-                        fns[id(e)] = e.setup(feed)
-                    settle(settle_seconds)
-                    times[id(e)].append(time_calls(fns[id(e)], per_pass, max_seconds / passes,
-                                                   warmup_seconds=WARMUP_SECONDS))
-                if progress:
-                    progress(f"batch {b}, pass {k + 1}/{passes}: {e.name} ({e.threads})")
-        for e in engines:
-            t = np.concatenate(times[id(e)])
-            med = float(np.median(t))
-            pass_medians = [float(np.median(x)) for x in times[id(e)]]
-            row = dict(engine=e.name, threads=e.threads, batch=b, rounds=len(t), passes=len(pass_medians),
-                       median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
-                       pass_medians_us=pass_medians, pass_range=_range(pass_medians),
-                       per_transition_us=med / b, transitions_per_s=b / med * 1e6,
-                       macs_per_transition=e.macs,
-                       gflops=(2.0 * e.macs * b / (med * 1e3)) if e.macs else None,
-                       budget_ratio=med / b / BUDGET_US)
-            rows.append(row)
+        jobs = [timing.Job(e.label, functools.partial(e.setup, feed), e.single, e.torch) for e in engines]
+        tick = (lambda text, b=b: progress(f"batch {b}, {text}")) if progress else None
+        blocks = timing.interleave(jobs, rounds, max_seconds, passes, settle_seconds, progress=tick)
+        rows += [_row(e, b, t) for e, t in zip(engines, blocks)]
     for r in rows:
         ort = [o for o in rows if o["engine"] == "onnxruntime" and o["batch"] == r["batch"]
-               and o["threads"] == r["threads"]]
+               and o["threads"] == r["threads"] and o["length"] == r["length"]]
         r["vs_onnxruntime"] = r["median_us"] / ort[0]["median_us"] if ort else None
     return rows
+
+
+def _row(engine, batch, blocks):
+    """The table row of ``engine`` at ``batch`` from its blocks' per-call times (µs)."""
+    t = np.concatenate(blocks)
+    med = float(np.median(t))
+    pass_medians = [float(np.median(x)) for x in blocks]
+    macs = engine.macs
+    return dict(engine=engine.name, threads=engine.threads, batch=batch, length=engine.length, rounds=len(t),
+                passes=len(pass_medians), median_us=med, p99_us=float(np.percentile(t, 99)), mean_us=float(t.mean()),
+                pass_medians_us=pass_medians, pass_range=_range(pass_medians),
+                per_transition_us=med / batch, transitions_per_s=batch / med * 1e6, macs_per_transition=macs,
+                gflops=(2.0 * macs * batch / (med * 1e3)) if macs else None, budget_ratio=med / batch / BUDGET_US)
 
 
 # --- the table -------------------------------------------------------------------
 
 COLUMNS = [  # (header, key, format)
     ("engine", "engine", "{:16s}"), ("threads", "threads", "{:>7s}"), ("batch", "batch", "{:>5d}"),
-    ("rounds", "rounds", "{:>6d}"), ("median µs", "median_us", "{:>10.1f}"), ("passes µs", "pass_range", "{}"),
-    ("p99 µs", "p99_us", "{:>10.1f}"),
+    ("frames", "length", "{:>6d}"), ("rounds", "rounds", "{:>6d}"), ("median µs", "median_us", "{:>10.1f}"),
+    ("passes µs", "pass_range", "{}"), ("p99 µs", "p99_us", "{:>10.1f}"),
     ("µs/trans", "per_transition_us", "{:>9.2f}"), ("trans/s", "transitions_per_s", "{:>10,.0f}"),
     ("MACs/trans", "macs_per_transition", "{:>11,d}"), ("GFLOP/s", "gflops", "{:>7.2f}"),
     ("×budget", "budget_ratio", "{:>7.3f}"), ("×ORT", "vs_onnxruntime", "{:>5.2f}"),
@@ -542,14 +368,25 @@ def format_table(rows):
     return "\n".join(lines)
 
 
-def parse_batches(text):
+# --- the command -----------------------------------------------------------------
+
+def parse_positive_ints(text, option, example):
+    """``"1,64, 256"`` -> ``[1, 64, 256]``; a ValueError naming ``option`` otherwise."""
     try:
-        batches = [int(x) for x in str(text).split(",") if x.strip()]
+        values = [int(x) for x in str(text).split(",") if x.strip()]
     except ValueError:
-        raise ValueError(f"--batch: expected comma-separated positive integers like 1,64,256, got {text!r}") from None
-    if not batches or min(batches) < 1:
-        raise ValueError(f"--batch: expected comma-separated positive integers like 1,64,256, got {text!r}")
-    return batches
+        values = []
+    if not values or min(values) < 1:
+        raise ValueError(f"{option}: expected comma-separated positive integers like {example}, got {text!r}")
+    return values
+
+
+def parse_batches(text):
+    return parse_positive_ints(text, "--batch", "1,64,256")
+
+
+def parse_lengths(text):
+    return parse_positive_ints(text, "--lengths", "10,30,60")
 
 
 def add_bench_arguments(p):
@@ -557,14 +394,25 @@ def add_bench_arguments(p):
     p.add_argument("--onnx", help="ONNX graph of the same model (default: MODEL with .onnx)")
     p.add_argument("--data", help="dataset cache for the input windows, or 'sample' (default: cache/bandai.npz, else the sample clips)")
     p.add_argument("--batch", default="1,64,256", help="batch sizes, comma-separated (default 1,64,256)")
+    p.add_argument("--lengths", default=None,
+                   help="transition lengths in frames, comma-separated, for the NumPy engines and the baselines "
+                        "(default: the model's own, 30); onnxruntime and torch run the model's own length only")
     p.add_argument("--rounds", type=int, default=1000, help="timed calls per row, at most (default 1000: at batch 1 about 0.2 to 0.4 s, so a row spans the machine's moment-to-moment swings)")
     p.add_argument("--max-time", dest="max_time", type=float, default=1.0,
                    help="seconds per row after which timing stops (with at least 10 calls; default 1)")
-    p.add_argument("--passes", type=int, default=PASSES,
-                   help=f"time the engines in this many interleaved passes, taking turns (default {PASSES}); "
+    p.add_argument("--passes", type=int, default=timing.PASSES,
+                   help=f"time the engines in this many interleaved passes, taking turns (default {timing.PASSES}); "
                         "each row's median is over all its passes")
     p.add_argument("--engines", help="comma-separated subset: numpy,onnxruntime,torch,baselines (default all)")
     p.add_argument("--json", help="also write the rows and the machine description to this JSON file")
+
+
+def _wanted_engines(text):
+    wanted = set((text or ",".join(ENGINE_KINDS)).split(","))
+    unknown = wanted - set(ENGINE_KINDS)
+    if unknown:
+        raise ValueError(f"--engines: unknown {sorted(unknown)}; use {', '.join(ENGINE_KINDS)}")
+    return wanted
 
 
 def run_bench(a):
@@ -574,72 +422,71 @@ def run_bench(a):
     if a.passes < 1:
         raise ValueError(f"--passes must be at least 1, got {a.passes}")
     passes = min(a.passes, a.rounds)  # at least one call per pass
-    wanted = set((a.engines or "numpy,onnxruntime,torch,baselines").split(","))
-    unknown = wanted - {"numpy", "onnxruntime", "torch", "baselines"}
-    if unknown:
-        raise ValueError(f"--engines: unknown {sorted(unknown)}; use numpy, onnxruntime, torch, baselines")
-    notes = []
-    tmp = tempfile.TemporaryDirectory()
-    npz = a.model or SHIPPED_NPZ
+    wanted = _wanted_engines(a.engines)
     if a.model and not os.path.exists(a.model):
         raise ValueError(f"--model: no file {a.model}")
-    random_weights = not os.path.exists(npz)
-    if random_weights:
-        npz = random_npz(os.path.join(tmp.name, "random.npz"))
-        notes.append(f"no shipped model at {os.path.relpath(SHIPPED_NPZ)}: timing a random-init QTG of the default "
-                     f"sizes (time depends on the sizes only)")
+    npz = a.model or runtime_model.default_path()
+    model = qtg_runtime.load_model(npz)
+    T = model.transition_length
+    lengths = parse_lengths(a.lengths) if a.lengths else [T]
+    check_lengths(model, lengths)
+    with tempfile.TemporaryDirectory() as tmp:
+        return _bench(a, npz, model, lengths, batches, passes, wanted, tmp)
 
-    from . import ops
 
-    model_t, torch_source = torch_model(npz)
-    if random_weights:
-        torch_source = "rebuilt from the same random-init weights"
-    macs, _ = ops.macs_per_transition(model_t)
+def _bench(a, npz, model, lengths, batches, passes, wanted, tmp):
+    """``qtg bench`` after the arguments are checked; ``tmp``: a temporary folder."""
+    T = model.transition_length
+    notes = []
+
+    def shown(path):
+        return "-" if not path else ("temporary file" if path.startswith(tmp) else os.path.relpath(path))
+
+    model_t = exporter.torch_from_npz(npz)
+    torch_source = f"rebuilt from {shown(npz)}"
     config = model_t.config
+    macs = {n: macs_at(config, n) for n in set(lengths) | {T}}
     inputs = load_inputs(max(batches), a.data)
     D = inputs.past.shape[-1]
     if D != config["pose_size"]:
         raise ValueError(f"the input windows have pose size {D}, the model {config['pose_size']}")
 
-    engines = []
-    if "numpy" in wanted:
-        engines += numpy_engines(load_runtime(npz), macs)
     onnx_path = None
     if "onnxruntime" in wanted:
         onnx_path = a.onnx or os.path.splitext(npz)[0] + ".onnx"
         if not os.path.exists(onnx_path):
             if a.onnx:
                 raise ValueError(f"--onnx: no file {a.onnx}")
-            onnx_path = export_onnx(model_t, os.path.join(tmp.name, "qtg.onnx"))
-            notes.append(f"onnx: no {os.path.relpath(os.path.splitext(npz)[0] + '.onnx') if a.model else 'shipped .onnx'}; "
-                         f"exported the torch model ({torch_source}) to a temporary file")
-        engines += ort_engines(onnx_path, macs)
-    if "torch" in wanted:
-        engines += torch_engines(model_t, macs)
-    if "baselines" in wanted:
-        base = baseline_engines()
-        if not base:
-            notes.append("baseline rows skipped: qtg_runtime.baselines not available")
-        engines += base
+            notes.append(f"onnx: no {shown(onnx_path)}; exported the torch model ({torch_source}) to a temporary file")
+            onnx_path = exporter.export_onnx(model_t, os.path.join(tmp, "qtg.onnx"))
+    engines = []
+    for n in lengths:
+        if "numpy" in wanted:
+            engines += numpy_engines(model, macs[n], n)
+        if "onnxruntime" in wanted and n == T:
+            engines += ort_engines(onnx_path, macs[T], T)
+        if "torch" in wanted and n == T:
+            engines += torch_engines(model_t, macs[T])
+        if "baselines" in wanted:
+            engines += baseline_engines(n)
+    if T not in lengths and wanted & {"onnxruntime", "torch"}:
+        notes.append(f"onnxruntime and torch rows skipped: they run the model's {T} frames only, not in --lengths")
 
-    agreement = engines_agree(engines, inputs.batch(min(8, len(inputs.past))))
-    info = blas_info()
-    sgemm = sgemm_gflops()
-    floor_us = 2.0 * macs / (sgemm * 1e3)
-    call_us = ufunc_call_us()
+    agreement = engines_agree(engines, inputs.batch(min(8, len(inputs.past))), T)
+    info = timing.blas_info()
+    sgemm = timing.sgemm_gflops()
+    floor_us = 2.0 * macs[T] / (sgemm * 1e3)
+    call_us = timing.ufunc_call_us()
     print(f"qtg bench: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.2f}, Python {platform.python_version()}, numpy {np.__version__}")
-    for line in describe_blas(info):
+    for line in timing.describe_blas(info):
         print(f"  {line}")
     env = {k: os.environ[k] for k in sorted(os.environ) if k.startswith(("OPENBLAS", "OMP_", "MKL_"))}
     if env:
         print("  environment: " + ", ".join(f"{k}={v}" for k, v in env.items()))
-    def shown(path):
-        return "-" if not path else ("temporary file" if path.startswith(tmp.name) else os.path.relpath(path))
-
     print(f"model: pose {config['pose_size']}, latent {config['latent']}, hidden {config['hidden']}, gru {config['gru']}, "
-          f"base {config['base']}; {macs:,d} MACs per transition (qtg ops); numpy {shown(npz)}, onnx {shown(onnx_path)}, "
-          f"torch {torch_source}")
+          f"base {config['base']}, {T} frames; {macs[T]:,d} MACs per transition (qtg ops); numpy {shown(npz)}, "
+          f"onnx {shown(onnx_path)}, torch {torch_source}")
     print(f"inputs: {inputs.source}")
     print(f"single-thread sgemm (numpy, 512^3 float32): {sgemm:.1f} GFLOP/s -> arithmetic floor "
           f"{floor_us:.1f} µs per transition")
@@ -659,22 +506,22 @@ def run_bench(a):
             bar.update()
 
         rows = measure(engines, inputs, batches, a.rounds, a.max_time, progress=tick, passes=passes)
-    tmp.cleanup()
     print()
     print(format_table(rows))
-    print(f"\n×budget: median µs per transition / {BUDGET_US:g} µs; ×ORT: median per call / onnxruntime's at the "
-          f"same batch and threading; GFLOP/s: 2 x MACs x batch / median.")
+    print(f"\n×budget: median µs per transition / {BUDGET_US:g} µs (the paper's budget for 30 frames); ×ORT: median per "
+          f"call / onnxruntime's at the same batch, length and threading; GFLOP/s: 2 x MACs x batch / median.")
     if a.json:
         doc = dict(version=JSON_VERSION, command=" ".join(["qtg"] + sys.argv[1:]) if sys.argv else "qtg bench",
                    time=time.strftime("%Y-%m-%dT%H:%M:%S%z"), machine=dict(
                        processor=platform.processor(), machine=platform.machine(), cpus=os.cpu_count(),
                        load_average=os.getloadavg(), python=platform.python_version(), numpy=np.__version__,
                        threadpool_info=info, environment=env),
-                   model=dict(config=config, macs_per_transition=macs, npz=shown(npz), onnx=shown(onnx_path), torch=torch_source),
-                   inputs=inputs.source, max_differences=agreement, sgemm_gflops_1thread=sgemm, floor_us_per_transition=floor_us,
-                   ufunc_call_us=call_us, passes=passes,
+                   model=dict(config=config, macs_per_transition=macs[T], npz=shown(npz), onnx=shown(onnx_path),
+                              torch=torch_source),
+                   lengths=lengths, inputs=inputs.source, max_differences=agreement, sgemm_gflops_1thread=sgemm,
+                   floor_us_per_transition=floor_us, ufunc_call_us=call_us, passes=passes,
                    budget_us=BUDGET_US, notes=notes, rows=rows)
-        bvh.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
+        files.atomic_write_bytes(a.json, (json.dumps(doc, indent=1, default=_jsonable) + "\n").encode())
         print(f"wrote {a.json}")
     return 0
 

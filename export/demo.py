@@ -13,8 +13,8 @@ each run. Writes to ``--out``:
 and ``report.md``: the error against the ground truth next to interpolation's and
 inertialization's, and the milliseconds per transition, measured here.
 
-Top level: numpy, the standard library and ``qtg_runtime`` only (matplotlib is
-imported by :mod:`qtg_export.plot` inside its functions).
+Top level: numpy, the standard library, ``qtg_runtime`` and modules of ``qtg_export``
+that import no more (matplotlib and threadpoolctl are imported inside functions).
 """
 
 import os
@@ -23,9 +23,11 @@ import time
 
 import numpy as np
 
+import qtg_runtime
 from qtg_runtime import bvh
+from qtg_runtime.files import atomic_write_bytes
 
-from . import generate
+from . import exporter, generate, methods, timing
 
 # name, what it shows, (clip A, last past frame), (clip B, first target frame) or None for
 # a transition inside clip A (ground truth) at the window of median QTG error.
@@ -37,19 +39,13 @@ TRANSITIONS = [
     ("run-truth", "inside a run clip, with the ground truth", ("dataset-2_run_normal_001", None), None),
 ]
 GIF = "turn-right-truth"
+LABELS = {"qtg": "QTG"}  # method name -> how the report writes it (default: the name)
 SPLITS = {"dataset-2_walk-turn-right_normal_001": "holdout: walk-turn-right, never trained on",
           "dataset-2_run_normal_001": "val: model selection only, not trained on"}
 
 
-def sample_dir():
-    """The folder of the shipped sample clips (``qtg_runtime/data/sample``)."""
-    import qtg_runtime
-
-    return os.path.join(os.path.dirname(os.path.abspath(qtg_runtime.__file__)), "data", "sample")
-
-
-def sample_path(name, folder=None):
-    folder = folder or sample_dir()
+def sample_path(name, folder=exporter.SAMPLE_DIR):
+    """The file of sample clip ``name`` (``.bvh.gz`` or ``.bvh``) in ``folder``."""
     for ext in (".bvh.gz", ".bvh"):
         p = os.path.join(folder, name + ext)
         if os.path.isfile(p):
@@ -73,16 +69,9 @@ def outputs(out, gif=True):
 
 def time_method(fn, context, repeats=50, budget=1.0):
     """Median milliseconds of ``fn(*context)`` over up to ``repeats`` calls (at most
-    ``budget`` seconds), after 2 warm-up calls. Returns ``(ms, calls)``."""
-    for _ in range(2):
-        fn(*context)
-    times = []
-    start = time.perf_counter()
-    while len(times) < repeats and (time.perf_counter() - start < budget or len(times) < 5):
-        t0 = time.perf_counter()
-        fn(*context)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times)), len(times)
+    ``budget`` seconds, at least 5 calls), after 3 warm-up calls. Returns ``(ms, calls)``."""
+    t = timing.time_calls(lambda: fn(*context), rounds=repeats, max_seconds=budget, warmup_seconds=0, min_rounds=5)
+    return float(np.median(t)) / 1e3, len(t)
 
 
 def clip_errors(model, path):
@@ -90,7 +79,7 @@ def clip_errors(model, path):
     and inertialization of every transition window inside the clip ``path`` (every
     first frame, stride 1), one batch per method. Returns ``({method: (N,) cm},
     last past frame (N,))``; frames at the model's rate."""
-    from qtg_runtime import baselines, metrics, space
+    from qtg_runtime import metrics, space
 
     A, _ = generate.load_clip(path, model.fps)
     idx = generate.model_indices(A, model.joint_names, path)
@@ -101,54 +90,30 @@ def clip_errors(model, path):
     wr, wq = root[frames], rot[frames]
     true = generate.joint_positions(A, idx)[frames][:, generate.PAST:generate.PAST + T]
     offsets, parents = A.offsets[idx], generate.model_parents(A, idx)
-    methods = [("qtg", model.generate_transition),
-               ("interpolation", lambda *c: baselines.interpolation(*c, length=T)),
-               ("inertialization", lambda *c: baselines.inertialization(*c, length=T))]
     out = {}
-    for name, fn in methods:
+    for name, fn in methods.transition_methods(model).items():
         r, q = fn(wr[:, :generate.PAST], wq[:, :generate.PAST], wr[:, -generate.TARGET:], wq[:, -generate.TARGET:])
         out[name] = metrics.mpjpe_cm(space.global_positions(r, q, offsets, parents), true).mean(axis=-1)
     return out, frames[:, generate.PAST - 1]
 
 
 def timings(model, result, batch=64):
-    """ms per transition of QTG and the baselines on the context of ``result``: one
-    transition per call, and a batch of ``batch`` per call (ms divided by ``batch``)."""
-    from qtg_runtime import baselines
-
-    T = model.transition_length
+    """``[(label, ms one at a time, calls, ms per transition in a batch, calls)]``: QTG
+    and the baselines on the context of ``result``, one transition per call and a batch
+    of ``batch`` per call (ms divided by ``batch``), on one thread (several BLAS threads
+    on a busy machine make the batched timings erratic)."""
     ctx = result["context"]
     batched = tuple(np.repeat(c[None], batch, axis=0) for c in ctx)
-    methods = [("QTG", model.generate_transition),
-               ("interpolation", lambda *c: baselines.interpolation(*c, length=T)),
-               ("inertialization", lambda *c: baselines.inertialization(*c, length=T))]
     rows = []
-    with _one_blas_thread():
-        for name, fn in methods:
+    with timing.threads(True):
+        for name, fn in methods.transition_methods(model).items():
             one, n1 = time_method(fn, ctx)
             many, n2 = time_method(fn, batched, repeats=20)
-            rows.append((name, one, n1, many / batch, n2))
+            rows.append((LABELS.get(name, name), one, n1, many / batch, n2))
     return rows
 
 
-def _one_blas_thread():
-    """One BLAS thread while timing, where threadpoolctl is installed (several BLAS
-    threads on a busy machine make the batched timings erratic); else no change."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        import contextlib
-
-        return contextlib.nullcontext()
-    return threadpool_limits(1)
-
-
-def blas_threads_note():
-    try:
-        import threadpoolctl  # noqa: F401
-    except ImportError:
-        return "NumPy's default BLAS threads (install threadpoolctl to time with one)"
-    return "one BLAS thread (threadpoolctl)"
+THREADS_NOTE = "one BLAS thread (threadpoolctl)"
 
 
 def _rel(path):
@@ -174,14 +139,14 @@ def run_demo(a):
             if os.path.exists(path):
                 raise ValueError(f"{path} exists (from an earlier demo?); pass --force to overwrite the demo's files, "
                                  f"or choose another --out")
-    folder = sample_dir()
+    folder = exporter.SAMPLE_DIR
     plan = []
     for name, what, (a_name, a_frame), b in TRANSITIONS:
         a_path = sample_path(a_name, folder)
         b_path, b_frame = (sample_path(b[0], folder), b[1]) if b else (None, None)
         plan.append((name, what, a_path, a_frame, b_path, b_frame))
 
-    model = generate.load_model(a.model)
+    model = qtg_runtime.load_model(a.model)
     T = model.transition_length
     os.makedirs(out, exist_ok=True)
     from . import plot
@@ -226,23 +191,23 @@ def run_demo(a):
                             b_file_frame=b_frame, result=r, files=written, clip=clip))
 
     speed = timings(model, results[0]["result"])
-    print(f"  speed, with {blas_threads_note()}:")
+    print(f"  speed, with {THREADS_NOTE}:")
     for name, one, n1, many, n2 in speed:
         print(f"  {'':17s} {name:16s} {one:6.3f} ms per transition one at a time, {many:6.3f} ms each in a batch of 64")
     report = os.path.join(out, "report.md")
-    bvh.atomic_write_bytes(report, render_report(model, a.model, folder, results, speed, time.perf_counter() - t_start).encode())
+    atomic_write_bytes(report, render_report(model, folder, results, speed, time.perf_counter() - t_start).encode())
     print(f"report: {_rel(report)}")
     print(f"done in {time.perf_counter() - t_start:.1f} s; open {_rel(os.path.join(out, results[0]['name'] + '.png'))} to see a transition")
     return 0
 
 
-def render_report(model, model_path, folder, results, speed, seconds):
+def render_report(model, folder, results, speed, seconds):
     """The Markdown text of ``report.md``."""
     T = model.transition_length
     lines = ["# QTG demo", "",
              f"Transitions of {T} frames at {model.fps:g} fps generated by the NumPy runtime between the sample clips in "
              f"`{_rel(folder)}` (Bandai Namco Research Motion Dataset, CC BY-NC 4.0; see ATTRIBUTION.md there).", "",
-             f"Model: `{_rel(getattr(model, 'path', None) or str(model_path))}`" + _model_note(model) + ".", "",
+             f"Model: `{_rel(model.path)}`" + _model_note(model) + ".", "",
              "Past context: 2 frames of clip A ending at its frame; target context: 2 frames of clip B starting at its "
              "frame; `align` placement turns and moves B so that the character continues along A's path. "
              "In the pictures: past frames green, generated frames red, target frames blue, ground truth grey.", "",
@@ -278,7 +243,7 @@ def render_report(model, model_path, folder, results, speed, seconds):
     lines += ["", "These are two clips, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
               "## Speed", "",
               "Milliseconds per transition, measured by this run (median of the calls counted), on the first transition's "
-              f"context, with {blas_threads_note()}; `qtg bench` times every engine more carefully:", "",
+              f"context, with {THREADS_NOTE}; `qtg bench` times every engine more carefully:", "",
               "| method | one transition per call (ms) | calls | per transition, batch of 64 (ms) | calls |",
               "| --- | ---: | ---: | ---: | ---: |"]
     for name, one, n1, many, n2 in speed:
@@ -298,18 +263,14 @@ def render_report(model, model_path, folder, results, speed, seconds):
 
 
 def _model_note(model):
-    """A few facts about the model, where it has them."""
-    bits = []
-    if getattr(model, "kind", None):
-        bits.append(str(model.kind))
-    if getattr(model, "sha256", None):
-        bits.append(f"weights sha256 {model.sha256[:12]}")
-    t = getattr(model, "training", None) or {}
+    """A few facts about the model: its kind, weights hash, and training where recorded."""
+    bits = [str(model.kind), f"weights sha256 {model.sha256[:12]}"]
+    t = model.training
     if "epoch" in t:
         bits.append(f"trained {t['epoch']} epochs")
     if "best" in t and "best_metric" in t:
         bits.append(f"{t['best_metric']} {t['best']:.2f}")
-    return f" ({', '.join(bits)})" if bits else ""
+    return f" ({', '.join(bits)})"
 
 
 def _base(path):

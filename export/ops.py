@@ -19,22 +19,21 @@ counted; ``qtg ops`` (without ``--json``) also prints PyTorch's own count of eve
 matrix product (``torch.utils.flop_counter``), which does include the blend, as a
 cross-check.
 
-Default sizes are the shipped model's (the configuration in the metadata of
-``qtg_runtime/models/qtg.npz``) when that file exists, otherwise the defaults of
-:class:`qtg_export.model.QTG`; the RTN is the Harvey & Pal configuration of
+Default sizes are the shipped model's (``qtg_runtime.load_model().config``), or
+another weight file's (``--model``); without a file (``path=None``) the defaults
+of :class:`qtg_export.model.QTG`; the RTN is the Harvey & Pal configuration of
 :class:`qtg_export.model.RTN` at the same pose size.
 """
 
+import inspect
 import json
 import os
 
-import numpy as np
-
+import qtg_runtime
+from qtg_runtime import model as runtime_model
 from qtg_runtime.space import PAST, TARGET
 
 DEFAULT_POSE_SIZE = 3 + 4 * 21  # 21 model joints
-SHIPPED_NPZ = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                           "qtg_runtime", "models", "qtg.npz")
 
 
 def module_macs(module, inp):
@@ -116,41 +115,31 @@ def torch_matmul_macs(model):
     return counter.get_total_flops() // 2
 
 
-def shipped_config(path=SHIPPED_NPZ):
-    """The QTG configuration stored in an exported ``.npz`` (``pose_size``, ``latent``,
-    ``hidden``, ``gru``, ...), or None when the file is missing or has no configuration."""
-    if not path or not os.path.exists(path):
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            files = set(f.files)
-            for key in ("config", "model_config", "meta", "metadata"):
-                if key in files:
-                    meta = json.loads(str(f[key]))
-                    break
-            else:
-                return None
-    except (OSError, ValueError):
-        return None
-    cfg = meta.get("model_config", meta.get("config", meta))
-    return cfg if isinstance(cfg, dict) and "pose_size" in cfg else None
+def shipped_config(path):
+    """The QTG configuration of a NumPy weight file: its ``model_config``
+    (``pose_size``, ``latent``, ``hidden``, ``gru``, ``base``, ``transition``, ...), as
+    the runtime reads it; a ValueError or FileNotFoundError naming the file when it
+    is not a valid weight file."""
+    return dict(qtg_runtime.load_model(path).config)
 
 
-def qtg_config(pose_size=None, latent=None, hidden=None, gru=None, path=SHIPPED_NPZ):
-    """The QTG sizes to count: shipped configuration (else model defaults), then overrides."""
-    import inspect
-
+def default_config():
+    """The sizes of :class:`qtg_export.model.QTG`'s defaults, at pose size 87 (21 joints)."""
     from .model import QTG
 
-    defaults = {k: v.default for k, v in inspect.signature(QTG).parameters.items()
-                if v.default is not inspect.Parameter.empty}
-    cfg = dict(pose_size=DEFAULT_POSE_SIZE, latent=defaults["latent"], hidden=defaults["hidden"],
-               gru=defaults["gru"], base=defaults["base"], transition=defaults["transition"])
-    shipped = shipped_config(path)
-    source = "export.model defaults"
-    if shipped:
-        cfg.update({k: shipped[k] for k in cfg if k in shipped})
-        source = os.path.relpath(path)
+    params = inspect.signature(QTG).parameters
+    cfg = {k: p.default for k, p in params.items()
+           if p.default is not inspect.Parameter.empty and k not in ("root_mean", "root_std")}
+    return dict(cfg, pose_size=DEFAULT_POSE_SIZE)
+
+
+def qtg_config(pose_size=None, latent=None, hidden=None, gru=None, path=runtime_model.default_path()):
+    """``(config, source)``: the QTG sizes to count: the configuration of the weight
+    file ``path`` (None: the model defaults), then the given overrides."""
+    if path is None:
+        cfg, source = default_config(), "export.model defaults"
+    else:
+        cfg, source = shipped_config(path), os.path.relpath(path)
     for k, v in dict(pose_size=pose_size, latent=latent, hidden=hidden, gru=gru).items():
         if v is not None:
             if int(v) < 1:
@@ -160,7 +149,7 @@ def qtg_config(pose_size=None, latent=None, hidden=None, gru=None, path=SHIPPED_
     return cfg, source
 
 
-def count(pose_size=None, latent=None, hidden=None, gru=None, path=SHIPPED_NPZ):
+def count(pose_size=None, latent=None, hidden=None, gru=None, path=runtime_model.default_path()):
     """Count both models. Returns a dict with ``qtg``, ``rtn``, ``pose_size``, the
     QTG configuration, per-module breakdowns and torch's cross-check counts."""
     import torch
@@ -180,7 +169,7 @@ def count(pose_size=None, latent=None, hidden=None, gru=None, path=SHIPPED_NPZ):
 
 def add_ops_arguments(p):
     p.add_argument("--json", action="store_true", help='print {"qtg": N, "rtn": N, "pose_size": D} only')
-    p.add_argument("--model", default=SHIPPED_NPZ, help="exported .npz whose configuration to count (default: the shipped model)")
+    p.add_argument("--model", default=runtime_model.default_path(), help="exported .npz whose configuration to count (default: the shipped model)")
     p.add_argument("--latent", type=int, help="QTG latent size (default: the shipped model's)")
     p.add_argument("--hidden", type=int, help="QTG auto-encoder hidden width")
     p.add_argument("--gru", type=int, help="QTG GRU state size")

@@ -140,4 +140,23 @@ def test_sizes_come_from_the_weight_file(tmp_path, capsys):
     assert cli.main(["ops", "--json", "--model", path]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["qtg"] == qtg_by_hand(87, 8, 16, 12) and out["pose_size"] == 87
-    assert ops.qtg_config(path=str(tmp_path / "missing.npz"))[1] == "export.model defaults"
+    assert ops.qtg_config(path=None)[1] == "export.model defaults"
+
+
+def test_shipped_config_is_the_runtime_models(tmp_path, capsys):
+    """The configuration counted is the one the runtime reads, every key of it; a
+    missing or broken weight file is an error naming it, not a silent default."""
+    import qtg_runtime
+    from qtg_export import cli
+
+    assert ops.shipped_config(qtg_runtime.model.default_path()) == qtg_runtime.load_model().config
+    cfg, source = ops.qtg_config()
+    assert cfg == qtg_runtime.load_model().config and source.endswith("qtg.npz")
+    missing = str(tmp_path / "missing.npz")
+    with pytest.raises(FileNotFoundError, match="missing.npz"):
+        ops.qtg_config(path=missing)
+    assert cli.main(["ops", "--model", missing]) == 2
+    assert "missing.npz" in capsys.readouterr().err
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="junk.npz"):
+        ops.shipped_config(str(tmp_path / "junk.npz"))
