@@ -259,16 +259,35 @@ def test_generate_and_demo_do_not_import_torch_or_matplotlib():
     assert r.returncode == 0, r.stderr + r.stdout
 
 
+def _archive_clips(source, exclude, kinds, folder):
+    """Paths of one clip of each kind (``'_walk_'``, ...) of the dataset outside ``exclude``:
+    from the extracted folder, or read from the archive (streamed, no full listing) into ``folder``."""
+    if os.path.isdir(source):
+        return [os.path.join(source, sorted(p for p in os.listdir(source) if k in p and p not in exclude)[0]) for k in kinds]
+    import tarfile
+
+    found = {}
+    with tarfile.open(source) as tar:
+        for m in tar:
+            base = os.path.basename(m.name)
+            kind = next((k for k in kinds if k in base and k not in found), None)
+            if m.isfile() and base.endswith(".bvh") and kind and base not in exclude:
+                path = os.path.join(folder, base)
+                with open(path, "wb") as f:
+                    f.write(tar.extractfile(m).read())
+                found[kind] = path
+                if len(found) == len(kinds):
+                    break
+    return [found[k] for k in kinds]
+
+
 def test_a_clip_of_the_archive_outside_the_sample(model, archive_source, sample_clips, tmp_path):
-    if not os.path.isdir(archive_source):
-        pytest.skip("needs the extracted archive")
     sample = {p.name.replace(".gz", "") for p in sample_clips}
-    walk = sorted(p for p in os.listdir(archive_source) if "_walk_" in p and p not in sample)[0]
-    run = sorted(p for p in os.listdir(archive_source) if "_run_" in p and p not in sample)[0]
-    walk, run = os.path.join(archive_source, walk), os.path.join(archive_source, run)
+    walk, run = _archive_clips(archive_source, sample, ("_walk_", "_run_"), tmp_path)
     assert qtg("--from", f"{walk}:50", "--to", f"{run}:10", "--out", tmp_path / "a.bvh") == 0
     assert qtg("--clip", walk, "--at", 50, "--out", tmp_path / "b.bvh") == 0
     assert bvh.load(tmp_path / "a.bvh").frames == bvh.load(tmp_path / "b.truth.bvh").frames == 34
+    assert np.allclose(fk(bvh.load(tmp_path / "b.truth.bvh"))[1], fk(bvh.load(walk))[1][49:83], atol=1e-3)
 
 
 def test_target_clip_with_another_skeleton(model, sample_dir, tmp_path):
