@@ -188,8 +188,7 @@ def load_data(paths, joints=None, progress=True):
         return dataset.load(caches[0]), "cache"
     with tempfile.TemporaryDirectory(prefix="qtg-evaluate-") as tmp:
         out = os.path.join(tmp, "data.npz")
-        source = paths[0] if len(paths) == 1 else paths
-        dataset.prepare(source, out, dataset.Config(joints=list(joints) if joints else None), progress=progress)
+        dataset.prepare(paths, out, dataset.Config(joints=list(joints) if joints else None), progress=progress)
         return dataset.load(out), "bvh"
 
 
@@ -204,20 +203,10 @@ def window_frames(length):
     return space.PAST + length + space.TARGET
 
 
-def window_index(ds, clips, length, stride):
-    """``(clip, first frame)`` ``(N, 2)`` of every window of ``2 + length + 2`` frames of
-    ``clips`` (indices into ``ds``), a window every ``stride`` frames."""
-    L = window_frames(length)
-    frames = np.diff(ds.starts)
-    rows = [(c, s) for c in clips for s in range(0, int(frames[c]) - L + 1, stride)]
-    return np.array(rows, dtype=int).reshape(-1, 2)
-
-
-def world_windows(ds, index, length):
-    """World-space ``(root (N, F, 3), rot (N, F, J, 4))`` of the windows ``index`` ``(N, 2)``,
-    ``F = 2 + length + 2``."""
-    frames = ds.starts[index[:, 0]][:, None] + index[:, 1][:, None] + np.arange(window_frames(length))
-    return (np.asarray(ds.data["root_pos"], np.float64)[frames], np.asarray(ds.data["rot"], np.float64)[frames])
+def window_index(ds, split, length, stride):
+    """``(clip, first frame)`` ``(N, 2)`` of the windows of ``2 + length + 2`` frames of
+    ``split`` (``all``: every clip), one every ``stride`` frames."""
+    return ds.window_index(None if split == "all" else split, stride, length)
 
 
 @dataclasses.dataclass
@@ -233,7 +222,8 @@ class Poses:
 
 
 def model_space(root, rot, offsets, parents):
-    """:class:`Poses` of world-space windows ``root (N, F, 3)``, ``rot (N, F, J, 4)``.
+    """:class:`Poses` of world-space windows ``root (N, F, 3)``, ``rot (N, F, J, 4)`` on the
+    skeleton ``offsets`` ``(J, 3)`` or ``(N, 1, J, 3)`` (each window its clip's).
 
     Windows sharing their first frame (the truth and a method's windows, whose context
     is the truth's) share their frame of reference."""
@@ -244,13 +234,15 @@ def model_space(root, rot, offsets, parents):
     return Poses(root, rot, gpos, grot)
 
 
+def window_offsets(ds, index):
+    """Each window's skeleton, its clip's offsets ``(N, 1, J, 3)`` (actors differ in bone length)."""
+    return ds.clip_offsets[index[:, 0]][:, None]
+
+
 def clip_positions(ds, clips):
     """Global joint positions ``(frames, J, 3)`` of every frame of ``clips``, in world space
     (heights are those of model space: relativising keeps them)."""
-    parts = [ds.clip(c) for c in clips]
-    root = np.concatenate([p[0] for p in parts])
-    rot = np.concatenate([p[1] for p in parts])
-    return space.global_positions(root, quat.normalize(rot), ds.offsets, ds.parents)
+    return np.concatenate([space.global_positions(*ds.clip(c), ds.clip_offsets[c], ds.parents) for c in clips])
 
 
 # ----------------------------------------------------------------------------- methods
@@ -544,14 +536,13 @@ def _progress_bar(total, enabled):
 
 # ----------------------------------------------------------------------------- the protocol
 
-def evaluation_settings(ds, clips, stats_windows=None, root_stats=None, stride=10):
-    """What every length shares: L2P's position statistics (from ``stats_windows``, world-space
-    ``(root, rot)`` windows; default the windows of ``clips`` at the data's transition
-    length, every ``stride`` frames), the MAE's root statistics (default from the same windows), the foot joints
-    and their floor heights over every frame of ``clips``."""
-    if stats_windows is None:
-        stats_windows = world_windows(ds, window_index(ds, clips, ds.transition, stride), ds.transition)
-    stats = model_space(*stats_windows, ds.offsets, ds.parents)
+def evaluation_settings(ds, split, stats=None, root_stats=None, stride=10):
+    """What every length shares: L2P's position statistics (over the windows of the split
+    ``stats``, default ``split``, at the data's transition length, every ``stride``
+    frames), the MAE's root statistics (default from the same windows), the foot joints
+    and their floor heights over every frame of ``split``."""
+    index = window_index(ds, stats or split, ds.transition, stride)
+    stats = model_space(*ds.world_windows(index), window_offsets(ds, index), ds.parents)
     pos_mean, pos_std = metrics.position_stats(stats.gpos)
     if root_stats is None:
         root_stats = dataset.root_stats(space.pack(stats.root, stats.rot))
@@ -559,7 +550,7 @@ def evaluation_settings(ds, clips, stats_windows=None, root_stats=None, stride=1
     joints = legs.foot_joints() if legs is not None else []
     return dict(root_mean=np.asarray(root_stats[0], np.float64), root_std=np.asarray(root_stats[1], np.float64),
                 pos_mean=pos_mean, pos_std=pos_std, feet=joints,
-                floor=metrics.floor_heights(clip_positions(ds, clips), joints) if joints else np.zeros(0),
+                floor=metrics.floor_heights(clip_positions(ds, ds.clips(None if split == "all" else split)), joints) if joints else np.zeros(0),
                 contact_height_cm=metrics.CONTACT_HEIGHT_CM, skate_speed_cm=metrics.SKATE_SPEED_CM,
                 planted_speed_cm=feet.SPEED_CM)
 
@@ -568,8 +559,9 @@ def evaluate_length(ds, index, length, methods, settings, clips, bar=None):
     """Evaluate ``methods`` ``{name: Method}`` on the windows ``index`` ``(N, 2)`` of
     ``2 + length + 2`` frames of ``ds``: one entry of results.json's ``by_length``.
     A method that generates another length only is listed in ``unavailable``."""
-    root_w, rot_w = world_windows(ds, index, length)
-    truth = model_space(root_w, rot_w, ds.offsets, ds.parents)
+    root_w, rot_w = ds.world_windows(index, length)
+    offsets = window_offsets(ds, index)
+    truth = model_space(root_w, rot_w, offsets, ds.parents)
     groups = window_groups(ds, index)
     results, errors, confidence, unavailable = {}, {}, {}, {}
     for name, method in methods.items():
@@ -577,7 +569,7 @@ def evaluate_length(ds, index, length, methods, settings, clips, bar=None):
             unavailable[name] = f"generates {method.length} frames only"
             continue
         root, rot, conf = generate(method, root_w, rot_w, length, bar)
-        m = window_metrics(model_space(root, rot, ds.offsets, ds.parents), truth, settings)
+        m = window_metrics(model_space(root, rot, offsets, ds.parents), truth, settings)
         errors[name] = m["mpjpe_cm"]
         results[name] = grouped(lambda sel: summarise(m, sel, settings), groups, len(index))
         if conf is not None:
@@ -595,13 +587,15 @@ def evaluate_length(ds, index, length, methods, settings, clips, bar=None):
             "confidence": confidence, "unavailable": unavailable}
 
 
-def evaluate(ds, clips, lengths, methods, stride=10, settings=None, stats_label="windows of the evaluated clips",
+def evaluate(ds, split, lengths, methods, stride=10, settings=None, stats_label="windows of the evaluated clips",
              progress=True):
-    """Evaluate ``methods`` ``{name: Method}`` on ``clips`` (indices into ``ds``) at every
-    transition length of ``lengths``: the ``lengths``, ``by_length`` and ``settings`` parts
-    of results.json. ``settings``: from :func:`evaluation_settings` (default: its defaults)."""
-    settings = settings or evaluation_settings(ds, clips, stride=stride)
-    indices = {n: window_index(ds, clips, n, stride) for n in lengths}
+    """Evaluate ``methods`` ``{name: Method}`` on the clips of ``split`` (``all``: every clip)
+    at every transition length of ``lengths``: the ``lengths``, ``by_length`` and
+    ``settings`` parts of results.json. ``settings``: from :func:`evaluation_settings`
+    (default: its defaults)."""
+    settings = settings or evaluation_settings(ds, split, stride=stride)
+    clips = ds.clips(None if split == "all" else split)
+    indices = {n: window_index(ds, split, n, stride) for n in lengths}
     empty = [n for n, index in indices.items() if len(index) == 0]
     if empty:
         raise ValueError(f"--lengths {empty[0]}: no clip is long enough for a window of {window_frames(empty[0])} frames")
@@ -734,14 +728,13 @@ def run_evaluate(a):
             methods["qtg"] = qtg_method(model)
     methods.update(checkpoint_methods(a.checkpoint))
 
-    stats_windows, stats_label, root_stats = None, "windows of the evaluated clips", None
+    stats, stats_label, root_stats = None, "windows of the evaluated clips", None
     if kind == "cache":
         root_stats = (ds.root_mean, ds.root_std)  # the cache's (its train split's): what a model trains with
-        train = window_index(ds, ds.clips("train"), ds.transition, a.stride)
-        if split != "train" and len(train):
-            stats_windows, stats_label = world_windows(ds, train, ds.transition), "train split of the cache"
-    settings = evaluation_settings(ds, clips, stats_windows, root_stats, a.stride)
-    body = evaluate(ds, clips, lengths, methods, a.stride, settings, stats_label, progress=not a.quiet)
+        if split != "train" and len(window_index(ds, "train", ds.transition, a.stride)):
+            stats, stats_label = "train", "train split of the cache"
+    settings = evaluation_settings(ds, split, stats, root_stats, a.stride)
+    body = evaluate(ds, split, lengths, methods, a.stride, settings, stats_label, progress=not a.quiet)
     results = {"version": RESULTS_VERSION, "data": [os.fspath(d) for d in a.data], "split": split, "clips": len(clips),
                "stride": int(a.stride), "fps": float(ds.fps), "joints": list(ds.joint_names), **body,
                "unavailable": unavailable}

@@ -51,6 +51,11 @@ def _compared(r):
 
 # ----------------------------------------------------------------------------- Markdown
 
+def sources(results):
+    """Every source that has windows at some length, sorted."""
+    return sorted({s for r in results["by_length"].values() for s in r["by_source"]})
+
+
 def intro(results, command):
     lengths = ", ".join(map(str, results["lengths"]))
     return [
@@ -59,7 +64,8 @@ def intro(results, command):
         f"Each method generated the in-between frames of held-out windows cut from {results['clips']} clips "
         f"(split `{results['split']}` of {', '.join(f'`{d}`' for d in results['data'])}, {results['fps']:g} fps), "
         f"and its frames were compared with the captured motion. A window is 2 past frames, the N generated frames "
-        f"and 2 target frames, one window every {results['stride']} frames; transition lengths N: {lengths}.",
+        f"and 2 target frames, one window every {results['stride']} frames; transition lengths N: {lengths}. "
+        f"Sources: {', '.join(f'`{s}`' for s in sources(results))}.",
         "",
         f"Command: `{command}`",
         "",
@@ -165,7 +171,7 @@ def length_section(r):
     n = r["length"]
     out = ["", f"## {n}-frame transitions ({r['windows']} windows)"]
     parts = [("Error per motion kind", per_group_table(r, "kind")),
-             ("Error per source (capture archive)", per_group_table(r, "source")),
+             ("Error per source (capture archive)", per_group_table(r, "source") if len(r["by_source"]) > 1 else []),
              ("The first three generated frames per kind (where a wrong correction shows first)", first_frames_table(r)),
              ("Every metric over all windows", metrics_table(r))]
     parts += [(f"Confidence of {label(m)} (its safety gate's weight on the learned correction: 1 = full correction, "

@@ -121,7 +121,9 @@ def accelerating_cache(path):
                 splits=np.array(["test"] * len(names)), starts=np.array(starts),
                 root_pos=np.concatenate(pos).astype(np.float32), rot=np.tile(quat.identity(), (F, 1, 1)).astype(np.float32),
                 joint_names=np.array(["Hips"]), parents=np.array([-1]), offsets=np.zeros((1, 3), np.float32),
-                fps=np.array(float(FPS)), root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32))
+                clip_offsets=np.zeros((len(names), 1, 3), np.float32), fps=np.array(float(FPS)),
+                license=np.array("test data"), attribution=np.array("made in test_evaluate.py"),
+                root_mean=np.zeros(3, np.float32), root_std=np.ones(3, np.float32))
     np.savez(path, **data)
     return path
 
@@ -402,3 +404,19 @@ def test_checkpoint_option_needs_name_and_path(sample_cache, tmp_path, capsys):
     assert cli.main(["evaluate", "--data", str(sample_cache), "--out", str(tmp_path), "--quiet", "--split", "all",
                      "--checkpoint", "no-equals-sign"]) == 2
     assert "expected NAME=PATH" in capsys.readouterr().err
+
+
+def test_several_bvh_sources_are_reported_per_source(tmp_path):
+    for folder, names in (("locomotion", ["dataset-2_walk_normal_001.bvh", "dataset-2_run_normal_001.bvh"]),
+                          ("gestures", ["dataset-2_wave_normal_001.bvh"])):
+        (tmp_path / folder).mkdir()
+        for name in names:
+            bvh.save(tmp_path / folder / name, steady_clip(44))  # 2 windows of 34 frames each
+    run(["--data", tmp_path / "locomotion", "--data", tmp_path / "gestures", "--out", tmp_path / "out",
+         "--methods", "zero_velocity", "--no-plot"])
+    r = load(tmp_path / "out")
+    assert r["data"] == [str(tmp_path / "locomotion"), str(tmp_path / "gestures")] and r["clips"] == 3
+    part = r["by_length"]["30"]
+    assert part["by_source"] == {"gestures": {"windows": 2, "clips": 1}, "locomotion": {"windows": 4, "clips": 2}}
+    assert set(part["methods"]["zero_velocity"]["per_source"]) == {"gestures", "locomotion"}
+    assert "--data " + str(tmp_path / "gestures") in (tmp_path / "out" / "results.md").read_text()
