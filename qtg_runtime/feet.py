@@ -328,6 +328,31 @@ def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
     return ac_ab_1 - ac_ab_0, ba_bc_1 - ba_bc_0, swing, n, m
 
 
+def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
+    """New local rotations ``(..., 3, 4)`` of a leg's hip, knee and ankle that bring the
+    ankle to ``target`` (:func:`two_bone_ik`) and keep the foot's global orientation.
+
+    local ``(..., 3, 4)``: the hip's, knee's and ankle's unit local quaternions;
+    globals_ ``(..., 2, 3, 3)``: the hip's and knee's global rotation matrices;
+    a, b, c, target ``(..., 3)``: hip, knee, ankle and target positions. The hip's
+    parent and the joints below the ankle keep their rotations; each result is
+    signed nearest its input.
+    """
+    hip_bend, knee_bend, swing, n, m = two_bone_ik(a, b, c, target, forward)
+    # The world rotations as local ones: in the hip's frame (hip), the knee's (knee, ankle).
+    axes = np.stack([n, m], axis=-1)  # (..., 3, 2)
+    frame = np.swapaxes(globals_, -1, -2) @ axes[..., None, :, :]  # (..., 2, 3, 2)
+    nh, mh, nk, mk = frame[..., 0, :, 0], frame[..., 0, :, 1], frame[..., 1, :, 0], frame[..., 1, :, 1]
+    angles = np.stack([swing, hip_bend, knee_bend, -(hip_bend + knee_bend), -swing], axis=-1)
+    r = _angle_axis(angles, np.stack([mh, nh, nk, nk, mk], axis=-2))  # (..., 5, 4)
+    # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change.
+    hip = _qmul(local[..., 0, :], _qmul(r[..., 0, :], r[..., 1, :]))
+    knee = _qmul(local[..., 1, :], r[..., 2, :])
+    ankle = _qmul(_qmul(r[..., 3, :], r[..., 4, :]), local[..., 2, :])
+    new = np.stack([hip, knee, ankle], axis=-2)
+    return np.where(np.sum(new * local, axis=-1, keepdims=True) < 0.0, -new, new)
+
+
 # ----------------------------------------------------------------------------- the clean-up
 
 
@@ -526,20 +551,8 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     g, pos, pg = g[..., sl, :, :, :, :], pos[..., sl, :, :, :], pg[..., sl, :, :, :]
     a, b, c = pos[..., 0, :], pos[..., 1, :], pos[..., 2, :]
     forward = _apply(_matrix(_unit(Q[..., sl, 0, :])), np.array([0.0, 0.0, 1.0]))[..., None, :]
-    hip_bend, knee_bend, swing, n, m = two_bone_ik(a, b, c, c + d, forward)
-    # The world rotations as local ones: in the hip's frame (hip), the knee's (knee, ankle).
-    axes = np.stack([n, m], axis=-1)  # (..., T, 2, 3, 2)
-    local = np.swapaxes(g[..., :2, :, :], -1, -2) @ axes[..., None, :, :]  # (..., T, 2, 2, 3, 2)
-    nh, mh, nk, mk = local[..., 0, :, 0], local[..., 0, :, 1], local[..., 1, :, 0], local[..., 1, :, 1]
-    angles = np.stack([swing, hip_bend, knee_bend, -(hip_bend + knee_bend), -swing], axis=-1)
-    r = _angle_axis(angles, np.stack([mh, nh, nk, nk, mk], axis=-2))  # (..., T, 2, 5, 4)
-    old = Qn[..., sl, :, :][..., legs[:, :3], :]  # (..., T, 2, 3, 4) hip, knee, ankle
-    old = _unit(old)
-    hip = _qmul(old[..., 0, :], _qmul(r[..., 0, :], r[..., 1, :]))
-    knee = _qmul(old[..., 1, :], r[..., 2, :])
-    ankle = _qmul(_qmul(r[..., 3, :], r[..., 4, :]), old[..., 2, :])
-    new = np.stack([hip, knee, ankle], axis=-2)
-    new = np.where(np.sum(new * old, axis=-1, keepdims=True) < 0.0, -new, new)
+    old = _unit(Q[..., sl, :, :][..., legs[:, :3], :])  # (..., T, 2, 3, 4) hip, knee, ankle
+    new = leg_ik(old, g[..., :2, :, :], a, b, c, c + d, forward)
     new = np.where(active[..., None, None], new, Q[..., sl, :, :][..., legs[:, :3], :])
     out_rot[..., legs[:, :3], :] = new.astype(rot.dtype)
     return out_root, out_rot

@@ -1,0 +1,411 @@
+"""Planted feet: finding the legs, foot contacts, the two-bone IK and the clean-up."""
+
+import numpy as np
+import pytest
+
+import qtg_runtime
+from qtg_runtime import bvh, feet, metrics, quat, skeleton, space
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import given, strategies as st  # noqa: E402
+
+OURS = ['Hips', 'Spine', 'Chest', 'Neck', 'Head', 'Shoulder_L', 'UpperArm_L', 'LowerArm_L', 'Hand_L', 'Shoulder_R',
+        'UpperArm_R', 'LowerArm_R', 'Hand_R', 'UpperLeg_L', 'LowerLeg_L', 'Foot_L', 'Toes_L', 'UpperLeg_R',
+        'LowerLeg_R', 'Foot_R', 'Toes_R']
+OUR_PARENTS = [-1, 0, 1, 2, 3, 2, 5, 6, 7, 2, 9, 10, 11, 0, 13, 14, 15, 0, 17, 18, 19]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return qtg_runtime.load_model()
+
+
+@pytest.fixture(scope="module")
+def legs(model):
+    return feet.find_feet(model.joint_names, model.parents)
+
+
+# ----------------------------------------------------------------------------- find_feet
+
+
+def test_find_feet_on_our_rig(model):
+    assert list(model.joint_names) == OURS and model.parents.tolist() == OUR_PARENTS
+    f = feet.find_feet(OURS, OUR_PARENTS)
+    assert f == feet.Feet(feet.Leg(13, 14, 15, 16), feet.Leg(17, 18, 19, 20))
+    assert f.foot_joints() == [OURS.index(n) for n in metrics.FEET]
+
+
+def _chain(names_parents):
+    names = [n for n, _ in names_parents]
+    return names, [names.index(p) if p else -1 for _, p in names_parents]
+
+
+MIXAMO = _chain([("mixamorig:Hips", None), ("mixamorig:Spine", "mixamorig:Hips"),
+                 ("Beta:LeftUpLeg", "mixamorig:Hips"), ("mixamorig:LeftLeg", "Beta:LeftUpLeg"),
+                 ("mixamorig:LeftFoot", "mixamorig:LeftLeg"), ("mixamorig:LeftToeBase", "mixamorig:LeftFoot"),
+                 ("mixamorig:LeftToe_End", "mixamorig:LeftToeBase"),
+                 ("Beta:RightUpLeg", "mixamorig:Hips"), ("mixamorig:RightLeg", "Beta:RightUpLeg"),
+                 ("mixamorig:RightFoot", "mixamorig:RightLeg"), ("mixamorig:RightToeBase", "mixamorig:RightFoot")])
+CMU = _chain([("Hips", None), ("LHipJoint", "Hips"), ("LeftUpLeg", "LHipJoint"), ("LeftLeg", "LeftUpLeg"),
+              ("LeftFoot", "LeftLeg"), ("LeftToeBase", "LeftFoot"), ("RHipJoint", "Hips"),
+              ("RightUpLeg", "RHipJoint"), ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"),
+              ("RightToeBase", "RightFoot"), ("LowerBack", "Hips")])
+LOWER = _chain([("pelvis", None), ("l_hip", "pelvis"), ("l_knee", "l_hip"), ("l_ankle", "l_knee"),
+                ("r_hip", "pelvis"), ("r_knee", "r_hip"), ("r_ankle", "r_knee")])
+BLENDER = _chain([("root", None), ("thigh.L", "root"), ("shin.L", "thigh.L"), ("foot.L", "shin.L"),
+                  ("toe.L", "foot.L"), ("thigh.R", "root"), ("shin.R", "thigh.R"), ("foot.R", "shin.R"),
+                  ("toe.R", "foot.R")])
+
+
+@pytest.mark.parametrize("rig, want", [
+    (MIXAMO, ("Beta:LeftUpLeg", "mixamorig:LeftLeg", "mixamorig:LeftFoot", "mixamorig:LeftToeBase",
+              "Beta:RightUpLeg", "mixamorig:RightLeg", "mixamorig:RightFoot", "mixamorig:RightToeBase")),
+    (CMU, ("LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase")),
+    (LOWER, ("l_hip", "l_knee", "l_ankle", None, "r_hip", "r_knee", "r_ankle", None)),
+    (BLENDER, ("thigh.L", "shin.L", "foot.L", "toe.L", "thigh.R", "shin.R", "foot.R", "toe.R")),
+])
+def test_find_feet_on_other_rigs(rig, want):
+    names, parents = rig
+    f = feet.find_feet(names, parents)
+    got = tuple(names[j] if j >= 0 else None for leg in f for j in leg)
+    assert got == want
+
+
+def test_side_markings():
+    for name in ("Foot_L", "LeftFoot", "l_ankle", "foot.L", "Bip01 L Foot", "LFoot", "mixamorig:LeftToeBase", "L_foot"):
+        assert feet.side(name) == "left", name
+    for name in ("Foot_R", "RightFoot", "r_ankle", "foot.R", "Bip01 R Foot", "RFoot", "R_Foot"):
+        assert feet.side(name) == "right", name
+    for name in ("Hips", "Spine", "LowerLeg", "Root"):
+        assert feet.side(name) is None, name
+
+
+def test_find_feet_none_without_feet():
+    assert feet.find_feet(["Hips", "Spine", "Head"], [-1, 0, 1]) is None
+    # One foot only, or a foot directly under the root (no knee and hip): no legs.
+    assert feet.find_feet(["Hips", "UpLeg_L", "Knee_L", "Foot_L"], [-1, 0, 1, 2]) is None
+    assert feet.find_feet(["Hips", "Foot_L", "Foot_R"], [-1, 0, 0]) is None
+
+
+def test_find_feet_override():
+    f = feet.find_feet(OURS, OUR_PARENTS, override={"left": "Foot_L", "right": ("UpperLeg_R", "LowerLeg_R", "Foot_R")})
+    assert f == feet.Feet(feet.Leg(13, 14, 15, 16), feet.Leg(17, 18, 19, -1))
+    with pytest.raises(ValueError, match="'Ankle_L'"):
+        feet.find_feet(OURS, OUR_PARENTS, override=("Ankle_L", "Foot_R"))
+    with pytest.raises(ValueError, match="'Foot_R' is not a child of 'LowerLeg_L'"):
+        feet.find_feet(OURS, OUR_PARENTS, override=(("UpperLeg_L", "LowerLeg_L", "Foot_R"), "Foot_R"))
+    with pytest.raises(ValueError, match="'Spine'.*knee and a hip"):
+        feet.find_feet(OURS, OUR_PARENTS, override=("Spine", "Foot_R"))
+    with pytest.raises(ValueError, match="missing right"):
+        feet.find_feet(OURS, OUR_PARENTS, override={"left": "Foot_L"})
+
+
+# ----------------------------------------------------------------------------- contacts
+
+
+def test_foot_contacts_hand_case():
+    # One joint resting at 4 cm: 3 frames still, 2 sliding fast, 2 still, 2 lifted.
+    x = np.array([0, 0, 0, 5, 10, 10, 10, 10, 10], float)
+    y = np.array([4, 4, 4, 4, 4, 4, 4, 20, 20], float)
+    pos = np.stack([x, y, np.zeros(9)], axis=-1)[:, None, :]
+    c = feet.foot_contacts(pos, floor=[4.0], height_cm=2.0, speed_cm=3.0)
+    assert c[:, 0].tolist() == [True, True, True, False, True, True, True, False, False]
+    # The default floor is the lowest height over the frames; batch dims and per-sequence floors.
+    both = np.stack([pos, pos + [0, 50, 0]])
+    np.testing.assert_array_equal(feet.foot_contacts(both), np.stack([c, c]))
+    # Metrics: by height alone (default) or also by speed.
+    by_height, v = metrics.foot_contacts(pos, [0], [4.0], 2.0)
+    assert by_height[:, 0].tolist() == [True] * 6 + [False] * 2
+    planted, _ = metrics.foot_contacts(pos, [0], [4.0], 2.0, speed=3.0)
+    assert planted[:, 0].tolist() == [True, True, False, False, True, True, False, False]
+
+
+def test_pin_offsets_hand_case():
+    """A lone ankle low and sliding +1 cm/frame over frames 2..7 of 12, high elsewhere."""
+    N = 12
+    x = np.clip(np.arange(N) - 2.0, 0, 5)
+    y = np.where((np.arange(N) >= 2) & (np.arange(N) <= 7), 12.0, 30.0)
+    ankle = np.stack([x, y, np.zeros(N)], axis=-1)
+    pos = np.stack([ankle, ankle + [15.0, 0, 0]], axis=-2)[:, None]  # (N, 1 leg, 2, 3)
+    d = feet.pin_offsets(pos, floor=[[12.0, 4.0]], toes=[False], blend=3)
+    assert d.shape == (N, 1, 3)
+    np.testing.assert_allclose(d[:, 0, 1:], 0.0)
+    want = [0, 1.25, 2.5, 1.5, 0.5, -0.5, -1.5, -2.5, -1.875, -1.25, -0.625, 0]
+    np.testing.assert_allclose(d[:, 0, 0], want)
+    # Pinned where the run starts: 0 at the start, the slide undone after.
+    d = feet.pin_offsets(pos, floor=[[12.0, 4.0]], toes=[False], blend=3, pin="start")
+    np.testing.assert_allclose(d[:, 0, 0], [0, 0, 0, -1, -2, -3, -4, -5, -3.75, -2.5, -1.25, 0])
+    # A run reaching a fixed end is pinned where that frame has the foot.
+    d = feet.pin_offsets(pos[:8], floor=[[12.0, 4.0]], toes=[False], blend=3)
+    np.testing.assert_allclose(d[:, 0, 0], [0, 2.5, 5, 4, 3, 2, 1, 0])
+    # Free ends: the run's mean, faded in over what frames there are.
+    d = feet.pin_offsets(pos[:8], floor=[[12.0, 4.0]], toes=[False], blend=3, fixed_start=False, fixed_end=False)
+    np.testing.assert_allclose(d[:, 0, 0], [2.5 / 3, 5 / 3, 2.5, 1.5, 0.5, -0.5, -1.5, -2.5])
+
+
+# ----------------------------------------------------------------------------- two-bone IK
+
+
+def _leg_skeleton():
+    """root, hip, knee, ankle, toe: bones 40 and 42 cm down-ish, a 12 cm foot."""
+    parents = [-1, 0, 1, 2, 3]
+    offsets = np.array([[0, 0, 0], [8.0, -5.0, 0], [0, -40.0, 1.0], [0, -42.0, -1.0], [0, -5.0, 12.0]])
+    return parents, offsets
+
+
+def _solve(rot, root, target):
+    """leg_ik on one pose ``rot (..., 5, 4)`` of :func:`_leg_skeleton`: the new pose."""
+    parents, offsets = _leg_skeleton()
+    local = np.broadcast_to(offsets, rot.shape[:-1] + (3,)).copy()
+    local[..., 0, :] = root
+    g_rot, g_pos = skeleton.forward_kinematics(rot, local, parents)
+    globals_ = quat.to_matrix(g_rot[..., 1:3, :])
+    new = feet.leg_ik(rot[..., 1:4, :], globals_, g_pos[..., 1, :], g_pos[..., 2, :], g_pos[..., 3, :], target)
+    out = rot.copy()
+    out[..., 1:4, :] = new
+    return out, local, g_rot, g_pos
+
+
+def _fk(rot, local):
+    return skeleton.forward_kinematics(rot, local, _leg_skeleton()[0])
+
+
+quaternions = st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 0.2)
+
+
+@given(st.lists(quaternions, min_size=5, max_size=5), st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+       st.floats(0.05, 0.95))
+def test_ik_reaches_reachable_targets(qs, direction, reach):
+    rot = quat.normalize(np.array(qs))
+    d = np.array(direction)
+    if np.linalg.norm(d) < 0.1:
+        d = np.array([0.0, -1.0, 0.0])
+    out, local, g_rot, g_pos = _solve(rot, np.array([1.0, 90.0, -3.0]), np.zeros(3))
+    # A target at a reachable distance from the hip (bones of 40.01 and 42.01 cm).
+    l1, l2 = np.linalg.norm(_leg_skeleton()[1][2]), np.linalg.norm(_leg_skeleton()[1][3])
+    dist = abs(l1 - l2) + 0.01 + reach * (l1 + l2 - abs(l1 - l2) - 0.02)
+    target = g_pos[1] + d / np.linalg.norm(d) * dist
+    out, local, g_rot, g_pos = _solve(rot, np.array([1.0, 90.0, -3.0]), target)
+    new_rot, new_pos = _fk(out, local)
+    np.testing.assert_allclose(new_pos[3], target, atol=1e-5)
+    # The hip stays, the foot keeps its global orientation (so the toe keeps its offset).
+    np.testing.assert_allclose(new_pos[:2], g_pos[:2], atol=1e-9)
+    assert abs(quat.dot(new_rot[3], g_rot[3])) == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_allclose(new_pos[4] - new_pos[3], g_pos[4] - g_pos[3], atol=1e-6)
+    bones = lambda p: np.linalg.norm(p[1:] - p[[0, 1, 2, 3]], axis=-1)  # noqa: E731
+    np.testing.assert_allclose(bones(new_pos), bones(g_pos), atol=1e-6)
+    assert np.all(np.abs(np.linalg.norm(out, axis=-1) - 1) < 1e-9)
+
+
+def test_ik_degenerate_cases_are_finite():
+    rot = quat.identity((5,))
+    root = np.zeros(3)
+    _, _, _, g_pos = _solve(rot, root, np.zeros(3))
+    hip = g_pos[1]
+    l1, l2 = 40.0125, 42.0119
+    # Straight leg (knee in line: bend it to be straight first), targets: shorter, far away, at the hip.
+    straight = rot.copy()
+    for target, want in ((hip + [0, -60.0, 0], 60.0), (hip + [300.0, 0, 0], l1 + l2 - 1e-4),
+                         (hip + [0, 1e-9, 0], abs(l1 - l2) + 1e-4), (g_pos[3], None)):
+        out, local, _, g0 = _solve(straight, root, target)
+        new_rot, new_pos = _fk(out, local)
+        assert np.isfinite(out).all() and np.isfinite(new_pos).all()
+        if want is not None:
+            assert np.linalg.norm(new_pos[3] - hip) == pytest.approx(want, abs=1e-3)
+    # An exactly straight leg: offsets in line.
+    parents = [-1, 0, 1, 2]
+    offsets = np.array([[0, 90.0, 0], [0, -40.0, 0], [0, -40.0, 0], [0, -10.0, 0]])
+    rot = quat.identity((4,))
+    g_rot, g_pos = skeleton.forward_kinematics(rot, offsets, parents)
+    for target in (g_pos[2] + [0, 10.0, 0], g_pos[2] + [5.0, 0, 0], g_pos[2]):
+        new = feet.leg_ik(rot[:3], quat.to_matrix(g_rot[:2]), g_pos[0], g_pos[1], g_pos[2], target)
+        r2 = rot.copy()
+        r2[:3] = new
+        _, p2 = skeleton.forward_kinematics(r2, offsets, parents)
+        assert np.isfinite(new).all()
+        if target[1] > g_pos[2][1]:  # reachable: the knee bends forward (+z)
+            np.testing.assert_allclose(p2[2], target, atol=1e-6)
+            assert p2[1][2] > 1.0
+
+
+def test_ik_unreachable_target_goes_as_near_as_it_can():
+    rot = quat.normalize(np.array([[1, 0, 0, 0], [1, 0.1, 0, 0.1], [1, 0.3, 0, 0], [1, -0.2, 0, 0], [1, 0, 0, 0]]))
+    _, _, _, g_pos = _solve(rot, np.zeros(3), np.zeros(3))
+    target = g_pos[1] + np.array([100.0, -100.0, 0])
+    out, local, _, _ = _solve(rot, np.zeros(3), target)
+    _, p = _fk(out, local)
+    u = (target - g_pos[1]) / np.linalg.norm(target - g_pos[1])
+    np.testing.assert_allclose((p[3] - g_pos[1]) / np.linalg.norm(p[3] - g_pos[1]), u, atol=1e-6)
+    assert np.linalg.norm(p[3] - g_pos[1]) == pytest.approx(40.0125 + 42.0119, abs=1e-2)
+
+
+# ----------------------------------------------------------------------------- plant
+
+
+def _pose(sample_clips, model):
+    """One standing-on-both-feet frame of a sample clip, model joints: (root (3,), rot (J, 4))."""
+    clip = bvh.load(sample_clips[-1])
+    root, rot = _model_arrays(clip, model)
+    gp = space.global_positions(root, rot, model.offsets, model.parents)
+    fj = [model.joint_names.index(n) for n in ("Foot_L", "Foot_R")]
+    f = np.argmin(gp[:, fj, 1].max(axis=-1))  # both ankles lowest
+    return root[f], rot[f]
+
+
+def _model_arrays(clip, model):
+    idx = [clip.index(n) for n in model.joint_names]
+    g_rot, g_pos = skeleton.forward_kinematics(clip.rotations, clip.positions, clip.parents)
+    rot = clip.rotations[:, idx].copy()
+    rot[:, 0] = g_rot[:, idx[0]]
+    return g_pos[:, idx[0]], quat.unroll(rot, axis=0)
+
+
+def _sliding_clip(sample_clips, model, T=30, slide=0.5):
+    """A held pose that slides ``slide`` cm/frame for 20 frames (both feet planted), then
+    jumps 10 cm/frame up for 3 frames and stays there."""
+    root0, rot0 = _pose(sample_clips, model)
+    t = np.arange(T)
+    root = np.repeat(root0[None], T, axis=0)
+    root[:, 0] += slide * np.minimum(t, 19)
+    root[:, 1] += 10.0 * np.clip(t - 19, 0, 3)
+    return root, np.repeat(rot0[None], T, axis=0)
+
+
+def _ankles(root, rot, model, legs):
+    return space.global_positions(root, rot, model.offsets, model.parents)[..., [legs.left.ankle, legs.right.ankle], :]
+
+
+def test_plant_pins_a_sliding_foot(sample_clips, model, legs):
+    root, rot = _sliding_clip(sample_clips, model)
+    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs)
+    assert new_root.shape == root.shape and new_rot.shape == rot.shape
+    np.testing.assert_array_equal(new_root, root)
+    before, after = _ankles(root, rot, model, legs), _ankles(new_root, new_rot, model, legs)
+    step = np.linalg.norm(np.diff(after[:20], axis=0)[..., [0, 2]], axis=-1)
+    assert np.linalg.norm(np.diff(before[:20], axis=0)[..., [0, 2]], axis=-1).min() == pytest.approx(0.5)
+    assert step.max() < 1e-6  # pinned
+    # Pinned at the run's mean place: the ankle rests half way along the slide.
+    np.testing.assert_allclose(after[:20, :, 0], np.repeat(before[:1, :, 0] + 0.5 * 19 / 2, 20, axis=0), atol=1e-6)
+    # Heights kept (the pin is horizontal) and the feet keep their orientation.
+    np.testing.assert_allclose(after[:, :, 1], before[:, :, 1], atol=1e-6)
+    g0, _ = skeleton.forward_kinematics(rot, np.broadcast_to(model.offsets, rot.shape[:-1] + (3,)), model.parents)
+    g1, _ = skeleton.forward_kinematics(new_rot, np.broadcast_to(model.offsets, rot.shape[:-1] + (3,)), model.parents)
+    fj = [legs.left.ankle, legs.right.ankle, legs.left.toe, legs.right.toe]
+    np.testing.assert_allclose(np.abs(quat.dot(g0[:, fj], g1[:, fj])), 1.0, atol=1e-9)
+    # Only the legs' hip, knee and ankle rotations change.
+    changed = np.flatnonzero(np.abs(new_rot - rot).max(axis=(0, 2)) > 0)
+    assert set(changed) <= {13, 14, 15, 17, 18, 19} and {13, 14, 17, 18} <= set(changed)
+
+
+def test_plant_does_not_pop(sample_clips, model, legs):
+    root, rot = _sliding_clip(sample_clips, model, slide=1.0)
+    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, blend=3)
+    before, after = _ankles(root, rot, model, legs), _ankles(new_root, new_rot, model, legs)
+    correction = after - before
+    size = np.linalg.norm(correction, axis=-1).max()
+    assert size > 5.0
+    jump = np.linalg.norm(np.diff(correction, axis=0), axis=-1).max()
+    assert jump <= size / 4 + 1e-6  # faded out over blend + 1 = 4 frames, never all at once
+    # With blend=0 the correction stops at once.
+    _, popped = feet.plant(root, rot, model.offsets, model.parents, legs, blend=0)
+    jump0 = np.linalg.norm(np.diff(_ankles(root, popped, model, legs) - before, axis=0), axis=-1).max()
+    assert jump0 > 2 * jump
+
+
+def test_plant_is_a_no_op_without_contact(sample_clips, model, legs):
+    root, rot = _sliding_clip(sample_clips, model)
+    # Every foot moving fast (3 cm/frame > speed_cm): no contact anywhere.
+    root[:, 0] = root[0, 0] + 3.5 * np.arange(len(root))
+    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs)
+    np.testing.assert_array_equal(new_rot, rot)
+    np.testing.assert_array_equal(new_root, root)
+    assert feet.plant(root, rot, model.offsets, model.parents, None)[1] is not rot
+    np.testing.assert_array_equal(feet.plant(root, rot, model.offsets, model.parents, None)[1], rot)
+
+
+def test_plant_batch_dims_and_dtype(sample_clips, model, legs):
+    root, rot = _sliding_clip(sample_clips, model)
+    roots = np.stack([root, root + [5.0, 0, 0], root + [0, 0, 40.0]]).reshape(3, 1, 30, 3)
+    rots = np.stack([rot, rot, rot]).reshape(3, 1, 30, -1, 4)
+    _, batched = feet.plant(roots, rots, model.offsets, model.parents, legs)
+    assert batched.shape == rots.shape
+    for i in range(3):
+        _, one = feet.plant(roots[i, 0], rots[i, 0], model.offsets, model.parents, legs)
+        np.testing.assert_allclose(batched[i, 0], one, atol=1e-12)
+    r32, q32 = feet.plant(root.astype(np.float32), rot.astype(np.float32), model.offsets, model.parents, legs)
+    assert r32.dtype == q32.dtype == np.float32
+    np.testing.assert_allclose(q32, feet.plant(root, rot, model.offsets, model.parents, legs)[1], atol=1e-4)
+
+
+def test_plant_finite_on_degenerate_input(model, legs):
+    # Identity rotations (the rest pose) everywhere, the root sliding: straight legs if the
+    # rest pose has them, and pins that may be out of reach.
+    T, J = 30, model.num_joints
+    rot = quat.identity((T, J))
+    root = np.zeros((T, 3)) + [0.0, 90.0, 0.0]
+    root[:, 0] = 2.0 * np.arange(T)
+    _, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, speed_cm=5.0)
+    assert np.isfinite(new_rot).all()
+    # Zero-length context and non-unit quaternions.
+    ctx = (root[:2] - [4.0, 0, 0], 3.0 * rot[:2], root[-2:] + [4.0, 0, 0], -rot[:2])
+    _, new_rot = feet.plant(root, rot * 2.0, model.offsets, model.parents, legs, context=ctx)
+    assert np.isfinite(new_rot).all()
+
+
+def test_plant_checks_shapes(model, legs):
+    rot = quat.identity((30, model.num_joints))
+    with pytest.raises(ValueError, match=r"root \(\.\.\., T, 3\)"):
+        feet.plant(np.zeros((29, 3)), rot, model.offsets, model.parents, legs)
+    with pytest.raises(ValueError, match="past_rot"):
+        feet.plant(np.zeros((30, 3)), rot, model.offsets, model.parents, legs,
+                   context=(np.zeros((2, 3)), rot[:2, :5], np.zeros((2, 3)), rot[:2]))
+
+
+def _windows(sample_clips, model, T=30, stride=20):
+    R, Q = [], []
+    for path in sample_clips:
+        root, rot = _model_arrays(bvh.load(path), model)
+        for s in range(0, len(root) - T - 4, stride):
+            R.append(root[s:s + T + 4])
+            Q.append(rot[s:s + T + 4])
+    return np.array(R), np.array(Q)
+
+
+def _drift(past_root, past_rot, target_root, target_rot, R=None, Q=None):
+    """The true transition with its root drifting 1 cm/frame sideways (back at the target
+    by a step): every planted foot slides."""
+    T = R.shape[1] - 4
+    drift = np.minimum(np.arange(1, T + 1), T + 1 - np.arange(1, T + 1)) * 1.0
+    return R[:, 2:-2] + drift[:, None] * [1.0, 0.0, 0.0], Q[:, 2:-2]
+
+
+@pytest.mark.parametrize("method", ["drift", "qtg"])
+def test_plant_on_real_windows(sample_clips, model, legs, method):
+    """On the sample clips' windows: less skate, MPJPE not raised, the seams kept; on
+    the shipped model's transitions and on the truth made to slide."""
+    R, Q = _windows(sample_clips, model)
+    past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
+    if method == "drift":
+        root, rot = _drift(*past, *target, R=R, Q=Q)
+    else:
+        root, rot = model.generate_transition(*past, *target)
+    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target)
+    assert np.isfinite(new_rot).all()
+
+    def whole(r, q):
+        return space.global_positions(np.concatenate([R[:, :2], r, R[:, -2:]], 1),
+                                      np.concatenate([Q[:, :2], q, Q[:, -2:]], 1), model.offsets, model.parents)
+
+    truth, before, after = whole(R[:, 2:-2], Q[:, 2:-2]), whole(root, rot), whole(new_root, new_rot)
+    fj = legs.foot_joints()
+    floor = metrics.floor_heights(truth, fj)
+    skate = [metrics.foot_skate_cm(g[:, 1:-2], fj, floor)[0] for g in (truth, before, after)]
+    mpjpe = [metrics.mpjpe_cm(g[:, 2:-2], truth[:, 2:-2]).mean() for g in (before, after)]
+    print(method, "skate truth, before, after", skate, "mpjpe before, after", mpjpe)
+    assert skate[2] < 0.85 * skate[1]
+    assert mpjpe[1] < 1.02 * mpjpe[0]
+    # The frames next to the context move no more than the feet do anyway.
+    for k in (2, -3):
+        moved = np.linalg.norm(after[:, k, fj] - before[:, k, fj], axis=-1).max()
+        step = np.linalg.norm(before[:, k, fj] - before[:, k - 1 if k > 0 else k + 1, fj], axis=-1).max()
+        assert moved <= step + 1e-6
