@@ -30,7 +30,7 @@ import numpy as np
 from . import metrics
 
 HEIGHT_CM = metrics.CONTACT_HEIGHT_CM  # a foot joint below floor + this is low
-SPEED_CM = 3.0  # ... and one slower than this (cm per frame, horizontal) is planted
+SPEED_CM = 2.0  # ... and one slower than this (cm per frame, horizontal) is planted (see benchmarks/feet_plant.py)
 BLEND = 3  # frames over which a correction fades in and out around a contact
 EPS = 1e-6
 

@@ -1,0 +1,87 @@
+"""Foot skate and MPJPE of the shipped model's transitions before and after
+:func:`qtg_runtime.feet.plant`, against the ground truth, and the time of ``plant``.
+
+    .venv/bin/python benchmarks/feet_plant.py /tmp/data/loco/bandai-namco-2-locomotion --every 10
+
+Windows of 2 + 30 + 2 frames every ``--stride`` frames of every ``--every``-th clip
+(30 fps). Foot skate as ``qtg evaluate`` measures it (metrics.foot_skate_cm over the
+last past frame and the transition, floors from the ground truth); MPJPE over the
+transition's frames.
+"""
+
+import argparse
+import sys
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+import qtg_runtime
+from qtg_runtime import bvh, feet, metrics, quat, skeleton, space
+
+
+def clip_arrays(clip, names):
+    idx = [clip.index(n) for n in names]
+    g_rot, g_pos = skeleton.forward_kinematics(clip.rotations, clip.positions, clip.parents)
+    rot = clip.rotations[:, idx].copy()
+    rot[:, 0] = g_rot[:, idx[0]]
+    return g_pos[:, idx[0]], quat.unroll(rot, axis=0)
+
+
+def windows(paths, names, T, stride):
+    R, Q = [], []
+    for path in paths:
+        clip = bvh.load(path)
+        if abs(1.0 / clip.frame_time - 30.0) > 0.01:
+            sys.exit(f"{path}: {1.0 / clip.frame_time:.2f} fps, this script expects 30")
+        root, rot = clip_arrays(clip, names)
+        for s in range(0, len(root) - T - 4 + 1, stride):
+            R.append(root[s:s + T + 4])
+            Q.append(rot[s:s + T + 4])
+    return np.array(R), np.array(Q)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("source", type=Path, help="folder of .bvh clips")
+    ap.add_argument("--every", type=int, default=10, help="take every N-th clip (default 10)")
+    ap.add_argument("--stride", type=int, default=15, help="frames between windows (default 15)")
+    ap.add_argument("--pin", choices=("mean", "start"), default="mean")
+    args = ap.parse_args(argv)
+    model = qtg_runtime.load_model()
+    legs = feet.find_feet(model.joint_names, model.parents)
+    paths = sorted(args.source.glob("*.bvh"))[::args.every]
+    if not paths:
+        sys.exit(f"{args.source}: no .bvh clips")
+    T = model.transition_length
+    R, Q = windows(paths, model.joint_names, T, args.stride)
+    past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
+    root, rot = model.generate_transition(*past, *target)
+    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target, pin=args.pin)
+
+    def whole(r, q):
+        return space.global_positions(np.concatenate([R[:, :2], r, R[:, -2:]], 1),
+                                      np.concatenate([Q[:, :2], q, Q[:, -2:]], 1), model.offsets, model.parents)
+
+    truth, before, after = whole(R[:, 2:-2], Q[:, 2:-2]), whole(root, rot), whole(new_root, new_rot)
+    fj = legs.foot_joints()
+    floor = metrics.floor_heights(truth, fj)
+    print(f"{len(paths)} clips, {len(R)} windows, pin={args.pin}")
+    gt_skate = metrics.foot_skate_cm(truth[:, 1:-2], fj, floor)[0]
+    for name, g in (("truth", truth), ("model", before), ("model+plant", after)):
+        skate, ratio = metrics.foot_skate_cm(g[:, 1:-2], fj, floor)
+        mpjpe = metrics.mpjpe_cm(g[:, 2:-2], truth[:, 2:-2]).mean()
+        seams = metrics.seam_jumps(g)
+        print(f"{name:12s} skate {skate:.3f} cm/frame ({skate / gt_skate:.2f}x truth, {ratio:.1%} of contact steps "
+              f"> 1 cm)  MPJPE {mpjpe:.3f} cm  seam velocity jump start/end "
+              f"{seams['velocity_start'].mean():.3f}/{seams['velocity_end'].mean():.3f} cm")
+    i = 0
+    ctx = tuple(a[i] for a in past + target)
+    one = (root[i], rot[i], model.offsets, model.parents, legs)
+    n = 200
+    t = min(timeit.repeat(lambda: feet.plant(*one, context=ctx), number=n, repeat=5)) / n
+    print(f"plant, batch 1, {T} frames: {t * 1e6:.0f} us")
+
+
+if __name__ == "__main__":
+    main()
