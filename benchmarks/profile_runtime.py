@@ -8,8 +8,8 @@ Everything runs on one thread (threadpoolctl ``limits=1``), on real context wind
 
 - Stages: manual timing. The runtime's module-level functions (``_to_model_space``,
   ``_run_fast``, ``_recurrence``, ``_to_world``) and the model's ``_context``
-  and ``_workspace`` are wrapped with timers for the profiled calls (the wrappers cost about 0.1 µs
-  each), so every call is split into its stages; the table gives the median over
+  and ``_workspace`` are wrapped with timers for the profiled calls (their own cost: see
+  benchmarks/README.md), so every call is split into its stages; the table gives the median over
   the calls of each stage's time, and what is left of its parent.
 - Ops: each kind of NumPy call of the fast path timed on its own at the model's
   shapes, with how many of them one transition makes.
@@ -194,7 +194,7 @@ def op_rows(model, B, loop):
     ``(op, shape, µs per call, calls per call of run)``; the loop's counts come from
     ``loop``, the calls :func:`count_numpy_calls` saw in ``_recurrence`` at a batch
     the runtime does not split."""
-    f = model._fold
+    f = model._fold_of(model.transition_length)
     D, L, H, G, T = f["sizes"]
     rng = np.random.default_rng(0)
 

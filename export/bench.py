@@ -397,7 +397,8 @@ def add_bench_arguments(p):
     p.add_argument("--lengths", default=None,
                    help="transition lengths in frames, comma-separated, for the NumPy engines and the baselines "
                         "(default: the model's own, 30); onnxruntime and torch run the model's own length only")
-    p.add_argument("--rounds", type=int, default=1000, help="timed calls per row, at most (default 1000: at batch 1 about 0.2 to 0.4 s, so a row spans the machine's moment-to-moment swings)")
+    p.add_argument("--rounds", type=int, default=1000, help="timed calls per row, at most (default 1000: enough for a batch-1 row to span the "
+                        "machine's moment-to-moment swings, see benchmarks/README.md)")
     p.add_argument("--max-time", dest="max_time", type=float, default=1.0,
                    help="seconds per row after which timing stops (with at least 10 calls; default 1)")
     p.add_argument("--passes", type=int, default=timing.PASSES,
