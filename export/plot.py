@@ -16,7 +16,7 @@ import textwrap
 
 import numpy as np
 
-from qtg_runtime.bvh import atomic_write_bytes
+from qtg_runtime.files import atomic_write_bytes
 
 COLOURS = {"past": "#2b8a3e", "generated": "#d6336c", "target": "#1c5fbf", "truth": "#868e96"}
 LABELS = {"past": "past context (A)", "generated": "generated", "target": "target context (B)", "truth": "ground truth transition"}

@@ -50,8 +50,7 @@ def threads(single, torch_too=False):
             _TORCH_DEFAULT_THREADS = torch.get_num_threads()
     with contextlib.ExitStack() as stack:
         if single:
-            from threadpoolctl import threadpool_limits
-            stack.enter_context(threadpool_limits(limits=1))
+            stack.enter_context(_threadpoolctl().threadpool_limits(limits=1))
         if torch is not None:
             before = torch.get_num_threads()
             torch.set_num_threads(1 if single else _TORCH_DEFAULT_THREADS)
@@ -59,12 +58,19 @@ def threads(single, torch_too=False):
         yield
 
 
+def _threadpoolctl():
+    """The threadpoolctl module, or a ValueError saying how to install it."""
+    try:
+        import threadpoolctl
+    except ImportError:
+        raise ValueError("timing on one thread needs threadpoolctl: pip install 'qtg[bench]'") from None
+    return threadpoolctl
+
+
 def blas_info():
     """What numpy's (and the process's) thread pools are: threadpoolctl's report,
     a list of dicts."""
-    from threadpoolctl import threadpool_info
-
-    return threadpool_info()
+    return _threadpoolctl().threadpool_info()
 
 
 def describe_blas(info):
