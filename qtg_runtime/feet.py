@@ -287,9 +287,11 @@ def _bend_axis(ac, ab, forward):
     ``forward`` (the character's facing), then any axis across the leg."""
     scale = _norm(ac) * _norm(ab)
     n = _cross(ac, ab)
-    for fallback in (_cross(ac, forward), _cross(ac, np.array([1.0, 0.0, 0.0])), _cross(ac, np.array([0.0, 0.0, 1.0]))):
+    for other in (forward, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])):
         bad = _norm(n) <= 1e-4 * scale
-        n = np.where(bad[..., None], fallback, n)
+        if not bad.any():  # the usual case: every leg bent
+            break
+        n = np.where(bad[..., None], _cross(ac, other), n)
     return n / np.maximum(_norm(n), 1e-300)[..., None]
 
 
@@ -309,10 +311,10 @@ def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
     ab, ac, at, bc = b - a, c - a, target - a, c - b
     lab, lac, lat0, lcb = _norm(ab), _norm(ac), _norm(at), _norm(bc)
     lo, hi = np.abs(lab - lcb) + eps, lab + lcb - eps
-    lat = np.clip(lat0, lo, np.maximum(hi, lo))
+    lat = np.minimum(np.maximum(lat0, lo), np.maximum(hi, lo))
 
     def angle(cos):
-        return np.arccos(np.clip(cos, -1.0, 1.0))
+        return np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
 
     lab_, lcb_, lac_ = (np.maximum(x, 1e-12) for x in (lab, lcb, lac))
     ac_ab_0 = angle(np.sum(ac * ab, -1) / (lac_ * lab_))
@@ -418,8 +420,16 @@ def _runs(c):
 
 
 def _take(a, i):
-    """``a (..., N, S, 2)`` at frame indices ``i (..., N, S)``, clipped to the frames."""
-    return np.take_along_axis(a, np.clip(i, 0, a.shape[-3] - 1)[..., None], axis=-3)
+    """``a (..., N, S, C)`` at frame indices ``i (..., N, S)``, clipped to the frames."""
+    N, S, C = a.shape[-3:]
+    lead = int(np.prod(a.shape[:-3], dtype=np.int64))
+    flat = np.minimum(np.maximum(i, 0), N - 1).reshape(lead, N, S) * S + _flat_base(lead, N, S)
+    return a.reshape(-1, C)[flat.reshape(i.shape)]
+
+
+def _flat_base(lead, N, S):
+    """Flat row offsets ``(lead, 1, S)`` of the (batch, side) pairs of a ``(lead, N, S)`` array."""
+    return (np.arange(lead)[:, None, None] * (N * S) + np.arange(S)[None, None, :])
 
 
 def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, blend=BLEND,
@@ -454,6 +464,8 @@ def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, bl
     zero = np.zeros(moved.shape[:-3] + (1,) + moved.shape[-2:])
     total = np.concatenate([zero, np.cumsum(moved, axis=-3)], axis=-3)  # (..., N, S, 3)
     c = _frames(planted.any(axis=-1))
+    if not c.any():
+        return np.zeros(f.shape[:-4] + (N, S, 3))
     start, end, prev_end, next_start = _runs(c)
     idx = np.arange(N)[:, None]
     to_start, to_end = total - _take(total, start), _take(total, end) - _take(total, start)
@@ -479,8 +491,8 @@ def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, bl
     if fixed_start:
         room = np.minimum(room, np.where(prev_end < 0, next_start, room))
     length = np.maximum(np.minimum(blend + 1, room), 1).astype(np.float64)
-    w_out = np.where(prev_end >= 0, np.clip(1.0 - (idx - prev_end) / length, 0.0, 1.0), 0.0)
-    w_in = np.where(next_start < N, np.clip(1.0 - (next_start - idx) / length, 0.0, 1.0), 0.0)
+    w_out = np.where(prev_end >= 0, np.minimum(np.maximum(1.0 - (idx - prev_end) / length, 0.0), 1.0), 0.0)
+    w_in = np.where(next_start < N, np.minimum(np.maximum(1.0 - (next_start - idx) / length, 0.0), 1.0), 0.0)
     d_end = _take(in_run, prev_end)
     d_start = _take(in_run, next_start)
     out_run = d_end * w_out[..., None] + d_start * w_in[..., None]

@@ -175,7 +175,7 @@ def horizontal_speed(f):
     """Horizontal (ground-plane) speed ``(..., T-1, K)`` in cm per frame of points
     ``(..., T, K, 3)`` between consecutive frames."""
     step = np.diff(f, axis=-3)
-    return np.linalg.norm(np.delete(step, UP, axis=-1), axis=-1)
+    return np.hypot(*(step[..., i] for i in range(3) if i != UP))
 
 
 def foot_skate_cm(pos, feet, floor, height=CONTACT_HEIGHT_CM, speed=SKATE_SPEED_CM):
