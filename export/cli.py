@@ -29,17 +29,31 @@ COMMANDS = [
 def cmd_prepare(a):
     from . import dataset
 
-    config = dataset.Config(transition=a.transition, holdout_kind=a.holdout_kind)
+    config = dataset.Config(transition=a.transition, kind_pattern=a.kind_pattern,
+                            holdout_kinds=tuple(k for k in a.holdout_kinds.split(",") if k))
     if a.joints:
         config.joints = a.joints.split(",")
-    summary = dataset.prepare(a.data, a.out, config, progress=not a.quiet)
+    summary = dataset.prepare(a.data, a.out, config, progress=not a.quiet, license=a.license, attribution=a.attribution)
     print(f"wrote {summary['out']}")
     print(f"{'split':8s} {'clips':>6s} {'frames':>8s} {'windows (stride 10)':>20s}")
-    for split in ("train", "val", "test", "holdout"):
+    for split in dataset.SPLITS:
         s = summary[split]
         print(f"{split:8s} {s['clips']:6d} {s['frames']:8d} {s['windows']:20d}")
+    print(f"\n{'kind':24s} {'source':28s} " + " ".join(f"{sp:>13s}" for sp in dataset.SPLITS) + f" {'too short':>9s}")
+    for kind, row in summary["kinds"].items():
+        cells = " ".join(f"{row[sp]['clips']:5d} ({row[sp]['windows']:5d})" for sp in dataset.SPLITS)
+        print(f"{kind:24s} {','.join(row['source']):28s} {cells} {row['too_short']:9d}")
+    print("(clips (windows at stride 10); 'too short': clips shorter than one 2 + T + 2 window, kept but unused at T)")
     print(f"{summary['joints']} model joints; clips loaded in {summary['load_seconds']:.1f} s, "
           f"{summary['seconds']:.1f} s in all")
+    print(f"licence: {summary['license'].splitlines()[0]}")
+    for split in summary["empty_splits"]:
+        print(f"warning: split {split!r} has no windows", file=sys.stderr)
+    for kind in summary["holdout_kinds_missing"]:
+        print(f"warning: held-out kind {kind!r} is not in the data (see --holdout-kinds)", file=sys.stderr)
+    if summary["too_short"]:
+        print(f"warning: {summary['too_short']} clips are shorter than one window of {config.transition} + 4 frames",
+              file=sys.stderr)
 
 
 def cmd_train(a):
@@ -47,7 +61,7 @@ def cmd_train(a):
 
     opts = {k: getattr(a, k) for k in train.default_args() if hasattr(a, k) and getattr(a, k) is not None}
     opts["progress"] = not a.quiet
-    best = train.train(a.data, a.out, resume=a.resume, **opts)
+    best = train.train(a.data, a.out, resume=a.resume, force=a.force, **opts)
     print(f"best checkpoint: {best}")
 
 
@@ -57,12 +71,22 @@ def build_parser():
     p.add_argument("--version", action="version", version=f"qtg {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    from . import dataset as dataset_defaults  # numpy and the runtime only
+
     s = sub.add_parser("prepare", help="build the transition dataset cache from BVH clips")
-    s.add_argument("--data", required=True, help="folder of .bvh/.bvh.gz files, or a .tar.xz archive of them")
+    s.add_argument("--data", required=True, action="append",
+                   help="folder of .bvh/.bvh.gz files, a .tar.xz archive of them, or a folder of archives; "
+                        "repeat for several sources")
     s.add_argument("--out", required=True, help="output .npz cache")
-    s.add_argument("--transition", type=int, default=30, help="transition length T in frames (default 30)")
-    s.add_argument("--holdout-kind", default="walk-turn-right", help="motion kind held out from training")
-    s.add_argument("--joints", help="comma-separated model joints (default: every joint whose rotation moves)")
+    s.add_argument("--transition", type=int, default=30, help="default transition length T in frames (default 30)")
+    s.add_argument("--holdout-kinds", default=",".join(dataset_defaults.DEFAULT_HOLDOUT_KINDS),
+                   help="comma-separated motion kinds held out from training (default %(default)s; '' for none)")
+    s.add_argument("--kind-pattern", default=dataset_defaults.KIND_PATTERN,
+                   help="regular expression whose first group is a clip's kind in its file name (default %(default)s)")
+    s.add_argument("--license", help="the data's licence, carried into the cache and the models "
+                                     "(default: a LICENSE file beside the data, else 'unspecified')")
+    s.add_argument("--attribution", help="the data's attribution (default: an ATTRIBUTION file beside the data, else 'unspecified')")
+    s.add_argument("--joints", help="comma-separated model joints (default: every joint that moves, and the joints linking them)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_prepare)
 
@@ -92,6 +116,15 @@ def build_parser():
     s.add_argument("--threads", type=int, help="torch threads (default 1)")
     s.add_argument("--max-minutes", dest="max_minutes", type=float, help="stop (with a checkpoint) after this long")
     s.add_argument("--max-steps", dest="max_steps", type=int, help="stop (with a checkpoint) after this many steps in all")
+    s.add_argument("--lengths", help="transition lengths drawn per step, A-B frames (default 5-60)")
+    s.add_argument("--time-scale", dest="time_scale", type=int, help="frames that make 1.0 of the time-to-arrival input (default 30)")
+    s.add_argument("--augment", help="comma-separated: mirror, reverse, tempo, or none (default mirror,reverse,tempo)")
+    s.add_argument("--p-mirror", dest="p_mirror", type=float, help="share of windows mirrored (default 0.5)")
+    s.add_argument("--p-reverse", dest="p_reverse", type=float, help="share of windows played backwards (default 0.25)")
+    s.add_argument("--p-tempo", dest="p_tempo", type=float, help="share of batches at another tempo (default 0.5)")
+    s.add_argument("--tempo", help="tempo range A-B (default 0.8-1.25)")
+    s.add_argument("--val-max-windows", dest="val_max_windows", type=int, help="at most this many windows per validation set")
+    s.add_argument("--force", action="store_true", help="start over in an OUT that already holds a run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train)
 

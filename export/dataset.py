@@ -1,18 +1,25 @@
-"""The transition dataset, as the QTG paper builds it.
+"""The transition dataset, as the QTG paper builds it, from any number of sources.
 
-``prepare(source, out)`` reads every BVH clip of a folder or a ``.tar.xz``/``.tar.gz``
-archive, resamples to 30 fps, keeps the model joints, splits by clip into
-train / val / test / holdout, and writes a versioned ``.npz`` cache of the clips
-in world space (root position, root global rotation, local joint rotations).
+``prepare([source, ...], out)`` reads every BVH clip of each source (a folder, a
+``.tar.xz``/``.tar.gz`` archive, a ``.bvh`` file, or a folder holding archives),
+resamples to 30 fps, keeps the model joints, records each clip's *source*, *kind* and
+own bone lengths, splits by clip into train / val / test / holdout, and writes a
+versioned ``.npz`` cache of the clips in world space (root position, root global
+rotation, local joint rotations).
 
 ``Dataset.windows(split)`` cuts the clips into overlapping windows of
 ``2 + T + 2`` frames and relativises each to its first frame
-(:mod:`qtg_runtime.space`): pose vectors ``(N, T + 4, 3 + 4 J)``.
+(:mod:`qtg_runtime.space`): pose vectors ``(N, T + 4, 3 + 4 J)``; training cuts windows
+of any length on the fly (``qtg_export.train``).
 
-Splits are by clip, deterministic (a hash of the clip's file name): 10% test,
-10% val, the rest train, except that every clip of ``holdout_kind`` that is not
-in test goes to ``holdout``: a whole motion kind the model never trains on,
-used as the second validation set.
+Splits are by clip, deterministic: each clip's from a hash of its file name alone, so
+adding clips never moves another clip between splits: 10% test, 10% val, the rest
+train, except that every clip of the ``holdout_kinds`` that is not in test goes to
+``holdout``: whole motion kinds the model never trains on, the validation set of
+generalisation (and of the safety gate's calibration).
+
+One cache holds one *topology* (joint names and parents); each clip keeps its own
+offsets (actors differ in bone length): ``Dataset.clip_offsets``.
 """
 
 import dataclasses
@@ -34,40 +41,58 @@ from qtg_runtime import bvh, files, quat, skeleton, space
 from qtg_runtime.rig import clip_arrays, model_skeleton, nominal_fps, resample  # noqa: F401
 from qtg_runtime.rig import default_joints as moving_joints  # noqa: F401
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 # Entries every cache of CACHE_VERSION has.
-REQUIRED = {"version", "config", "names", "kinds", "splits", "starts", "root_pos", "rot",
-            "joint_names", "parents", "offsets", "fps"}
+REQUIRED = {"version", "config", "names", "kinds", "sources", "splits", "starts", "root_pos", "rot",
+            "joint_names", "parents", "offsets", "clip_offsets", "fps", "license", "attribution"}
 FPS = 30.0
+# The licence and attribution of the shared Bandai Namco data: the shipped recipe
+# passes them to ``qtg prepare`` (--license, --attribution); other data states its own.
 LICENSE = "CC BY-NC 4.0 (https://creativecommons.org/licenses/by-nc/4.0/)"
 ATTRIBUTION = ("Bandai Namco Research Motion Dataset, (c) Bandai Namco Research Inc., "
                "https://github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset ; "
-               "locomotion subset of dataset-2, channels simplified and values rounded (see DATA_LICENSE.md)")
+               "locomotion and gesture subsets of dataset-2, channels simplified and values rounded (see DATA_LICENSE.md)")
+UNSPECIFIED = "unspecified"
+# Files beside the data whose text becomes the licence / attribution when none is given.
+LICENSE_FILES = ("LICENSE", "LICENSE.md", "LICENSE.txt")
+ATTRIBUTION_FILES = ("ATTRIBUTION", "ATTRIBUTION.md", "ATTRIBUTION.txt")
+DEFAULT_HOLDOUT_KINDS = ("walk-turn-right", "wave-right-hand")
+# The kind is the second '_'-separated part of a file name (dataset-2_walk-turn-left_active_001.bvh).
+KIND_PATTERN = r"^[^_]+_([^_]+)_"
+SPLITS = ("train", "val", "test", "holdout")
 
 
 @dataclasses.dataclass
 class Config:
     """What defines a prepared dataset; its hash names the cache."""
 
-    joints: list = None  # model joint names; None: every joint whose rotation moves
+    joints: list = None  # model joint names; None: qtg_runtime.rig.default_joints
     fps: float = FPS
     transition: int = 30
-    holdout_kind: str = "walk-turn-right"
+    holdout_kinds: tuple = DEFAULT_HOLDOUT_KINDS
     test_fraction: float = 0.1
     val_fraction: float = 0.1
+    kind_pattern: str = KIND_PATTERN
 
     def to_json(self):
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
 
 
-def clip_kind(name):
-    """The motion kind of a clip from its file name: ``dataset-2_walk-turn-left_active_001.bvh``
-    gives ``walk-turn-left``; a name without that pattern gives ``unknown``."""
-    m = re.match(r"^[^_]+_([^_]+)_", os.path.basename(name))
-    return m.group(1) if m else "unknown"
+def clip_kind(name, pattern=KIND_PATTERN, fallback="unknown"):
+    """The motion kind of a clip from its file name: the first group of ``pattern``
+    (``dataset-2_walk-turn-left_active_001.bvh`` gives ``walk-turn-left``). A name the
+    pattern does not fit, or whose match has no letter (``13_01.bvh``), gives the stem
+    without its trailing numbers (``walk_03.bvh`` gives ``walk``), else ``fallback``."""
+    base = os.path.basename(name)
+    m = re.match(pattern, base)
+    if m and re.search(r"[A-Za-z]", m.group(1)):
+        return m.group(1)
+    stem = re.sub(r"(\.bvh)?(\.gz)?$", "", base, flags=re.IGNORECASE)
+    stem = re.sub(r"[\d_\-. ]+$", "", stem)
+    return stem if re.search(r"[A-Za-z]", stem) else fallback
 
 
-def clip_split(name, config):
+def clip_split(name, config, kind=None):
     """Deterministic split of a clip from a hash of its base name (``.bvh``; a
     ``.bvh.gz`` copy of a clip lands in the same split)."""
     base = os.path.basename(name)
@@ -76,11 +101,56 @@ def clip_split(name, config):
     u = int(hashlib.sha1(base.encode()).hexdigest()[:8], 16) / 2 ** 32
     if u < config.test_fraction:
         return "test"
-    if clip_kind(base) == config.holdout_kind:
+    if (kind or clip_kind(base, config.kind_pattern)) in config.holdout_kinds:
         return "holdout"
     if u < config.test_fraction + config.val_fraction:
         return "val"
     return "train"
+
+
+def mirror_kind(kind):
+    """The kind of a clip's left/right mirror image: ``wave-left-hand`` <-> ``wave-right-hand``."""
+    swap = {"left": "right", "right": "left", "Left": "Right", "Right": "Left"}
+    return re.sub(r"left|right|Left|Right", lambda m: swap[m.group(0)], kind)
+
+
+def source_name(source):
+    """A source's short name: the file or folder name without ``.tar.xz`` etc."""
+    base = os.path.basename(os.path.normpath(os.fspath(source)))
+    return re.sub(r"(\.tar)?(\.(xz|gz|bz2))?$|\.tgz$", "", base)
+
+
+def expand_sources(sources):
+    """The sources to read: a folder that holds archives (and no BVH of its own) stands
+    for its archives."""
+    out = []
+    for src in [sources] if isinstance(sources, (str, os.PathLike)) else sources:
+        src = os.fspath(src)
+        if os.path.isdir(src):
+            entries = sorted(os.listdir(src))
+            archives = [os.path.join(src, e) for e in entries if re.search(r"\.(tar(\.(xz|gz|bz2))?|tgz)$", e)]
+            has_bvh = any(f.endswith((".bvh", ".bvh.gz")) for _, _, fs in os.walk(src) for f in fs)
+            if archives and not has_bvh:
+                out += archives
+                continue
+        out.append(src)
+    return out
+
+
+def read_beside(source, names):
+    """The text of the first of ``names`` beside (or inside, for a folder) ``source``, or None."""
+    source = os.fspath(source)
+    folders = [source] if os.path.isdir(source) else []
+    folders.append(os.path.dirname(os.path.abspath(source)))
+    for folder in folders:
+        for n in names:
+            path = os.path.join(folder, n)
+            if os.path.isfile(path):
+                with open(path, encoding="utf-8", errors="replace") as f:
+                    text = f.read().strip()
+                if text:
+                    return text
+    return None
 
 
 def iter_sources(source):
@@ -109,76 +179,95 @@ def iter_sources(source):
         raise ValueError(f"{source}: not a folder, a .tar archive or a .bvh file")
 
 
-def _same_skeleton(motion, name, skel, tol=1e-3):
-    """Indices of the model joints in clip ``name``, checking that its model skeleton
-    (parents, and offsets of every joint but the root) is the first clip's: the cache
-    stores one skeleton for all clips."""
-    joints, parents, offsets, first = skel
+def _same_topology(motion, name, skel):
+    """``(indices of the model joints, their offsets (J, 3))`` in clip ``name``, checking
+    that its model joints and parents are the first clip's (one cache, one topology;
+    bone lengths may differ from clip to clip)."""
+    joints, parents, first = skel
+    missing = [j for j in joints if j not in motion.names]
+    if missing:
+        raise ValueError(f"{name}: has no joint {missing[0]!r}, which {first} has: one cache holds clips of one "
+                         "skeleton topology (prepare other rigs into caches of their own)")
     try:
         idx, p, o = model_skeleton(motion, joints)
     except (KeyError, ValueError) as e:
         raise ValueError(f"{name}: {e.args[0] if e.args else e}") from None
     if not np.array_equal(p, parents):
-        raise ValueError(f"{name}: its joint hierarchy differs from that of {first}")
-    bad = np.flatnonzero(np.abs(o[1:] - offsets[1:]).max(axis=-1) > tol)
-    if bad.size:
-        j = int(bad[0]) + 1
-        raise ValueError(f"{name}: joint {joints[j]!r} has offset {o[j].tolist()}, but {offsets[j].tolist()} "
-                         f"in {first}; one cache holds one skeleton")
-    return idx
+        j = int(np.flatnonzero(p != parents)[0])
+        raise ValueError(f"{name}: joint {joints[j]!r} has parent {joints[p[j]]!r} (in {first}: {joints[parents[j]]!r}); "
+                         "one cache holds clips of one skeleton topology")
+    return idx, o
 
 
-def prepare(source, out, config=None, progress=True):
-    """Build the dataset cache from ``source`` and write it atomically to ``out``.
+def prepare(sources, out, config=None, progress=True, license=None, attribution=None):
+    """Build the dataset cache from ``sources`` (one path or a list) and write it
+    atomically to ``out``.
 
-    Returns a summary dict (clips, frames and windows per split, seconds)."""
+    ``license`` / ``attribution``: the data's, carried into the cache and every model
+    trained on it; by default the text of a ``LICENSE`` / ``ATTRIBUTION`` file beside the
+    first source, else "unspecified". Returns a summary dict (clips, frames and windows
+    per split and per kind, clips too short for a window, seconds)."""
     config = config or Config()
     t0 = time.perf_counter()
-    sources = list(iter_sources(source))
-    if not sources:
-        raise ValueError(f"{source}: no .bvh clips found")
-    bar = _progress(sources, progress, "loading clips")
-    names, kinds, splits, starts, pos_all, rot_all = [], [], [], [], [], []
+    paths = expand_sources(sources)
+    clips = [(source_name(src), name, loader) for src in paths for name, loader in iter_sources(src)]
+    if not clips:
+        raise ValueError(f"{', '.join(paths)}: no .bvh clips found")
+    seen = {}
+    for src, name, _ in clips:
+        if name in seen:
+            raise ValueError(f"clip {name!r} is in both {seen[name]} and {src}: clip names must be unique "
+                             "(their split comes from the name)")
+        seen[name] = src
+    bar = _progress(clips, progress, "loading clips")
+    names, kinds, sources_, splits, starts, pos_all, rot_all, offsets_all = [], [], [], [], [], [], [], []
     skel = None
     n = 0
-    for name, loader in bar:
+    for src, name, loader in bar:
         motion = loader()
         if skel is None:
-            joints = config.joints or moving_joints(motion)
+            joints = list(config.joints or moving_joints(motion))
             try:
-                _, parents, offsets = model_skeleton(motion, joints)
+                _, parents, _ = model_skeleton(motion, joints)
             except (KeyError, ValueError) as e:
-                raise ValueError(f"{name}: {e.args[0] if e.args else e}") from None
-            skel = (joints, parents, offsets, name)
-        idx = _same_skeleton(motion, name, skel)
+                raise ValueError(f"{name}: {e.args[0] if e.args else e} (choose the model joints with --joints)") from None
+            skel = (joints, parents, name)
+        idx, offsets = _same_topology(motion, name, skel)
         pos, rot = clip_arrays(motion, idx)
         pos, rot = resample(pos, rot, nominal_fps(motion.frame_time), config.fps)
+        kind = clip_kind(name, config.kind_pattern)
         names.append(name)
-        kinds.append(clip_kind(name))
-        splits.append(clip_split(name, config))
+        kinds.append(kind)
+        sources_.append(src)
+        splits.append(clip_split(name, config, kind))
         starts.append(n)
         n += len(pos)
         pos_all.append(pos)
         rot_all.append(rot)
+        offsets_all.append(offsets)
     load_seconds = time.perf_counter() - t0
-    joints, parents, offsets, _ = skel
+    joints, parents, _ = skel
+    clip_offsets = np.stack(offsets_all).astype(np.float32)
+    license = license or read_beside(paths[0], LICENSE_FILES) or UNSPECIFIED
+    attribution = attribution or read_beside(paths[0], ATTRIBUTION_FILES) or UNSPECIFIED
     data = dict(
         version=np.array(CACHE_VERSION),
         config=np.array(config.to_json()),
-        names=np.array(names), kinds=np.array(kinds), splits=np.array(splits),
+        names=np.array(names), kinds=np.array(kinds), sources=np.array(sources_), splits=np.array(splits),
         starts=np.array(starts + [n]),
         root_pos=np.concatenate(pos_all).astype(np.float32),
         rot=np.concatenate(rot_all).astype(np.float32),
-        joint_names=np.array(joints), parents=parents, offsets=offsets.astype(np.float32),
-        fps=np.array(config.fps), license=np.array(LICENSE), attribution=np.array(ATTRIBUTION),
+        joint_names=np.array(joints), parents=parents,
+        offsets=np.median(clip_offsets, axis=0).astype(np.float32), clip_offsets=clip_offsets,
+        fps=np.array(config.fps), license=np.array(license), attribution=np.array(attribution),
     )
     ds = Dataset(data)
-    train = ds.windows("train", stride=5)
-    mean, std = root_stats(train)
+    mean, std = root_stats(ds.windows("train", stride=5))
     data["root_mean"], data["root_std"] = mean, std
     _atomic_savez(out, data)
     summary = ds.summary(stride=10)
-    summary.update(seconds=round(time.perf_counter() - t0, 2), load_seconds=round(load_seconds, 2), out=os.fspath(out))
+    summary.update(seconds=round(time.perf_counter() - t0, 2), load_seconds=round(load_seconds, 2), out=os.fspath(out),
+                   license=license, attribution=attribution)
     return summary
 
 
@@ -231,65 +320,87 @@ class Dataset:
         self.data = data
         self.names = [str(x) for x in data["names"]]
         self.kinds = [str(x) for x in data["kinds"]]
+        self.sources = [str(x) for x in data["sources"]]
         self.splits = [str(x) for x in data["splits"]]
         self.starts = np.asarray(data["starts"])
+        self.lengths = np.diff(self.starts)
         self.joint_names = [str(x) for x in data["joint_names"]]
         self.parents = np.asarray(data["parents"])
         self.offsets = np.asarray(data["offsets"], dtype=np.float64)
+        self.clip_offsets = np.asarray(data["clip_offsets"], dtype=np.float64)  # (C, J, 3)
         self.fps = float(data["fps"])
         self.config = json.loads(str(data["config"]))
         self.transition = int(self.config["transition"])
-        self.root_mean = np.asarray(data.get("root_mean", np.zeros(3)), np.float32)
-        self.root_std = np.asarray(data.get("root_std", np.ones(3)), np.float32)
+        self.holdout_kinds = tuple(self.config["holdout_kinds"])
+        self.license = str(data["license"])
+        self.attribution = str(data["attribution"])
+        self.root_mean = np.asarray(data["root_mean"], np.float32) if "root_mean" in data else np.zeros(3, np.float32)
+        self.root_std = np.asarray(data["root_std"], np.float32) if "root_std" in data else np.ones(3, np.float32)
 
     @property
     def window_length(self):
         return space.PAST + self.transition + space.TARGET
 
-    def clips(self, split=None):
-        """Indices of the clips of ``split`` (all clips for None; a list of splits is allowed)."""
+    def clips(self, split=None, kind=None):
+        """Indices of the clips of ``split`` (all clips for None; a list of splits is
+        allowed), of one ``kind`` when given."""
         wanted = [split] if isinstance(split, str) else split
-        return [i for i, s in enumerate(self.splits) if wanted is None or s in wanted]
+        return [i for i, s in enumerate(self.splits)
+                if (wanted is None or s in wanted) and (kind is None or self.kinds[i] == kind)]
 
     def clip(self, i):
         """World-space ``(root_pos (F, 3), rot (F, J, 4))`` of clip ``i``."""
         a, b = self.starts[i], self.starts[i + 1]
         return np.asarray(self.data["root_pos"][a:b], np.float64), np.asarray(self.data["rot"][a:b], np.float64)
 
-    def window_index(self, split=None, stride=10):
-        """``(clip index, first frame)`` of every window of ``split``, ``(N, 2)`` int."""
-        L = self.window_length
-        rows = []
-        for i in self.clips(split):
-            F = self.starts[i + 1] - self.starts[i]
-            for s in range(0, F - L + 1, stride):
-                rows.append((i, s))
+    def window_index(self, split=None, stride=10, length=None):
+        """``(clip index, first frame)`` of every window of ``split``, ``(N, 2)`` int;
+        windows of ``2 + length + 2`` frames (default length: the cache's transition)."""
+        L = self.window_length if length is None else space.PAST + length + space.TARGET
+        rows = [(i, s) for i in self.clips(split) for s in range(0, self.lengths[i] - L + 1, stride)]
         return np.array(rows, dtype=int).reshape(-1, 2)
 
-    def world_windows(self, index):
+    def world_windows(self, index, length=None):
         """World-space ``(root_pos (N, L, 3), rot (N, L, J, 4))`` of windows ``index`` (N, 2)."""
-        frames = self.starts[index[:, 0]][:, None] + index[:, 1][:, None] + np.arange(self.window_length)
-        pos = np.asarray(self.data["root_pos"], np.float64)[frames]
-        rot = np.asarray(self.data["rot"], np.float64)[frames]
+        L = self.window_length if length is None else space.PAST + length + space.TARGET
+        frames = self.starts[index[:, 0]][:, None] + index[:, 1][:, None] + np.arange(L)
+        pos = np.asarray(self.data["root_pos"][frames], np.float64)
+        rot = np.asarray(self.data["rot"][frames], np.float64)
         return pos, rot
 
-    def windows(self, split=None, stride=10, index=None, dtype=np.float32):
+    def windows(self, split=None, stride=10, index=None, dtype=np.float32, length=None):
         """Pose vectors ``(N, L, 3 + 4 J)`` of the windows of ``split`` in model space."""
         if index is None:
-            index = self.window_index(split, stride)
+            index = self.window_index(split, stride, length)
+        L = self.window_length if length is None else space.PAST + length + space.TARGET
         if len(index) == 0:
-            return np.zeros((0, self.window_length, 3 + 4 * len(self.joint_names)), dtype)
-        pos, rot = self.world_windows(index)
+            return np.zeros((0, L, 3 + 4 * len(self.joint_names)), dtype)
+        pos, rot = self.world_windows(index, length)
         pos, rot, _, _ = space.relativise(pos, rot)
         return space.pack(pos, rot).astype(dtype)
 
     def summary(self, stride=10):
-        """Clips, frames and windows (at ``stride``) per split."""
+        """Clips, frames and windows (at ``stride``) per split, the same per kind (with
+        each kind's source), and the clips too short for one window, per kind."""
+        index = self.window_index(None, stride)
+        clip_windows = np.bincount(index[:, 0], minlength=len(self.names)) if len(index) else np.zeros(len(self.names), int)
         out = {}
-        for split in ("train", "val", "test", "holdout"):
+        for split in SPLITS:
             clips = self.clips(split)
-            frames = int(sum(self.starts[i + 1] - self.starts[i] for i in clips))
-            out[split] = dict(clips=len(clips), frames=frames, windows=len(self.window_index(split, stride)))
+            out[split] = dict(clips=len(clips), frames=int(self.lengths[clips].sum()), windows=int(clip_windows[clips].sum()))
+        kinds = {}
+        for kind in sorted(set(self.kinds)):
+            row = dict(source=sorted({self.sources[i] for i in self.clips(None, kind)}))
+            for split in SPLITS:
+                clips = self.clips(split, kind)
+                row[split] = dict(clips=len(clips), windows=int(clip_windows[clips].sum()))
+            short = [i for i in self.clips(None, kind) if self.lengths[i] < self.window_length]
+            row["too_short"] = len(short)
+            kinds[kind] = row
+        out["kinds"] = kinds
+        out["too_short"] = int(sum(k["too_short"] for k in kinds.values()))
+        out["empty_splits"] = [s for s in ("train", "val", "test") if out[s]["windows"] == 0]
+        out["holdout_kinds_missing"] = [k for k in self.holdout_kinds if k not in kinds]
         out["joints"] = len(self.joint_names)
         out["stride"] = stride
         return out

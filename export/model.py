@@ -251,12 +251,13 @@ def quat_rotate(q, v):
 
 def global_positions(pose, offsets, parents):
     """Global joint positions ``(..., J, 3)`` of pose vectors ``(..., D)`` (torch);
-    ``offsets`` ``(J, 3)`` tensor, ``parents`` a list of ints."""
+    ``offsets`` ``(..., J, 3)`` tensor (one skeleton ``(J, 3)``, or one per window
+    broadcasting against the pose's leading dimensions), ``parents`` a list of ints."""
     root = pose[..., :3]
     q = pose[..., 3:].reshape(pose.shape[:-1] + (-1, 4))
     g_rot, g_pos = [q[..., 0, :]], [root]
     for j in range(1, len(parents)):
         p = parents[j]
-        g_pos.append(quat_rotate(g_rot[p], offsets[j].expand_as(root)) + g_pos[p])
+        g_pos.append(quat_rotate(g_rot[p], offsets[..., j, :].expand_as(root)) + g_pos[p])
         g_rot.append(quat_mul(g_rot[p], q[..., j, :]))
     return torch.stack(g_pos, dim=-2)

@@ -1,44 +1,86 @@
 """Training: ``qtg train --data CACHE.npz --model qtg|rtn --out DIR``.
 
+Each step draws a batch of windows of one transition length ``N`` (uniform in
+``--lengths``, default 5-60 frames) from the training clips, cut on the fly: a clip and
+a first frame drawn uniformly over every window that fits, optionally augmented
+(:mod:`qtg_export.augment`: the clip's left/right mirror image, played backwards, or at
+another tempo), then relativised to its first frame (:mod:`qtg_runtime.space`).
+A mirrored clip counts as the mirrored kind (``wave-left-hand`` -> ``wave-right-hand``)
+and is never drawn when that kind is held out.
+
 Loss (each weight is configuration):
-- ``w_pose``: the paper's mean absolute error of the pose vectors of the T
+- ``w_pose``: the paper's mean absolute error of the pose vectors of the N
   transition frames (normalised root translation and quaternions);
 - ``w_pos``: mean per-joint global position error, in metres, through
-  differentiable forward kinematics;
+  differentiable forward kinematics on each window's own skeleton;
 - ``w_vel``: mean per-joint error of global joint *velocities*, in metres per
   frame, over the whole run from the last past frame through the transition to
   the first target frame: this is the seam term, it makes the first and last
   generated frames continue the context's motion instead of jumping;
 - ``w_recon``: auto-encoder reconstruction of the context poses (paper form only).
 
+Validation, after every epoch: the val split and the held-out kinds, at 10, 30 and 60
+frames; the score that picks ``best.pt`` is the mean over (split, length, kind) of the
+model's MPJPE over interpolation's on the same windows, so a 1 cm gesture error and a
+12 cm run error count alike.
+
 Defaults are the paper's optimiser: Adam, betas (0.5, 0.9), lr 1e-4, batch 32,
-1000 epochs. Checkpoints are written atomically after every epoch (``last.pt``)
-and whenever validation improves (``best.pt``); ``--resume`` continues from
-``last.pt`` exactly (weights, optimiser, epoch, step in the epoch, random state).
+1000 epochs (an epoch: as many steps as the 30-frame windows at ``--stride`` fill).
+Checkpoints are written atomically after every epoch (``last.pt``), whenever the score
+improves (``best.pt``), and on SIGINT/SIGTERM; ``--resume`` continues from ``last.pt``
+exactly (weights, optimiser, epoch, step in the epoch, random state), and may extend
+the schedule (``--epochs``, ``--lr-decay-epochs``).
 """
 
-import io
 import json
 import os
+import signal
 import time
 
 import numpy as np
 import torch
 
-from qtg_runtime import space
-from qtg_runtime.bvh import atomic_write_bytes
+from qtg_runtime import baselines, space
 
+from . import augment
+from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
 from .model import build, global_positions
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = ckpt_mod.VERSION
+VAL_LENGTHS = (10, 30, 60)
+# Options a resumed run takes from the command line; every other option is the run's own.
+SITTING = ("max_minutes", "max_steps", "progress", "threads")
+EXTENDABLE = ("epochs", "lr_decay_epochs")
 
 
 def default_args():
     return dict(model="qtg", epochs=1000, batch=32, lr=1e-4, beta1=0.5, beta2=0.9, weight_decay=0.0,
                 stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0,
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
-                progress=True, val_max_windows=None, lr_decay_epochs=None)
+                progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30,
+                augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, tempo="0.8-1.25")
+
+
+def parse_range(text, what, cast=int):
+    """``"5-60"`` -> ``(5, 60)``; ``"30"`` -> ``(30, 30)``."""
+    try:
+        lo, _, hi = str(text).partition("-")
+        lo, hi = cast(lo), cast(hi or lo)
+    except ValueError:
+        raise ValueError(f"{what}: expected A-B or A, got {text!r}") from None
+    if not 0 < lo <= hi:
+        raise ValueError(f"{what}: expected 0 < A <= B, got {text!r}")
+    return lo, hi
+
+
+def augmentations(args):
+    """The set of augmentations named in ``args['augment']``."""
+    names = {a for a in str(args["augment"] or "").split(",") if a and a != "none"}
+    unknown = names - {"mirror", "reverse", "tempo"}
+    if unknown:
+        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo or none")
+    return names
 
 
 def model_kwargs(args, ds):
@@ -46,33 +88,176 @@ def model_kwargs(args, ds):
     common = dict(pose_size=D, transition=ds.transition, root_mean=ds.root_mean, root_std=ds.root_std)
     if args["model"] == "qtg":
         return dict(common, latent=args["latent"], hidden=args["hidden"], gru=args["gru"], base=args["base"],
-                    window=args.get("window", "none"))
+                    window=args["window"], time_scale=args["time_scale"])
     return common
 
 
 def split_context(windows):
-    """``(past (B, 2, D), transition (B, T, D), target (B, 2, D))`` of windows ``(B, L, D)``."""
+    """``(past (B, 2, D), transition (B, N, D), target (B, 2, D))`` of windows ``(B, L, D)``."""
     return windows[:, :space.PAST], windows[:, space.PAST:-space.TARGET], windows[:, -space.TARGET:]
 
 
-class Losses:
-    """The training loss terms on a batch of windows."""
+# ----------------------------------------------------------------------------- windows
 
-    def __init__(self, model, offsets, parents, args):
+class Sampler:
+    """Training windows of any length cut on the fly from the clips of one split.
+
+    ``sample(rng, n, batch)`` -> ``(windows (B, n + 4, D) float32, offsets (B, J, 3))``:
+    model-space pose vectors and each window's skeleton offsets."""
+
+    def __init__(self, ds, split, args):
+        self.ds = ds
+        self.clips = np.array(ds.clips(split), dtype=int)
+        if not len(self.clips):
+            raise ValueError(f"split {split!r} has no clips")
+        self.aug = augmentations(args)
+        self.p_mirror, self.p_reverse, self.p_tempo = args["p_mirror"], args["p_reverse"], args["p_tempo"]
+        self.tempo = parse_range(args["tempo"], "--tempo", float)
+        pos = np.asarray(ds.data["root_pos"], np.float64)
+        rot = np.asarray(ds.data["rot"], np.float64)
+        self.pos, self.rot = pos[None], rot[None]
+        self.offsets = ds.clip_offsets[None]  # (variants, C, J, 3)
+        self.mirrorable = np.zeros(len(ds.names), bool)
+        if "mirror" in self.aug:
+            twin = augment.mirror_pairs(ds.joint_names)
+            planes = augment.mirror_planes(ds.offsets, ds.parents, twin)
+            m_pos, m_rot = augment.mirror(pos, rot, ds.parents, twin, planes)
+            self.pos, self.rot = np.stack([pos, m_pos]), np.stack([rot, m_rot])
+            self.offsets = np.stack([ds.clip_offsets, augment.mirror_offsets(ds.clip_offsets, ds.parents, twin, planes)])
+            held = set(ds.holdout_kinds)
+            self.mirrorable = np.array([dataset_mod.mirror_kind(k) not in held for k in ds.kinds])
+
+    def sample(self, rng, n, batch):
+        L = space.PAST + n + space.TARGET
+        rate = 1.0
+        if "tempo" in self.aug and rng.random() < self.p_tempo:
+            lo, hi = self.tempo
+            rate = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+        span = (L - 1) * rate  # source frames a window covers
+        room = np.floor(self.ds.lengths[self.clips] - 1 - span + 1e-9).astype(int) + 1  # first frames that fit
+        room = np.maximum(room, 0)
+        if room.sum() == 0:
+            raise ValueError(f"no training clip is long enough for a window of {L} frames")
+        pick = rng.choice(len(self.clips), size=batch, p=room / room.sum())
+        clip = self.clips[pick]
+        first = np.floor(rng.random(batch) * room[pick]).astype(int)
+        variant = np.zeros(batch, int)
+        if "mirror" in self.aug:
+            variant = ((rng.random(batch) < self.p_mirror) & self.mirrorable[clip]).astype(int)
+        times = first[:, None] + np.arange(L) * rate  # (B, L) source frames
+        base = self.ds.starts[clip][:, None]
+        i0 = np.minimum(np.floor(times).astype(int), self.ds.lengths[clip][:, None] - 1)
+        if rate == 1.0:
+            pos, rot = self.pos[variant[:, None], base + i0], self.rot[variant[:, None], base + i0]
+        else:
+            i1 = np.minimum(i0 + 1, self.ds.lengths[clip][:, None] - 1)
+            a = times - i0
+            v = variant[:, None]
+            pos = self.pos[v, base + i0] * (1 - a[..., None]) + self.pos[v, base + i1] * a[..., None]
+            from qtg_runtime import quat
+            r0, r1 = self.rot[v, base + i0], self.rot[v, base + i1]
+            rot = quat.slerp(r0, r1, np.broadcast_to(a[..., None], r0.shape[:-1]))
+        if "reverse" in self.aug:
+            back = rng.random(batch) < self.p_reverse
+            pos[back], rot[back] = pos[back, ::-1], rot[back, ::-1]
+        pos, rot, _, _ = space.relativise(pos, rot)
+        return space.pack(pos, rot).astype(np.float32), self.offsets[variant, clip]
+
+
+class Validation:
+    """Fixed windows of the val split and the held-out kinds at :data:`VAL_LENGTHS`,
+    with interpolation's error on each (computed once)."""
+
+    def __init__(self, ds, args):
+        self.sets = []  # (split, length, windows (N, L, D), offsets (N, J, 3), kinds (N,), interpolation (N,))
+        parents = [int(p) for p in ds.parents]
+        for split in ("val", "holdout"):
+            for n in VAL_LENGTHS:
+                index = ds.window_index(split, args["val_stride"], n)
+                if args["val_max_windows"]:
+                    keep = np.linspace(0, len(index) - 1, min(len(index), args["val_max_windows"])).astype(int)
+                    index = index[keep] if len(index) else index
+                if not len(index):
+                    continue
+                w = ds.windows(index=index, length=n)
+                off = ds.clip_offsets[index[:, 0]]
+                past, truth, target = split_context(w.astype(np.float64))
+                interp = np.concatenate(baselines.interpolation(*_split_pose(past), *_split_pose(target), length=n),
+                                        axis=-1) if False else _interpolate(past, target, n)
+                err = _joint_error(interp, truth, off, parents)
+                kinds = np.array([ds.kinds[i] for i in index[:, 0]])
+                self.sets.append((split, n, w, off, kinds, err))
+        self.parents = parents
+
+    def __call__(self, model):
+        """``(score, record)``: the mean per-kind ratio to interpolation, and the MPJPE
+        (cm) of each split and length."""
+        ratios, record = [], {}
+        for split, n, w, off, kinds, interp in self.sets:
+            err = mpjpe_windows(model, w, off, self.parents, n)
+            record[f"{split}_{n}_mpjpe_cm"] = round(float(err.mean()), 4)
+            for k in np.unique(kinds):
+                sel = kinds == k
+                ratios.append(err[sel].mean() / max(interp[sel].mean(), 1e-9))
+        return (float(np.mean(ratios)) if ratios else float("nan")), record
+
+
+def _split_pose(x):
+    root, rot = space.unpack(x)
+    return root, rot
+
+
+def _interpolate(past, target, n):
+    """Interpolation (:func:`qtg_runtime.baselines.interpolation`) of model-space context, as pose vectors."""
+    (pr, pq), (tr, tq) = _split_pose(past), _split_pose(target)
+    root, rot = baselines.interpolation(pr, pq, tr, tq, length=n)
+    return space.pack(root, rot)
+
+
+def _joint_error(pred, truth, offsets, parents):
+    """``(N,)`` mean per-joint position error (cm) of pose vectors ``(N, n, D)``."""
+    gp = space.global_positions(*_split_pose(pred), offsets[:, None], parents)
+    gt = space.global_positions(*_split_pose(truth), offsets[:, None], parents)
+    return np.linalg.norm(gp - gt, axis=-1).mean(axis=(1, 2))
+
+
+@torch.inference_mode()
+def mpjpe_windows(model, windows, offsets, parents, n, batch=1024):
+    """``(N,)`` mean per-joint global position error (cm) over the transition frames of
+    windows ``(N, n + 4, D)`` on their skeletons ``offsets`` ``(N, J, 3)``."""
+    out = []
+    for i in range(0, len(windows), batch):
+        w = torch.as_tensor(windows[i:i + batch])
+        off = torch.as_tensor(offsets[i:i + batch], dtype=torch.float32)[:, None]
+        past, truth, target = split_context(w)
+        pred = model(past, target, length=n)
+        err = (global_positions(pred, off, parents) - global_positions(truth, off, parents)).norm(dim=-1)
+        out.append(err.mean(dim=(1, 2)).numpy())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+# ----------------------------------------------------------------------------- loss
+
+class Losses:
+    """The training loss terms on a batch of windows ``(B, n + 4, D)`` with their
+    skeletons ``offsets`` ``(B, J, 3)`` (or one ``(J, 3)`` for all)."""
+
+    def __init__(self, model, parents, args):
         self.model = model
-        self.offsets = torch.as_tensor(offsets, dtype=torch.float32)
         self.parents = [int(p) for p in parents]
         self.args = args
 
-    def __call__(self, windows):
+    def __call__(self, windows, offsets):
         past, truth, target = split_context(windows)
-        pred = self.model(past, target)
+        pred = self.model(past, target, length=truth.shape[1])
         norm = self.model.norm
         terms = {"pose": (norm(pred) - norm(truth)).abs().mean()}
+        off = torch.as_tensor(offsets, dtype=torch.float32)
+        off = off[:, None] if off.dim() == 3 else off
         full_pred = torch.cat([past[:, -1:], pred, target[:, :1]], dim=1)
         full_true = torch.cat([past[:, -1:], truth, target[:, :1]], dim=1)
-        gp = global_positions(full_pred, self.offsets, self.parents) / 100.0
-        gt = global_positions(full_true, self.offsets, self.parents) / 100.0
+        gp = global_positions(full_pred, off, self.parents) / 100.0
+        gt = global_positions(full_true, off, self.parents) / 100.0
         terms["pos"] = (gp[:, 1:-1] - gt[:, 1:-1]).norm(dim=-1).mean()
         terms["vel"] = ((gp[:, 1:] - gp[:, :-1]) - (gt[:, 1:] - gt[:, :-1])).norm(dim=-1).mean()
         weights = {"pose": self.args["w_pose"], "pos": self.args["w_pos"], "vel": self.args["w_vel"]}
@@ -84,89 +269,97 @@ class Losses:
         return total, {k: float(v.detach()) for k, v in terms.items()}
 
 
-@torch.inference_mode()
-def mpjpe_cm(model, windows, offsets, parents, batch=1024):
-    """Mean per-joint global position error in cm over the transition frames."""
-    if len(windows) == 0:
-        return float("nan")
-    offsets = torch.as_tensor(offsets, dtype=torch.float32)
-    parents = [int(p) for p in parents]
-    total = 0.0
-    for i in range(0, len(windows), batch):
-        w = torch.as_tensor(windows[i:i + batch])
-        past, truth, target = split_context(w)
-        pred = model(past, target)
-        err = (global_positions(pred, offsets, parents) - global_positions(truth, offsets, parents)).norm(dim=-1)
-        total += float(err.mean(dim=(1, 2)).sum())
-    return total / len(windows)
-
-
-def _atomic_torch_save(obj, path):
-    """``torch.save`` through the project's one atomic writer (temporary file, rename)."""
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
+# ----------------------------------------------------------------------------- checkpoints
 
 def load_checkpoint(path):
-    """Load a checkpoint safely (``weights_only=True``: no pickled code; NumPy
-    scalars, which older checkpoints carry in the optimiser's learning rate, are
-    the only extra type allowed)."""
-    numpy_scalars = [np._core.multiarray.scalar, np.dtype, type(np.dtype(np.float64))]
-    with torch.serialization.safe_globals(numpy_scalars):
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if ckpt.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {ckpt.get('version')}, expected {CHECKPOINT_VERSION}")
-    return ckpt
+    """A checkpoint, loaded safely (:func:`qtg_export.checkpoint.load`)."""
+    return ckpt_mod.load(path)
 
 
 def model_from_checkpoint(ckpt):
-    """The model of a checkpoint, in eval mode."""
-    kw = dict(ckpt["model_config"])
-    kind = ckpt["kind"]
-    stats = ckpt["stats"]
-    if kind == "rtn":
-        kw["decoder"] = tuple(kw["decoder"])
-    model = build(kind, **kw, root_mean=np.array(stats["root_mean"]), root_std=np.array(stats["root_std"]))
-    # Buffers computed from the configuration (the blend, the seam window) may be
-    # absent from checkpoints written before they existed: keep the computed ones.
-    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
-    derived = {"blend", "window"}
-    if unexpected or set(missing) - derived:
-        raise ValueError(f"checkpoint does not fit a {kind} model: missing {sorted(set(missing) - derived)}, "
-                         f"unexpected {sorted(unexpected)}")
-    return model.eval()
+    """The model of a checkpoint, in eval mode (:func:`qtg_export.checkpoint.build_model`)."""
+    return ckpt_mod.build_model(ckpt)
 
 
-def train(data, out, resume=False, **overrides):
+def _resume_args(ckpt, args, given, path):
+    """The resumed run's arguments: its own, with this sitting's limits and the schedule
+    options given now (``--epochs``, ``--lr-decay-epochs``: the cosine schedule is
+    recomputed from the new values, so the learning rate continues from where the new
+    curve is at the current epoch)."""
+    saved = dict(default_args(), **ckpt["args"])
+    for k in SITTING:
+        saved[k] = args[k]
+    for k in EXTENDABLE:
+        if k in given:
+            saved[k] = given[k]
+    conflict = sorted(k for k in given if k not in SITTING + EXTENDABLE and given[k] != saved.get(k))
+    if conflict:
+        raise ValueError(f"--resume: {', '.join('--' + k.replace('_', '-') for k in conflict)} differ from the run's "
+                         f"own settings in {path}; only {', '.join('--' + k.replace('_', '-') for k in EXTENDABLE)} "
+                         "and the limits of a sitting can change")
+    if saved["epochs"] < ckpt["epoch"]:
+        raise ValueError(f"--resume --epochs {saved['epochs']}: the run in {path} has already done {ckpt['epoch']} epochs")
+    return saved
+
+
+def learning_rate(args, epoch):
+    """The learning rate of an epoch: ``lr``, with a cosine decay to 0 over ``lr_decay_epochs``."""
+    if not args["lr_decay_epochs"]:
+        return float(args["lr"])
+    return float(args["lr"] * 0.5 * (1 + np.cos(np.pi * min(epoch / args["lr_decay_epochs"], 1.0))))
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM set a flag; the loop checkpoints and stops at the next step."""
+
+    def __init__(self):
+        self.signal = None
+
+    def __enter__(self):
+        self.old = {s: signal.signal(s, self._set) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def _set(self, signum, frame):
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+
+
+# ----------------------------------------------------------------------------- the loop
+
+def train(data, out, resume=False, force=False, **overrides):
     """Train a model; returns the path of the best checkpoint. See the module docstring."""
     args = default_args()
     unknown = set(overrides) - set(args)
     if unknown:
         raise ValueError(f"unknown training options: {sorted(unknown)}")
-    args.update({k: v for k, v in overrides.items() if v is not None or k in ("max_minutes", "max_steps")})
-    os.makedirs(out, exist_ok=True)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    args.update(given)
+    out = os.fspath(out)
     last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
     ckpt = None
     if resume:
         if not os.path.exists(last_path):
-            raise FileNotFoundError(f"--resume: no checkpoint at {last_path}")
+            raise FileNotFoundError(f"{last_path}: no checkpoint to resume (--resume)")
         ckpt = load_checkpoint(last_path)
-        saved = dict(ckpt["args"])
-        # The run's own settings win, except the limits of this sitting.
-        for k in ("max_minutes", "max_steps", "progress", "threads"):
-            saved[k] = args[k]
-        args = saved
+        args = _resume_args(ckpt, args, given, last_path)
+    elif os.path.isdir(out) and any(os.path.exists(p) for p in (last_path, best_path, log_path)) and not force:
+        raise ValueError(f"{out}: already holds a run (last.pt, best.pt or log.jsonl); use --resume to continue it "
+                         "or --force to start over")
+    for k in ("batch", "epochs", "stride", "val_stride", "threads"):
+        if not isinstance(args[k], int) or args[k] < 1:
+            raise ValueError(f"--{k.replace('_', '-')}: expected a positive whole number, got {args[k]!r}")
+    lo_len, hi_len = parse_range(args["lengths"], "--lengths")
     torch.set_num_threads(int(args["threads"]))
     torch.manual_seed(args["seed"])
 
     ds = dataset_mod.load(data)
-    train_w = ds.windows("train", stride=args["stride"])
-    val_w = ds.windows("val", stride=args["val_stride"])
-    hold_w = ds.windows("holdout", stride=args["val_stride"])
-    if args["val_max_windows"]:
-        val_w, hold_w = val_w[:args["val_max_windows"]], hold_w[:args["val_max_windows"]]
-    if len(train_w) == 0:
+    sampler = Sampler(ds, "train", args)
+    validation = Validation(ds, args)
+    n_train = len(ds.window_index("train", args["stride"]))
+    if n_train == 0:
         raise ValueError(f"{data}: no training windows (split 'train' is empty or its clips are too short)")
 
     model = build(args["model"], **model_kwargs(args, ds))
@@ -174,81 +367,84 @@ def train(data, out, resume=False, **overrides):
                            weight_decay=args["weight_decay"])
     rng = np.random.default_rng(args["seed"])
     epoch, step_in_epoch, global_step, best = 0, 0, 0, float("inf")
-    epoch_rng_state = rng.bit_generator.state
     if ckpt is not None:
+        if ckpt["model_config"] != model.config:
+            raise ValueError(f"{last_path}: its model ({ckpt['model_config']}) does not fit the data in {data} "
+                             f"({model.config}): resume on the cache it was trained on")
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         epoch, step_in_epoch, global_step, best = ckpt["epoch"], ckpt["step_in_epoch"], ckpt["global_step"], ckpt["best"]
-        epoch_rng_state = ckpt["epoch_rng_state"]
+        rng.bit_generator.state = ckpt["rng_state"]
         torch.set_rng_state(ckpt["torch_rng"])
-    losses = Losses(model, ds.offsets, ds.parents, args)
+    losses = Losses(model, ds.parents, args)
     stats = {"root_mean": ds.root_mean.tolist(), "root_std": ds.root_std.tolist()}
+    os.makedirs(out, exist_ok=True)
 
     def checkpoint(path):
-        _atomic_torch_save({
+        ckpt_mod.save({
             "version": CHECKPOINT_VERSION, "kind": args["model"], "model_config": model.config,
             "model": model.state_dict(), "optimizer": opt.state_dict(), "args": args,
             "epoch": epoch, "step_in_epoch": step_in_epoch, "global_step": global_step, "best": best,
-            "epoch_rng_state": epoch_rng_state, "torch_rng": torch.get_rng_state(), "stats": stats,
+            "best_metric": "mean over val and held-out kinds, lengths 10/30/60 and kinds of MPJPE / interpolation's",
+            "rng_state": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "stats": stats,
             "skeleton": {"names": ds.joint_names, "parents": ds.parents.tolist(), "offsets": ds.offsets.tolist()},
-            "fps": ds.fps, "data": os.path.basename(str(data)), "license": dataset_mod.LICENSE,
-            "attribution": dataset_mod.ATTRIBUTION,
+            "fps": ds.fps, "data": os.path.basename(str(data)), "license": ds.license, "attribution": ds.attribution,
+            "holdout_kinds": list(ds.holdout_kinds), "world_size": 1,
         }, path)
 
-    steps_per_epoch = int(np.ceil(len(train_w) / args["batch"]))
+    steps_per_epoch = int(np.ceil(n_train / args["batch"]))
     bar = None
     if args["progress"]:
         from tqdm import tqdm
         bar = tqdm(total=args["epochs"], initial=epoch, desc=f"train {args['model']}", unit="epoch")
     t_start = time.perf_counter()
     stop = False
-    while epoch < args["epochs"] and not stop:
-        rng.bit_generator.state = epoch_rng_state
-        perm = rng.permutation(len(train_w))
-        model.train()
-        sums, n = {}, 0
-        lr = args["lr"]
-        if args["lr_decay_epochs"]:
-            lr = float(args["lr"] * 0.5 * (1 + np.cos(np.pi * min(epoch / args["lr_decay_epochs"], 1.0))))
-        for group in opt.param_groups:
-            group["lr"] = lr
-        while step_in_epoch < steps_per_epoch:
-            idx = perm[step_in_epoch * args["batch"]:(step_in_epoch + 1) * args["batch"]]
-            loss, terms = losses(torch.as_tensor(train_w[idx]))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step_in_epoch += 1
-            global_step += 1
-            for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + v
-            sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
-            n += 1
-            out_of_time = args["max_minutes"] and (time.perf_counter() - t_start) > 60 * args["max_minutes"]
-            if (args["max_steps"] and global_step >= args["max_steps"]) or out_of_time:
-                stop = True
-                break
-        if step_in_epoch >= steps_per_epoch:
-            epoch += 1
-            step_in_epoch = 0
-            epoch_rng_state = rng.bit_generator.state
-            model.eval()
-            val = mpjpe_cm(model, val_w, ds.offsets, ds.parents)
-            hold = mpjpe_cm(model, hold_w, ds.offsets, ds.parents)
-            score = float(np.nanmean([val, hold]))
-            record = {"epoch": epoch, "step": global_step, "lr": lr, **{k: v / max(n, 1) for k, v in sums.items()},
-                      "val_mpjpe_cm": val, "holdout_mpjpe_cm": hold, "seconds": round(time.perf_counter() - t_start, 1)}
-            with open(log_path, "a") as f:
-                f.write(json.dumps(record) + "\n")
-            if score < best:
-                best = score
-                checkpoint(best_path)
-            if bar is not None:
-                bar.set_postfix(loss=f"{record['loss']:.4f}", val_cm=f"{val:.2f}", holdout_cm=f"{hold:.2f}")
-                bar.update(1)
-        checkpoint(last_path)
+    with _Interrupt() as interrupt:
+        while epoch < args["epochs"] and not stop:
+            model.train()
+            sums, n = {}, 0
+            lr = learning_rate(args, epoch)
+            for group in opt.param_groups:
+                group["lr"] = lr
+            while step_in_epoch < steps_per_epoch:
+                length = int(rng.integers(lo_len, hi_len + 1))
+                windows, offsets = sampler.sample(rng, length, args["batch"])
+                loss, terms = losses(torch.as_tensor(windows), offsets)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                step_in_epoch += 1
+                global_step += 1
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
+                n += 1
+                out_of_time = args["max_minutes"] and (time.perf_counter() - t_start) > 60 * args["max_minutes"]
+                if (args["max_steps"] and global_step >= args["max_steps"]) or out_of_time or interrupt.signal:
+                    stop = True
+                    break
+            if step_in_epoch >= steps_per_epoch:
+                epoch += 1
+                step_in_epoch = 0
+                model.eval()
+                score, record = validation(model)
+                record = {"epoch": epoch, "step": global_step, "lr": lr, **{k: v / max(n, 1) for k, v in sums.items()},
+                          "score": round(score, 5), **record, "seconds": round(time.perf_counter() - t_start, 1),
+                          "world_size": 1}
+                with open(log_path, "a") as f:
+                    f.write(json.dumps(record) + "\n")
+                if score < best:
+                    best = score
+                    checkpoint(best_path)
+                if bar is not None:
+                    bar.set_postfix(loss=f"{record['loss']:.4f}", score=f"{score:.3f}")
+                    bar.update(1)
+            checkpoint(last_path)
     if bar is not None:
         bar.close()
     if not os.path.exists(best_path):
         checkpoint(best_path)
+    if interrupt.signal:
+        print(f"stopped by signal {interrupt.signal}: checkpoint {last_path} (epoch {epoch}, step {step_in_epoch} of "
+              f"{steps_per_epoch}); continue with --resume")
     return best_path

@@ -1,0 +1,117 @@
+"""Training augmentation on world-space clips: left/right mirroring, time reversal, tempo.
+
+Clips are ``root_pos (..., F, 3)`` and ``rot (..., F, J, 4)`` as the dataset stores them
+(the root's rotation global, the others local; quaternions (w, x, y, z)).
+
+Mirroring reflects the motion in the world's YZ plane (``x -> -x``) and swaps each
+left joint with its right twin. A reflected rotation is not a rotation, so each joint's
+frame is reflected too, in the plane of its own frame that maps its children's offsets
+onto their twins' (:func:`mirror_planes`): the mirrored global rotation of joint ``j``
+is ``M G_s(j) R_j`` (``M`` the world reflection, ``s(j)`` the twin, ``R_j`` the joint's
+own reflection), a proper rotation, and the mirrored skeleton's offsets are
+``R_p(c) o_s(c)``. For a symmetric rig those are the rig's own offsets.
+"""
+
+import re
+
+import numpy as np
+
+from qtg_runtime import quat
+
+WORLD_MIRROR = np.diag([-1.0, 1.0, 1.0])
+# Spellings of a side in joint names, as (pattern, replacement) that turn one side's
+# name into the other's; tried in order.
+_SIDE = [("_L", "_R"), ("_l", "_r"), (".L", ".R"), (".l", ".r")]
+SWAPS = ([(re.escape(a) + "$", b) for a, b in _SIDE] + [(re.escape(b) + "$", a) for a, b in _SIDE]
+         + [(r"^L_", "R_"), (r"^R_", "L_"), (r"^l_", "r_"), (r"^r_", "l_"),
+            ("Left", "Right"), ("Right", "Left"), ("left", "right"), ("right", "left")])
+
+
+def mirror_pairs(names):
+    """``(J,)`` index of each joint's left/right twin (itself for a centre joint), from
+    the names (``Foot_L``/``Foot_R``, ``LeftFoot``/``RightFoot``, ``L_foot``/``R_foot``,
+    ``mixamorig:LeftArm``/...)."""
+    index = {n: i for i, n in enumerate(names)}
+    twin = np.arange(len(names))
+    for i, n in enumerate(names):
+        for pattern, repl in SWAPS:
+            other = re.sub(pattern, repl, n)
+            if other != n and other in index:
+                twin[i] = index[other]
+                break
+    if not np.array_equal(twin[twin], np.arange(len(names))):
+        raise ValueError("joint names give inconsistent left/right pairs")
+    return twin
+
+
+def _reflection(axis):
+    r = np.eye(3)
+    r[axis, axis] = -1.0
+    return r
+
+
+def mirror_planes(offsets, parents, twin, tol=0.05):
+    """``(J, 3, 3)``: each joint's own reflection ``R_j``, the axis plane of its frame that
+    best maps its children's offsets ``o_c`` onto their twins' ``o_s(c)`` (a joint without
+    children takes its parent's). ``offsets`` ``(J, 3)``. Raises ValueError when no axis
+    plane fits a joint to within ``tol`` of its bones' lengths (an asymmetric rig)."""
+    J = len(parents)
+    planes = np.zeros((J, 3, 3))
+    for j in range(J):
+        children = [c for c in range(J) if parents[c] == j]
+        if not children:
+            planes[j] = planes[parents[j]] if j else _reflection(0)
+            continue
+        o, o_twin = offsets[children], offsets[twin[children]]
+        errors = [np.abs(o @ _reflection(a) - o_twin).max() for a in range(3)]
+        best = int(np.argmin(errors))
+        scale = max(np.linalg.norm(o, axis=-1).max(), 1e-9)
+        if errors[best] > tol * scale + 1e-6:
+            raise ValueError(f"joint {j}: no reflection of its frame maps its bones onto their left/right twins "
+                             f"(off by {errors[best]:.3g}): the rig is not mirror-symmetric")
+        planes[j] = _reflection(best)
+    return planes
+
+
+def mirror_offsets(offsets, parents, twin, planes):
+    """The mirrored skeleton's offsets ``(..., J, 3)``: ``R_p(c) o_s(c)`` (the root's own
+    offset is reflected by the world mirror)."""
+    offsets = np.asarray(offsets, np.float64)
+    out = np.einsum("jab,...jb->...ja", planes[np.maximum(parents, 0)], offsets[..., twin, :])
+    out[..., 0, :] = offsets[..., 0, :] @ WORLD_MIRROR
+    return out
+
+
+def mirror(root_pos, rot, parents, twin, planes):
+    """Mirrored clips: ``root_pos (..., F, 3)``, ``rot (..., F, J, 4)`` -> the same shapes."""
+    J = len(parents)
+    local = quat.to_matrix(quat.normalize(rot))  # (..., F, J, 3, 3)
+    glob = [local[..., 0, :, :]]
+    for j in range(1, J):
+        glob.append(glob[parents[j]] @ local[..., j, :, :])
+    glob = np.stack(glob, axis=-3)
+    new_glob = WORLD_MIRROR @ glob[..., twin, :, :] @ planes  # (..., F, J, 3, 3)
+    new_local = np.empty_like(new_glob)
+    new_local[..., 0, :, :] = new_glob[..., 0, :, :]
+    p = parents[1:]
+    new_local[..., 1:, :, :] = np.swapaxes(new_glob[..., p, :, :], -1, -2) @ new_glob[..., 1:, :, :]
+    q = quat.unroll(quat.from_matrix(new_local), axis=-3) if rot.ndim >= 3 else quat.from_matrix(new_local)
+    return np.asarray(root_pos) @ WORLD_MIRROR, q
+
+
+def reverse(root_pos, rot):
+    """The clips played backwards (frames on axis -2 / -3)."""
+    return root_pos[..., ::-1, :], rot[..., ::-1, :, :]
+
+
+def retime(root_pos, rot, times):
+    """Clips sampled at fractional frames ``times`` ``(..., L)`` (linear positions, slerp
+    rotations): ``root_pos (..., F, 3)``, ``rot (..., F, J, 4)`` -> ``(..., L, 3)``,
+    ``(..., L, J, 4)``; ``0 <= times <= F - 1``."""
+    F = root_pos.shape[-2]
+    i0 = np.clip(np.floor(times).astype(int), 0, F - 2)
+    a = (times - i0)[..., None]
+    take = lambda x, i: np.take_along_axis(x, i.reshape(i.shape + (1,) * (x.ndim - i.ndim)), axis=i.ndim - 1)  # noqa: E731
+    pos = take(root_pos, i0) * (1 - a) + take(root_pos, i0 + 1) * a
+    r0, r1 = take(rot, i0), take(rot, i0 + 1)
+    return pos, quat.slerp(r0, r1, np.broadcast_to(a, r0.shape[:-1]))
