@@ -81,20 +81,24 @@ def test_qtg_bench_json(tmp_path, capsys):
 
 def test_engines_at_several_lengths():
     """--lengths: the NumPy engines and the baselines at each length (length= passed
-    only when it is not the model's own), onnxruntime and torch at the model's only."""
+    only when it is not the model's own); MACs counted at each length."""
     import qtg_runtime
+    from qtg_export import exporter, ops
 
     model = qtg_runtime.load_model()
     T = model.transition_length
     feed = bench.load_inputs(2, "sample").batch(2)
-    for engine in bench.numpy_engines(model, 1, T) + bench.baseline_engines(T):
-        out = engine.setup(feed)()
-        assert engine.length == T and np.shape(out[0] if isinstance(out, tuple) else out)[1] == T
-    short = [e for e in bench.baseline_engines(10)]
-    assert [e.length for e in short] == [10, 10]
-    assert all(e.setup(feed)()[0].shape == (2, 10, 3) for e in short)
-    assert bench.macs_at(model.config, T) == 1_784_160 or bench.macs_at(model.config, T) > 0
-    assert bench.macs_at(model.config, 10) < bench.macs_at(model.config, T) < bench.macs_at(model.config, 60)
+    for n in (10, T):
+        engines = bench.numpy_engines(model, 1, n) + bench.baseline_engines(n)
+        assert [e.length for e in engines] == [n] * 6
+        run, _, generate, _, interpolation, inertialization = (e.setup(feed)() for e in engines)
+        assert run.shape == (2, n, model.pose_size)
+        assert generate[1].shape == interpolation[1].shape == inertialization[1].shape == (2, n, model.num_joints, 4)
+    # at the model's own length the runtime's methods are called as they are
+    assert bench.methods.with_length(model.run, T, T) == model.run
+    torch_macs = ops.macs_per_transition(exporter.torch_from_npz(model.path))[0]
+    assert bench.macs_at(model.config, T) == torch_macs
+    assert bench.macs_at(model.config, 10) < torch_macs < bench.macs_at(model.config, 60)
 
 
 def test_lengths_need_the_runtime_argument():
