@@ -10,6 +10,7 @@ import dataclasses
 import gzip
 import io
 import os
+import re
 import zlib
 
 import numpy as np
@@ -17,6 +18,16 @@ import numpy as np
 from . import files, quat
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+# Frame times outside 0.1 ms .. 10 s (10 kHz .. 0.1 fps) are refused: resampling such a
+# clip to 30 fps would make absurd numbers of frames (and 0.1 ms already is 10,000 fps).
+MIN_FRAME_TIME = 1e-4
+MAX_FRAME_TIME = 10.0
+MAX_FRAMES = 10_000_000
+# A number as BVH files write it: ASCII only (Python's float() also takes '1_0' and
+# Arabic-Indic digits); 'inf' and 'nan' match so that they are reported as not finite.
+_NUMBER = re.compile(r"[+-]?(?:(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf|infinity|nan)",
+                     re.ASCII | re.IGNORECASE)
+_COUNT = re.compile(r"[0-9]+", re.ASCII)
 
 
 class BVHError(ValueError):
@@ -72,9 +83,10 @@ class Motion:
 
 def _open_text(path):
     path = os.fspath(path)
-    if path.endswith(".gz"):
-        return gzip.open(path, "rt", encoding="utf-8", errors="strict")
-    return open(path, "r", encoding="utf-8", errors="strict")
+    # utf-8-sig: a byte order mark, which some exporters write, is not part of the text.
+    if path.lower().endswith(".gz"):
+        return gzip.open(path, "rt", encoding="utf-8-sig", errors="strict")
+    return open(path, "r", encoding="utf-8-sig", errors="strict")
 
 
 def _read_lines(path):
@@ -91,10 +103,10 @@ def _read_lines(path):
 
 def _floats(path, lineno, tokens, what):
     """The finite numbers ``tokens`` (strings) of line ``lineno``, or a BVHError."""
-    try:
-        values = [float(t) for t in tokens]
-    except ValueError:
-        raise BVHError(path, lineno, f"{what}: expected numbers, got {' '.join(tokens)!r}") from None
+    bad = [t for t in tokens if not _NUMBER.fullmatch(t)]
+    if bad:
+        raise BVHError(path, lineno, f"{what}: expected numbers, got {bad[0]!r} in {' '.join(tokens)!r}")
+    values = [float(t) for t in tokens]
     if not all(np.isfinite(values)):
         raise BVHError(path, lineno, f"{what}: a value that is not finite in {' '.join(tokens)!r}")
     return values
@@ -135,7 +147,12 @@ def _parse_hierarchy(path, lines):
                 raise BVHError(path, lineno, f"{key} without a name")
             if stack and stack[-1] == -2:
                 raise BVHError(path, lineno, "JOINT inside an End Site")
-            names.append(" ".join(tokens[1:]))
+            name = " ".join(tokens[1:])
+            if not _writable_name(name):
+                raise BVHError(path, lineno, f"{key} name {name!r}: a brace is not a name")
+            if name in names:
+                raise BVHError(path, lineno, f"joint name {name!r} is used twice (joints are found by name)")
+            names.append(name)
             parents.append(stack[-1] if stack else -1)
             offsets.append(None)
             channels.append([])
@@ -179,8 +196,9 @@ def _parse_hierarchy(path, lines):
         elif key == "CHANNELS":
             if not stack or stack[-1] == -2:
                 raise BVHError(path, lineno, "CHANNELS outside of a joint")
-            if len(tokens) < 2 or not tokens[1].isdigit():
-                raise BVHError(path, lineno, "CHANNELS needs a count")
+            if len(tokens) < 2 or not _COUNT.fullmatch(tokens[1]) or len(tokens[1]) > 3:
+                raise BVHError(path, lineno, f"CHANNELS needs a count (0 to {len(CHANNEL_NAMES)}), got "
+                                             f"{tokens[1] if len(tokens) > 1 else 'nothing'!r}")
             count = int(tokens[1])
             chans = tokens[2:]
             if len(chans) != count:
@@ -219,6 +237,29 @@ def _parse_header_value(path, lines, i, label):
     return text[len(label):].strip()
 
 
+def _frame_count(path, lineno, text):
+    """The ``Frames:`` value: a non-negative ASCII integer up to :data:`MAX_FRAMES`."""
+    if not _COUNT.fullmatch(text):
+        raise BVHError(path, lineno, f"frame count must be a non-negative integer, got {text!r}")
+    if len(text) > len(str(MAX_FRAMES)) or int(text) > MAX_FRAMES:
+        raise BVHError(path, lineno, f"frame count {text[:20]}{'...' if len(text) > 20 else ''} is more than "
+                                     f"the {MAX_FRAMES:,} frames a BVH file may hold here")
+    return int(text)
+
+
+def _frame_time(path, lineno, text):
+    """The ``Frame Time:`` value in seconds, within :data:`MIN_FRAME_TIME` .. :data:`MAX_FRAME_TIME`."""
+    if not _NUMBER.fullmatch(text):
+        raise BVHError(path, lineno, f"frame time must be a number, got {text!r}")
+    frame_time = float(text)
+    if not np.isfinite(frame_time) or frame_time <= 0.0:
+        raise BVHError(path, lineno, f"frame time must be positive, got {text}")
+    if not MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME:
+        raise BVHError(path, lineno, f"frame time {text} s is outside {MIN_FRAME_TIME:g} .. {MAX_FRAME_TIME:g} s "
+                                     f"({1 / MAX_FRAME_TIME:g} to {1 / MIN_FRAME_TIME:g} frames per second)")
+    return frame_time
+
+
 def load(path):
     """Read a ``.bvh`` or ``.bvh.gz`` file into a :class:`Motion`.
 
@@ -236,19 +277,12 @@ def loads(text, name="<string>"):
 
 def parse(lines, path="<string>"):
     """Parse the lines of a BVH file into a :class:`Motion`; ``path`` names it in errors."""
+    if lines and lines[0].startswith("\ufeff"):  # a byte order mark
+        lines = [lines[0][1:]] + list(lines[1:])
     names, parents, offsets, channels, end_sites, m = _parse_hierarchy(path, lines)
 
-    frames_text = _parse_header_value(path, lines, m + 1, "Frames:")
-    if not frames_text.isdigit():
-        raise BVHError(path, m + 2, f"frame count must be a non-negative integer, got {frames_text!r}")
-    n_frames = int(frames_text)
-    time_text = _parse_header_value(path, lines, m + 2, "Frame Time:")
-    try:
-        frame_time = float(time_text)
-    except ValueError:
-        raise BVHError(path, m + 3, f"frame time must be a number, got {time_text!r}") from None
-    if not np.isfinite(frame_time) or frame_time <= 0.0:
-        raise BVHError(path, m + 3, f"frame time must be positive, got {frame_time}")
+    n_frames = _frame_count(path, m + 2, _parse_header_value(path, lines, m + 1, "Frames:"))
+    frame_time = _frame_time(path, m + 3, _parse_header_value(path, lines, m + 2, "Frame Time:"))
 
     first = m + 3
     data_lines = lines[first:]
@@ -266,12 +300,16 @@ def parse(lines, path="<string>"):
     if bad.size:
         k = int(bad[0])
         raise BVHError(path, first + k + 1, f"frame {k} has {counts[k]} values, expected {n_channels} (one per channel)")
-    try:
-        values = np.array(" ".join(data_lines).split(), dtype=np.float64)
-    except ValueError:
-        for k, line in enumerate(data_lines):
-            _floats(path, first + k + 1, line.split(), f"frame {k}")
-        raise
+    text = " ".join(data_lines)
+    values = None
+    if text.isascii() and "_" not in text:  # else NumPy would read numbers that BVH files do not hold
+        try:
+            values = np.array(text.split(), dtype=np.float64)
+        except ValueError:
+            pass
+    if values is None:  # the slow way, line by line, which names the line that is wrong
+        values = np.array([_floats(path, first + k + 1, line.split(), f"frame {k}") for k, line in enumerate(data_lines)],
+                          dtype=np.float64)
     values = values.reshape(n_frames, n_channels)
     if not np.all(np.isfinite(values)):
         k = int(np.flatnonzero(~np.all(np.isfinite(values), axis=1))[0])
@@ -309,44 +347,104 @@ def _default_channels(motion):
 def dumps(motion, precision=6):
     """The BVH text of ``motion``: rotations as Euler angles in degrees in each joint's
     channel order (``motion.channels``, or position + ZXY on the root and ZXY elsewhere),
-    ``precision`` decimals. Joints are written depth first, the order a reader sees them."""
+    ``precision`` decimals. Joints are written depth first, the order a reader sees them.
+
+    A motion that would not read back (several roots, a parent cycle, a joint name used
+    twice or that a BVH line cannot hold, unknown channels, a frame time out of range,
+    values that are not finite) raises ``ValueError`` saying what is wrong.
+    """
     parents = np.asarray(motion.parents)
-    J = len(motion.names)
     channels = motion.channels or _default_channels(motion)
-    roots = np.flatnonzero(parents < 0)
-    if len(roots) != 1 or parents[0] >= 0:
+    _check_motion(motion, parents, channels)
+    children = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            children[p].append(j)
+    sites = [[] for _ in parents]
+    for p, o in motion.end_sites:
+        sites[p].append(o)
+    fmt = f"%.{precision}f"
+    out, order = _hierarchy_lines(motion.names, parents, children, sites, channels, motion.offsets, fmt)
+    if len(order) != len(parents):
+        missing = sorted(set(range(len(parents))) - set(order))
+        raise ValueError(f"motion: joints {missing} are not below the root (their parents form a cycle): "
+                         f"parents are {parents.tolist()}")
+    table = _motion_table(motion, order, channels)
+    bad = ~np.isfinite(table).all(axis=1)
+    if bad.any():
+        raise ValueError(f"motion: frame {int(np.flatnonzero(bad)[0])} has a position or rotation that is not finite")
+    out.append("MOTION")
+    out.append(f"Frames: {table.shape[0]}")
+    out.append(f"Frame Time: {motion.frame_time:.10g}")
+    buf = io.StringIO()
+    np.savetxt(buf, table, fmt=fmt, delimiter=" ")
+    return "\n".join(out) + "\n" + buf.getvalue()
+
+
+def _check_motion(motion, parents, channels):
+    """The checks of :func:`dumps` that need no traversal."""
+    J = len(motion.names)
+    if parents.shape != (J,) or len(np.flatnonzero(parents < 0)) != 1 or parents[0] >= 0 or parents.max(initial=-1) >= J:
         raise ValueError(f"motion: a BVH file holds one skeleton whose root is joint 0; parents are {parents.tolist()}")
     if len(channels) != J or motion.rotations.shape[1:] != (J, 4) or motion.positions.shape[1:] != (J, 3):
         raise ValueError(f"motion: {J} names but channels for {len(channels)} joints, rotations "
                          f"{motion.rotations.shape} and positions {motion.positions.shape} (expected (F, {J}, 4/3))")
-    children = [[] for _ in range(J)]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            children[p].append(j)
-    sites = [[] for _ in range(J)]
+    for name in motion.names:
+        if not (isinstance(name, str) and _writable_name(name)):
+            raise ValueError(f"motion: joint name {name!r} cannot be written to a BVH line (it needs a character "
+                             f"that is not a space; no line breaks, braces as words, or repeated spaces)")
+    if len(set(motion.names)) != J:
+        raise ValueError(f"motion: a joint name is used twice in {motion.names}")
+    for name, chans in zip(motion.names, channels):
+        n_rot = sum(c.endswith("rotation") for c in chans)
+        if any(c not in CHANNEL_NAMES for c in chans) or len(set(chans)) != len(chans) or n_rot not in (0, 3):
+            raise ValueError(f"motion: joint {name!r} has channels {list(chans)}; a joint has distinct channels "
+                             f"of {', '.join(CHANNEL_NAMES)}, with 0 or 3 rotations")
     for p, o in motion.end_sites:
-        sites[p].append(o)
-    fmt = f"%.{precision}f"
+        if not (isinstance(p, (int, np.integer)) and 0 <= p < J) or np.shape(o) != (3,):
+            raise ValueError(f"motion: End Site ({p!r}, {o!r}): expected (joint index, offset (3,))")
+    for what, a in (("rotation", motion.rotations), ("position", motion.positions)):
+        bad = ~np.isfinite(a).reshape(len(a), -1).all(axis=1)
+        if bad.any():
+            raise ValueError(f"motion: frame {int(np.flatnonzero(bad)[0])} has a {what} that is not finite")
+    if not (np.isfinite(motion.offsets).all() and all(np.isfinite(o).all() for _, o in motion.end_sites)):
+        raise ValueError("motion: an offset is not finite")
+    if not MIN_FRAME_TIME <= motion.frame_time <= MAX_FRAME_TIME:
+        raise ValueError(f"motion: frame time {motion.frame_time!r} s is outside {MIN_FRAME_TIME:g} .. {MAX_FRAME_TIME:g} s")
+
+
+def _writable_name(name):
+    """Whether a joint name reads back as itself from a ``JOINT name`` line."""
+    words = name.split()
+    return bool(words) and " ".join(words) == name and "{" not in words and "}" not in words
+
+
+def _hierarchy_lines(names, parents, children, sites, channels, offsets, fmt):
+    """The HIERARCHY lines and the joints in the order they list them (the column
+    order), depth first without recursion: a chain of thousands of joints is fine."""
     out = ["HIERARCHY"]
-    order = []  # joints in the order the file lists them: its column order
-
-    def write(j, depth):
-        order.append(j)
+    order = []
+    todo = [("joint", int(np.flatnonzero(parents < 0)[0]), 0)]
+    while todo:
+        what, j, depth = todo.pop()
         tab = "\t" * depth
-        out.append(f"{tab}{'ROOT' if parents[j] < 0 else 'JOINT'} {motion.names[j]}")
+        if what == "close":
+            for o in sites[j]:
+                out += [f"{tab}\tEnd Site", f"{tab}\t{{", f"{tab}\t\tOFFSET " + " ".join(fmt % v for v in o), f"{tab}\t}}"]
+            out.append(f"{tab}}}")
+            continue
+        order.append(j)
+        out.append(f"{tab}{'ROOT' if parents[j] < 0 else 'JOINT'} {names[j]}")
         out.append(f"{tab}{{")
-        out.append(f"{tab}\tOFFSET " + " ".join(fmt % v for v in motion.offsets[j]))
+        out.append(f"{tab}\tOFFSET " + " ".join(fmt % v for v in offsets[j]))
         out.append(f"{tab}\tCHANNELS {len(channels[j])} " + " ".join(channels[j]))
-        for c in children[j]:
-            write(c, depth + 1)
-        for o in sites[j]:
-            out.append(f"{tab}\tEnd Site")
-            out.append(f"{tab}\t{{")
-            out.append(f"{tab}\t\tOFFSET " + " ".join(fmt % v for v in o))
-            out.append(f"{tab}\t}}")
-        out.append(f"{tab}}}")
+        todo.append(("close", j, depth))
+        todo += [("joint", c, depth + 1) for c in reversed(children[j])]
+    return out, order
 
-    write(int(roots[0]), 0)
+
+def _motion_table(motion, order, channels):
+    """``(F, channels)`` values of the MOTION section, joints in ``order``."""
     F = motion.rotations.shape[0]
     columns = []
     for j in order:
@@ -360,22 +458,19 @@ def dumps(motion, precision=6):
             else:
                 columns.append(euler[:, r])
                 r += 1
-    table = np.stack(columns, axis=1) if columns else np.zeros((F, 0))
-    out.append("MOTION")
-    out.append(f"Frames: {F}")
-    out.append(f"Frame Time: {motion.frame_time:.10g}")
-    buf = io.StringIO()
-    np.savetxt(buf, table, fmt=fmt, delimiter=" ")
-    return "\n".join(out) + "\n" + buf.getvalue()
+    return np.stack(columns, axis=1) if columns else np.zeros((F, 0))
 
 
 def save(path, motion, precision=6):
-    """Write ``motion`` to ``path`` (``.bvh``, or gzip-compressed ``.bvh.gz``) atomically:
-    the file appears complete or not at all."""
+    """Write ``motion`` to ``path`` (``.bvh``, or gzip-compressed ``.bvh.gz``, in any
+    letter case) atomically: the file appears complete or not at all."""
     path = os.fspath(path)
-    text = dumps(motion, precision)
+    try:
+        text = dumps(motion, precision)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
     data = text.encode("utf-8")
-    if path.endswith(".gz"):
+    if path.lower().endswith(".gz"):
         data = gzip.compress(data, mtime=0)
     atomic_write_bytes(path, data)
 

@@ -411,3 +411,176 @@ def test_dumps_rejects_inconsistent_motion():
     m.parents = np.array([-1, -1])
     with pytest.raises(ValueError, match="root"):
         bvh.dumps(m)
+
+
+# -- hostile files (issue 14, items 3 and 9) ----------------------------------------------
+
+HOSTILE = [
+    # (what, text, line, words the message must contain)
+    ("superscript frame count", edit(L_FRAMES, "Frames: \u00b2"), L_FRAMES, "non-negative integer"),
+    ("frame count beyond int()'s digits", edit(L_FRAMES, "Frames: " + "9" * 5000), L_FRAMES, "more than the 10,000,000"),
+    ("frame count too large", edit(L_FRAMES, "Frames: 10000001"), L_FRAMES, "more than"),
+    ("superscript channel count",
+     edit(L_CHANNELS, "\tCHANNELS \u00b3 Zrotation Xrotation Yrotation"), L_CHANNELS, "CHANNELS needs a count"),
+    ("channel count beyond int()'s digits",
+     edit(L_CHANNELS, "\tCHANNELS " + "9" * 5000 + " Zrotation"), L_CHANNELS, "CHANNELS needs a count"),
+    ("underscore in a frame value", edit(L_F1, "1 90 0 0 5 0 2_0 0 0"), L_F1, "'2_0'"),
+    ("Arabic-Indic digit in a frame value", edit(L_F1, "1 90 0 0 5 0 \u0661 0 0"), L_F1, "'\u0661'"),
+    ("underscore in an offset", edit(4, "\tOFFSET 0 1_0 0"), 4, "'1_0'"),
+    ("Arabic-Indic digit in the frame time", edit(L_TIME, "Frame Time: \u0661"), L_TIME, "number"),
+    ("underscore in the frame time", edit(L_TIME, "Frame Time: 0.0_1"), L_TIME, "number"),
+    ("frame time of a million seconds", edit(L_TIME, "Frame Time: 1000000"), L_TIME, "outside 0.0001 .. 10 s"),
+    ("frame time 1e300", edit(L_TIME, "Frame Time: 1e300"), L_TIME, "outside"),
+    ("frame time 1e-300", edit(L_TIME, "Frame Time: 1e-300"), L_TIME, "outside"),
+    ("frame time inf", edit(L_TIME, "Frame Time: inf"), L_TIME, "positive"),
+    ("duplicate joint name", edit(L_JOINT, "\tJOINT Hips"), L_JOINT, "'Hips' is used twice"),
+    ("a brace as a joint name", edit(L_JOINT, "\tJOINT }"), L_JOINT, "a brace is not a name"),
+]
+
+
+@pytest.mark.parametrize("what,text,line,words", HOSTILE, ids=[m[0] for m in HOSTILE])
+def test_hostile_file_is_a_bvh_error_naming_file_and_line(tmp_path, what, text, line, words):
+    path = tmp_path / "hostile.bvh"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(bvh.BVHError) as info:
+        bvh.load(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}, line {line}: "), message
+    assert words in message, f"{what}: {message!r} does not say {words!r}"
+
+
+def test_frame_time_bounds_are_inclusive():
+    assert bvh.loads(edit(L_TIME, "Frame Time: 10")).frame_time == 10.0
+    assert bvh.loads(edit(L_TIME, "Frame Time: 0.0001")).frame_time == 1e-4
+    assert bvh.loads(edit(L_TIME, "Frame Time: 1E-2")).frame_time == 0.01
+
+
+def test_frame_time_bound_keeps_resampling_bounded(tmp_path):
+    """Item 3: resampling a clip of 'Frame Time: 1000000' to 30 fps allocated without bound;
+    now the dataset build stops at the file, with its name and line."""
+    from qtg_export import dataset
+
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    (folder / "slow.bvh").write_text(edit(L_TIME, "Frame Time: 1000000"))
+    with pytest.raises(bvh.BVHError, match=rf"slow\.bvh, line {L_TIME}: frame time 1000000 s is outside"):
+        dataset.prepare(folder, tmp_path / "c.npz", progress=False)
+    assert not (tmp_path / "c.npz").exists()
+
+
+@pytest.mark.parametrize("suffix", [".bvh", ".bvh.gz"])
+def test_byte_order_mark_is_accepted(tmp_path, suffix):
+    data = b"\xef\xbb\xbf" + SMALL.encode()
+    path = tmp_path / f"bom{suffix}"
+    path.write_bytes(gzip.compress(data) if suffix.endswith(".gz") else data)
+    assert_same_motion(bvh.load(path), bvh.loads(SMALL))
+    assert_same_motion(bvh.loads("\ufeff" + SMALL), bvh.loads(SMALL))
+
+
+def deep_chain(depth, frames=2):
+    """A chain of ``depth`` joints, each 1 cm above its parent, turning a little."""
+    names = [f"j{k}" for k in range(depth)]
+    parents = np.arange(-1, depth - 1)
+    offsets = np.tile([0.0, 1.0, 0.0], (depth, 1))
+    rot = quat.from_angle_axis(np.linspace(0, 0.3, frames * depth).reshape(frames, depth), np.array([0.0, 0.0, 1.0]))
+    return bvh.Motion(names=names, parents=parents, offsets=offsets, positions=np.broadcast_to(offsets, (frames, depth, 3)).copy(),
+                      rotations=rot, frame_time=1 / 30)
+
+
+@pytest.mark.parametrize("suffix", [".bvh", ".bvh.gz"])
+def test_a_1200_deep_chain_saves_and_loads(tmp_path, suffix):
+    """Item 9: save raised RecursionError at 1,200 joints deep, though the file loads."""
+    m = deep_chain(1200)
+    path = tmp_path / f"deep{suffix}"
+    bvh.save(path, m)
+    back = bvh.load(path)
+    assert back.names == m.names and back.frames == 2
+    np.testing.assert_array_equal(back.parents, m.parents)
+    assert rotation_distance(back.rotations, m.rotations).max() < 1e-6
+
+
+def test_upper_case_gz_suffix_is_compressed(tmp_path):
+    """A sibling of item 10's '--out U.BVH.GZ is written uncompressed'."""
+    path = tmp_path / "U.BVH.GZ"
+    bvh.save(path, bvh.loads(SMALL))
+    assert path.read_bytes()[:2] == b"\x1f\x8b"
+    assert_same_motion(bvh.load(path), bvh.loads(SMALL))
+
+
+def unwritable(change):
+    m = bvh.loads(SMALL)
+    change(m)
+    return m
+
+
+@pytest.mark.parametrize("change,words", [
+    (lambda m: m.names.__setitem__(1, "Hips"), "used twice"),
+    (lambda m: m.names.__setitem__(1, "Left Leg\nJOINT x"), "cannot be written"),
+    (lambda m: m.names.__setitem__(1, ""), "cannot be written"),
+    (lambda m: m.names.__setitem__(1, "a { b"), "cannot be written"),
+    (lambda m: m.rotations.__setitem__((1, 1), np.nan), "frame 1"),
+    (lambda m: m.positions.__setitem__((2, 0, 0), np.inf), "frame 2"),
+    (lambda m: setattr(m, "frame_time", 1e6), "frame time"),
+    (lambda m: setattr(m, "parents", np.array([-1, 5])), "root"),
+    (lambda m: m.channels.__setitem__(1, ["Zrotation", "Wrotation", "Yrotation"]), "channels"),
+], ids=["duplicate", "newline", "empty", "brace", "nan rotation", "inf position", "frame time", "parent", "channel"])
+def test_save_refuses_what_would_not_read_back(tmp_path, change, words):
+    path = tmp_path / "out.bvh"
+    with pytest.raises(ValueError, match=words) as info:
+        bvh.save(path, unwritable(change))
+    assert str(info.value).startswith(f"{path}: motion: ")
+    assert not path.exists()
+
+
+def test_dumps_refuses_a_parent_cycle():
+    m = deep_chain(4)
+    m.parents = np.array([-1, 0, 3, 2])
+    with pytest.raises(ValueError, match=r"joints \[2, 3\] are not below the root"):
+        bvh.dumps(m)
+
+
+# Replacement tokens for the fuzzer: the classes of hostile text found so far.
+HOSTILE_TOKENS = ["", "{", "}", "x", "1e999", "-", "End", "JOINT", "ROOT", "3.5.1", "MOTION", "CHANNELS", "OFFSET",
+                  "\u00b2", "\u00b3", "1_0", "\u0661", "\ufeff", "1e300", "1e-300", "-0", "9" * 5000, "nan", "Hips",
+                  "Site", "Frames:", "Time:", "\x00", "\u2028", "0x10", "+5", ".5", "5."]
+
+
+@settings(suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_randomly_edited_files_load_or_raise_bvh_error_and_round_trip(data):
+    """Several random edits (insert, replace or delete tokens, lines or characters, any
+    Unicode included): the reader returns a motion or raises BVHError naming the file;
+    a motion it returns saves and reads back the same."""
+    text = SMALL
+    for _ in range(data.draw(st.integers(1, 4), label="edits")):
+        lines = text.splitlines()
+        i = data.draw(st.integers(0, max(len(lines) - 1, 0)), label="line")
+        tokens = lines[i].split() if lines else []
+        kind = data.draw(st.sampled_from(["token", "insert token", "char", "delete line", "duplicate line", "cut"]))
+        if kind in ("token", "insert token"):
+            new = data.draw(st.one_of(st.sampled_from(HOSTILE_TOKENS), st.text(max_size=4)), label="new")
+            k = data.draw(st.integers(0, len(tokens)), label="at")
+            tokens[k:k + (kind == "token")] = [new]
+            lines[i] = " ".join(tokens)
+        elif kind == "char":
+            k = data.draw(st.integers(0, len(text)), label="at")
+            text = text[:k] + data.draw(st.characters(), label="char") + text[k + 1:]
+            continue
+        elif kind == "delete line" and lines:
+            del lines[i]
+        elif kind == "duplicate line" and lines:
+            lines.insert(i, lines[i])
+        else:
+            lines = lines[:i]
+        text = "\n".join(lines) + "\n"
+    try:
+        m = bvh.loads(text, "fuzz.bvh")
+    except bvh.BVHError as e:
+        assert str(e).startswith("fuzz.bvh")
+        return
+    assert np.all(np.isfinite(m.rotations)) and np.all(np.isfinite(m.positions))
+    assert bvh.MIN_FRAME_TIME <= m.frame_time <= bvh.MAX_FRAME_TIME
+    assert len(set(m.names)) == len(m.names)
+    back = bvh.loads(bvh.dumps(m, precision=9), "again.bvh")
+    assert back.names == m.names and back.frames == m.frames
+    np.testing.assert_allclose(back.positions, m.positions, rtol=1e-6, atol=1e-6)
