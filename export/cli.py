@@ -57,40 +57,29 @@ def cmd_prepare(a):
 
 
 def cmd_train(a):
-    from . import train
+    import os
+
+    from . import distributed, train
 
     opts = {k: getattr(a, k) for k in train.default_args() if hasattr(a, k) and getattr(a, k) is not None}
     opts["progress"] = not a.quiet
-    best = train.train(a.data, a.out, resume=a.resume, force=a.force, **opts)
-    print(f"best checkpoint: {best}")
+    nproc = a.nproc or 1
+    if nproc < 1:
+        raise ValueError(f"--nproc: expected a positive whole number, got {nproc}")
+    if nproc > 1 and "WORLD_SIZE" in os.environ:
+        raise ValueError(f"--nproc {nproc}: this process was started by torchrun (WORLD_SIZE={os.environ['WORLD_SIZE']}); "
+                         "leave --nproc out and give torchrun --nproc-per-node instead")
+    if nproc > 1:
+        distributed.launch(nproc, train.train, a.data, a.out, resume=a.resume, force=a.force, **opts)
+        best = os.path.join(a.out, "best.pt")
+    else:
+        best = train.train(a.data, a.out, resume=a.resume, force=a.force, **opts)
+    if distributed.from_environment().main:
+        print(f"best checkpoint: {best}")
 
 
-def build_parser():
-    p = argparse.ArgumentParser(prog="qtg", description="Neural animation transitions: train, export, evaluate, generate.")
-    from . import __version__
-    p.add_argument("--version", action="version", version=f"qtg {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    from . import dataset as dataset_defaults  # numpy and the runtime only
-
-    s = sub.add_parser("prepare", help="build the transition dataset cache from BVH clips")
-    s.add_argument("--data", required=True, action="append",
-                   help="folder of .bvh/.bvh.gz files, a .tar.xz archive of them, or a folder of archives; "
-                        "repeat for several sources")
-    s.add_argument("--out", required=True, help="output .npz cache")
-    s.add_argument("--transition", type=int, default=30, help="default transition length T in frames (default 30)")
-    s.add_argument("--holdout-kinds", default=",".join(dataset_defaults.DEFAULT_HOLDOUT_KINDS),
-                   help="comma-separated motion kinds held out from training (default %(default)s; '' for none)")
-    s.add_argument("--kind-pattern", default=dataset_defaults.KIND_PATTERN,
-                   help="regular expression whose first group is a clip's kind in its file name (default %(default)s)")
-    s.add_argument("--license", help="the data's licence, carried into the cache and the models "
-                                     "(default: a LICENSE file beside the data, else 'unspecified')")
-    s.add_argument("--attribution", help="the data's attribution (default: an ATTRIBUTION file beside the data, else 'unspecified')")
-    s.add_argument("--joints", help="comma-separated model joints (default: every joint that moves, and the joints linking them)")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=cmd_prepare)
-
-    s = sub.add_parser("train", help="train QTG or RTN on a prepared cache")
+def add_train_arguments(s):
+    """The options of ``qtg train`` (also those of ``python -m qtg_export.train_entry``)."""
     s.add_argument("--data", required=True, help="dataset cache from `qtg prepare`")
     s.add_argument("--model", choices=["qtg", "rtn"], default="qtg")
     s.add_argument("--out", required=True, help="run folder (checkpoints last.pt, best.pt and log.jsonl)")
@@ -125,7 +114,40 @@ def build_parser():
     s.add_argument("--tempo", help="tempo range A-B (default 0.8-1.25)")
     s.add_argument("--val-max-windows", dest="val_max_windows", type=int, help="at most this many windows per validation set")
     s.add_argument("--force", action="store_true", help="start over in an OUT that already holds a run")
+    s.add_argument("--device", help="cpu (default) or cuda (cuda:N): where the model trains")
+    s.add_argument("--nproc", type=int, help="train on N processes on this machine (torch.distributed; the batch "
+                                             "is split among them); on several machines use torchrun with "
+                                             "-m qtg_export.train_entry")
     s.add_argument("--quiet", action="store_true")
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="qtg", description="Neural animation transitions: train, export, evaluate, generate.")
+    from . import __version__
+    p.add_argument("--version", action="version", version=f"qtg {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    from . import dataset as dataset_defaults  # numpy and the runtime only
+
+    s = sub.add_parser("prepare", help="build the transition dataset cache from BVH clips")
+    s.add_argument("--data", required=True, action="append",
+                   help="folder of .bvh/.bvh.gz files, a .tar.xz archive of them, or a folder of archives; "
+                        "repeat for several sources")
+    s.add_argument("--out", required=True, help="output .npz cache")
+    s.add_argument("--transition", type=int, default=30, help="default transition length T in frames (default 30)")
+    s.add_argument("--holdout-kinds", default=",".join(dataset_defaults.DEFAULT_HOLDOUT_KINDS),
+                   help="comma-separated motion kinds held out from training (default %(default)s; '' for none)")
+    s.add_argument("--kind-pattern", default=dataset_defaults.KIND_PATTERN,
+                   help="regular expression whose first group is a clip's kind in its file name (default %(default)s)")
+    s.add_argument("--license", help="the data's licence, carried into the cache and the models "
+                                     "(default: a LICENSE file beside the data, else 'unspecified')")
+    s.add_argument("--attribution", help="the data's attribution (default: an ATTRIBUTION file beside the data, else 'unspecified')")
+    s.add_argument("--joints", help="comma-separated model joints (default: every joint that moves, and the joints linking them)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_prepare)
+
+    s = sub.add_parser("train", help="train QTG or RTN on a prepared cache")
+    add_train_arguments(s)
     s.set_defaults(func=cmd_train)
 
     for name, module, help_text in COMMANDS:

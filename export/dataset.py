@@ -30,10 +30,12 @@ import json
 import os
 import re
 import tarfile
+import tempfile
 import time
 import zipfile
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 from qtg_runtime import bvh, files, quat, skeleton, space
 # The clip <-> model conversion lives in the runtime; ``moving_joints`` here is the
@@ -294,13 +296,67 @@ def cache_name(source, config):
     return f"qtg-dataset-v{CACHE_VERSION}-{h.hexdigest()[:12]}.npz"
 
 
+# Entries stored uncompressed, so that :func:`load` memory-maps them instead of reading
+# them: the frames of every clip, the only arrays that grow with the data.
+MAPPED = ("root_pos", "rot")
+
+
 def _atomic_savez(out, arrays):
+    """Write ``arrays`` as a ``.npz`` atomically (a temporary file in the same folder,
+    then a rename), streamed to disk: the entries of :data:`MAPPED` stored uncompressed
+    (``ZIP_STORED``, so that they can be memory-mapped), the others deflated."""
     out = os.fspath(out)
     folder = os.path.dirname(os.path.abspath(out))
     os.makedirs(folder, exist_ok=True)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    bvh.atomic_write_bytes(out, buf.getvalue())
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(out))
+    try:
+        umask = os.umask(0o22)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", allowZip64=True) as z:
+            for name, value in arrays.items():
+                method = zipfile.ZIP_STORED if name in MAPPED else zipfile.ZIP_DEFLATED
+                info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = method
+                with z.open(info, "w", force_zip64=True) as member:
+                    npy_format.write_array(member, np.asanyarray(value), allow_pickle=False)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _member_offset(path, info):
+    """The byte offset in ``path`` of the data of the stored zip member ``info``: after
+    its local file header (30 bytes, the name and an extra field of their own lengths)."""
+    with open(path, "rb") as f:
+        f.seek(info.header_offset)
+        local = f.read(30)
+    if len(local) != 30 or local[:4] != b"PK\x03\x04":
+        raise ValueError(f"entry {info.filename!r}: damaged local header")
+    name_len, extra_len = int.from_bytes(local[26:28], "little"), int.from_bytes(local[28:30], "little")
+    return info.header_offset + 30 + name_len + extra_len
+
+
+def _mapped(reader, name):
+    """Entry ``name`` of an open :class:`~qtg_runtime.files.NpzReader` as a read-only
+    ``np.memmap`` when the archive stores it uncompressed, else None (read it instead).
+    The ``.npy`` header is checked first (:meth:`NpzReader.header`: dtype, and size
+    against the zip directory); the data's CRC is not (it is never read whole)."""
+    info = reader._info(name)
+    if info.compress_type != zipfile.ZIP_STORED:
+        return None
+    dtype, shape, fortran, stream = reader.header(name)
+    with stream:
+        header_size = stream.tell()
+    start = _member_offset(reader.path, info) + header_size
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    if start + nbytes > os.path.getsize(reader.path):
+        raise reader.error(f"damaged: {dtype} {shape} runs past the end of the file", name)
+    if nbytes == 0:
+        return np.zeros(shape, dtype)
+    return np.memmap(reader.path, dtype=dtype, mode="r", offset=start, shape=shape, order="F" if fortran else "C")
 
 
 def _progress(items, enabled, desc):
@@ -407,15 +463,26 @@ class Dataset:
 
 
 def load(path):
-    """Load a cache written by :func:`prepare` (no pickle); checks its version."""
+    """Load a cache written by :func:`prepare` (no pickle); checks its version.
+
+    The clips' frames (:data:`MAPPED`: ``root_pos (F, 3)``, ``rot (F, J, 4)``) are
+    memory-mapped read-only when the file stores them uncompressed (as :func:`prepare`
+    writes them), so a cache larger than memory trains; an older, compressed cache is
+    read into memory."""
     # Names and headers are checked before any array is read; entries this code does not
     # know are left unread. A damaged file is a ValueError naming it.
     known = REQUIRED | {"license", "attribution", "root_mean", "root_std"}
     try:
         with files.NpzReader(path) as reader:
-            data = {k: reader.read(k) for k in reader.names if k in known}
+            data = {}
+            for k in reader.names:
+                if k in known:
+                    mapped = _mapped(reader, k) if k in MAPPED else None
+                    data[k] = reader.read(k) if mapped is None else mapped
     except files.NpzError as e:
         raise ValueError(f"{path}: not a QTG dataset cache ({e.detail})") from None
+    except ValueError as e:
+        raise ValueError(f"{path}: not a QTG dataset cache ({e})") from None
     if "version" not in data:
         raise ValueError(f"{path}: not a QTG dataset cache (no 'version' entry)")
     if int(data["version"]) != CACHE_VERSION:
@@ -423,4 +490,15 @@ def load(path):
     missing = sorted(REQUIRED - set(data))
     if missing:
         raise ValueError(f"{path}: not a complete QTG dataset cache (missing {', '.join(missing)}); run `qtg prepare` again")
+    _check_frames(path, data)
     return Dataset(data)
+
+
+def _check_frames(path, data):
+    """The frame arrays agree with ``starts`` and the joints (a mapped array is used as it
+    is, so its shape is checked here, not on first use)."""
+    frames, joints = int(np.asarray(data["starts"])[-1]), len(data["joint_names"])
+    pos, rot = data["root_pos"], data["rot"]
+    if pos.shape != (frames, 3) or rot.shape != (frames, joints, 4):
+        raise ValueError(f"{path}: not a consistent QTG dataset cache (root_pos {pos.shape}, rot {rot.shape}; "
+                         f"expected ({frames}, 3) and ({frames}, {joints}, 4) from starts and joint_names)")

@@ -40,17 +40,18 @@ import time
 import numpy as np
 import torch
 
-from qtg_runtime import baselines, space
+from qtg_runtime import baselines, quat, space
 
 from . import augment
 from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
+from . import distributed
 from .model import build, global_positions
 
 CHECKPOINT_VERSION = ckpt_mod.VERSION
 VAL_LENGTHS = (10, 30, 60)
 # Options a resumed run takes from the command line; every other option is the run's own.
-SITTING = ("max_minutes", "max_steps", "progress", "threads")
+SITTING = ("max_minutes", "max_steps", "progress", "threads", "device")
 EXTENDABLE = ("epochs", "lr_decay_epochs")
 
 
@@ -59,7 +60,8 @@ def default_args():
                 stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0,
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
                 progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30,
-                augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, tempo="0.8-1.25")
+                augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, tempo="0.8-1.25",
+                device="cpu")
 
 
 def parse_range(text, what, cast=int):
@@ -102,8 +104,12 @@ def split_context(windows):
 class Sampler:
     """Training windows of any length cut on the fly from the clips of one split.
 
-    ``sample(rng, n, batch)`` -> ``(windows (B, n + 4, D) float32, offsets (B, J, 3))``:
-    model-space pose vectors and each window's skeleton offsets."""
+    ``sample(rng, n, batch, part)`` -> ``(windows (b, n + 4, D) float32, offsets (b, J, 3))``:
+    model-space pose vectors and each window's skeleton offsets. The random draws are
+    those of the whole batch of ``batch`` windows, so every process of a distributed run
+    draws the same batch from the same stream; ``part`` (a slice, default all) selects
+    the windows this process cuts and augments. Only the drawn frames are read from the
+    (memory-mapped) cache and mirrored: memory does not grow with the data."""
 
     def __init__(self, ds, split, args):
         self.ds = ds
@@ -113,21 +119,20 @@ class Sampler:
         self.aug = augmentations(args)
         self.p_mirror, self.p_reverse, self.p_tempo = args["p_mirror"], args["p_reverse"], args["p_tempo"]
         self.tempo = parse_range(args["tempo"], "--tempo", float)
-        pos = np.asarray(ds.data["root_pos"], np.float64)
-        rot = np.asarray(ds.data["rot"], np.float64)
-        self.pos, self.rot = pos[None], rot[None]
+        self.pos, self.rot = ds.data["root_pos"], ds.data["rot"]  # (F, 3), (F, J, 4), maybe memory-mapped
         self.offsets = ds.clip_offsets[None]  # (variants, C, J, 3)
         self.mirrorable = np.zeros(len(ds.names), bool)
         if "mirror" in self.aug:
-            twin = augment.mirror_pairs(ds.joint_names)
-            planes = augment.mirror_planes(ds.offsets, ds.parents, twin)
-            m_pos, m_rot = augment.mirror(pos, rot, ds.parents, twin, planes)
-            self.pos, self.rot = np.stack([pos, m_pos]), np.stack([rot, m_rot])
-            self.offsets = np.stack([ds.clip_offsets, augment.mirror_offsets(ds.clip_offsets, ds.parents, twin, planes)])
+            self.twin = augment.mirror_pairs(ds.joint_names)
+            self.planes = augment.mirror_planes(ds.offsets, ds.parents, self.twin)
+            self.offsets = np.stack([ds.clip_offsets, augment.mirror_offsets(ds.clip_offsets, ds.parents, self.twin,
+                                                                             self.planes)])
             held = set(ds.holdout_kinds)
             self.mirrorable = np.array([dataset_mod.mirror_kind(k) not in held for k in ds.kinds])
 
-    def sample(self, rng, n, batch):
+    def draw(self, rng, n, batch):
+        """The random choices of one batch: ``(rate, clip (B,), first (B,), mirrored (B,) bool,
+        reversed (B,) bool)``; the stream is consumed in this order."""
         L = space.PAST + n + space.TARGET
         rate = 1.0
         if "tempo" in self.aug and rng.random() < self.p_tempo:
@@ -141,27 +146,53 @@ class Sampler:
         pick = rng.choice(len(self.clips), size=batch, p=room / room.sum())
         clip = self.clips[pick]
         first = np.floor(rng.random(batch) * room[pick]).astype(int)
-        variant = np.zeros(batch, int)
+        mirrored = np.zeros(batch, bool)
         if "mirror" in self.aug:
-            variant = ((rng.random(batch) < self.p_mirror) & self.mirrorable[clip]).astype(int)
-        times = first[:, None] + np.arange(L) * rate  # (B, L) source frames
-        base = self.ds.starts[clip][:, None]
-        i0 = np.minimum(np.floor(times).astype(int), self.ds.lengths[clip][:, None] - 1)
-        if rate == 1.0:
-            pos, rot = self.pos[variant[:, None], base + i0], self.rot[variant[:, None], base + i0]
-        else:
-            i1 = np.minimum(i0 + 1, self.ds.lengths[clip][:, None] - 1)
-            a = times - i0
-            v = variant[:, None]
-            pos = self.pos[v, base + i0] * (1 - a[..., None]) + self.pos[v, base + i1] * a[..., None]
-            from qtg_runtime import quat
-            r0, r1 = self.rot[v, base + i0], self.rot[v, base + i1]
-            rot = quat.slerp(r0, r1, np.broadcast_to(a[..., None], r0.shape[:-1]))
+            mirrored = (rng.random(batch) < self.p_mirror) & self.mirrorable[clip]
+        backwards = np.zeros(batch, bool)
         if "reverse" in self.aug:
-            back = rng.random(batch) < self.p_reverse
-            pos[back], rot[back] = pos[back, ::-1], rot[back, ::-1]
+            backwards = rng.random(batch) < self.p_reverse
+        return rate, clip, first, mirrored, backwards
+
+    def cut(self, clip, first, L, rate):
+        """World-space ``(root_pos (b, L, 3), rot (b, L, J, 4))`` float64 of the windows of
+        ``L`` frames from frame ``first`` of ``clip``, ``rate`` source frames apart
+        (linear / slerp between frames)."""
+        times = first[:, None] + np.arange(L) * rate  # (b, L) source frames
+        base = self.ds.starts[clip][:, None]
+        last = self.ds.lengths[clip][:, None] - 1
+        i0 = np.minimum(np.floor(times).astype(int), last)
+        pos, rot = self._frames(base + i0)
+        if rate == 1.0:
+            return pos, rot
+        pos1, rot1 = self._frames(base + np.minimum(i0 + 1, last))
+        a = times - i0
+        return pos * (1 - a[..., None]) + pos1 * a[..., None], quat.slerp(rot, rot1, np.broadcast_to(a[..., None], rot.shape[:-1]))
+
+    def _frames(self, index):
+        """``(root_pos (..., 3), rot (..., J, 4))`` float64 of the cache's frames ``index``."""
+        return np.asarray(self.pos[index], np.float64), np.asarray(self.rot[index], np.float64)
+
+    def sample(self, rng, n, batch, part=slice(None)):
+        L = space.PAST + n + space.TARGET
+        rate, clip, first, mirrored, backwards = self.draw(rng, n, batch)
+        clip, first, mirrored, backwards = clip[part], first[part], mirrored[part], backwards[part]
+        pos, rot = self.cut(clip, first, L, rate)
+        if mirrored.any():
+            pos[mirrored], rot[mirrored] = augment.mirror(pos[mirrored], rot[mirrored], self.ds.parents, self.twin,
+                                                          self.planes)
+        pos[backwards], rot[backwards] = pos[backwards, ::-1], rot[backwards, ::-1]
         pos, rot, _, _ = space.relativise(pos, rot)
-        return space.pack(pos, rot).astype(np.float32), self.offsets[variant, clip]
+        return space.pack(pos, rot).astype(np.float32), self.offsets[mirrored.astype(int), clip]
+
+
+def count_windows(ds, split, stride, length=None):
+    """How many windows of ``2 + length + 2`` frames (default: the cache's transition) at
+    ``stride`` the clips of ``split`` hold (:meth:`Dataset.window_index`'s length, without
+    building it)."""
+    L = ds.window_length if length is None else space.PAST + length + space.TARGET
+    lengths = ds.lengths[np.array(ds.clips(split), dtype=int)]
+    return int(np.maximum((lengths - L) // stride + 1, 0).sum())
 
 
 class Validation:
@@ -182,9 +213,7 @@ class Validation:
                 w = ds.windows(index=index, length=n)
                 off = ds.clip_offsets[index[:, 0]]
                 past, truth, target = split_context(w.astype(np.float64))
-                interp = np.concatenate(baselines.interpolation(*_split_pose(past), *_split_pose(target), length=n),
-                                        axis=-1) if False else _interpolate(past, target, n)
-                err = _joint_error(interp, truth, off, parents)
+                err = joint_errors(interpolate_pose(past, target, n), truth, off, parents)
                 kinds = np.array([ds.kinds[i] for i in index[:, 0]])
                 self.sets.append((split, n, w, off, kinds, err))
         self.parents = parents
@@ -202,37 +231,34 @@ class Validation:
         return (float(np.mean(ratios)) if ratios else float("nan")), record
 
 
-def _split_pose(x):
-    root, rot = space.unpack(x)
-    return root, rot
-
-
-def _interpolate(past, target, n):
-    """Interpolation (:func:`qtg_runtime.baselines.interpolation`) of model-space context, as pose vectors."""
-    (pr, pq), (tr, tq) = _split_pose(past), _split_pose(target)
-    root, rot = baselines.interpolation(pr, pq, tr, tq, length=n)
+def interpolate_pose(past, target, n):
+    """Interpolation (:func:`qtg_runtime.baselines.interpolation`) of model-space context
+    ``(N, 2, D)`` each, as pose vectors ``(N, n, D)``."""
+    root, rot = baselines.interpolation(*space.unpack(past), *space.unpack(target), length=n)
     return space.pack(root, rot)
 
 
-def _joint_error(pred, truth, offsets, parents):
-    """``(N,)`` mean per-joint position error (cm) of pose vectors ``(N, n, D)``."""
-    gp = space.global_positions(*_split_pose(pred), offsets[:, None], parents)
-    gt = space.global_positions(*_split_pose(truth), offsets[:, None], parents)
+def joint_errors(pred, truth, offsets, parents):
+    """``(N,)`` mean per-joint position error (cm) of pose vectors ``(N, n, D)`` on the
+    skeletons ``offsets`` ``(N, J, 3)``."""
+    gp = space.global_positions(*space.unpack(pred), offsets[:, None], parents)
+    gt = space.global_positions(*space.unpack(truth), offsets[:, None], parents)
     return np.linalg.norm(gp - gt, axis=-1).mean(axis=(1, 2))
 
 
 @torch.inference_mode()
 def mpjpe_windows(model, windows, offsets, parents, n, batch=1024):
     """``(N,)`` mean per-joint global position error (cm) over the transition frames of
-    windows ``(N, n + 4, D)`` on their skeletons ``offsets`` ``(N, J, 3)``."""
+    windows ``(N, n + 4, D)`` on their skeletons ``offsets`` ``(N, J, 3)`` (on the model's device)."""
     out = []
+    device = next(model.parameters()).device
     for i in range(0, len(windows), batch):
-        w = torch.as_tensor(windows[i:i + batch])
-        off = torch.as_tensor(offsets[i:i + batch], dtype=torch.float32)[:, None]
+        w = torch.as_tensor(windows[i:i + batch], device=device)
+        off = torch.as_tensor(offsets[i:i + batch], dtype=torch.float32, device=device)[:, None]
         past, truth, target = split_context(w)
         pred = model(past, target, length=n)
         err = (global_positions(pred, off, parents) - global_positions(truth, off, parents)).norm(dim=-1)
-        out.append(err.mean(dim=(1, 2)).numpy())
+        out.append(err.mean(dim=(1, 2)).cpu().numpy())
     return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -243,16 +269,17 @@ class Losses:
     skeletons ``offsets`` ``(B, J, 3)`` (or one ``(J, 3)`` for all)."""
 
     def __init__(self, model, parents, args):
-        self.model = model
+        self.net = model  # what runs the forward pass: the model, or its DistributedDataParallel wrapper
+        self.model = getattr(model, "module", model)
         self.parents = [int(p) for p in parents]
         self.args = args
 
     def __call__(self, windows, offsets):
         past, truth, target = split_context(windows)
-        pred = self.model(past, target, length=truth.shape[1])
+        pred = self.net(past, target, length=truth.shape[1])
         norm = self.model.norm
         terms = {"pose": (norm(pred) - norm(truth)).abs().mean()}
-        off = torch.as_tensor(offsets, dtype=torch.float32)
+        off = torch.as_tensor(offsets, dtype=torch.float32, device=windows.device)
         off = off[:, None] if off.dim() == 3 else off
         full_pred = torch.cat([past[:, -1:], pred, target[:, :1]], dim=1)
         full_true = torch.cat([past[:, -1:], truth, target[:, :1]], dim=1)
@@ -329,8 +356,56 @@ class _Interrupt:
 
 # ----------------------------------------------------------------------------- the loop
 
+def torch_device(name):
+    """The ``torch.device`` of ``--device`` (``cpu``, ``cuda`` or ``cuda:N``); a clear error
+    when CUDA is asked for and not there."""
+    name = str(name or "cpu")
+    if name != "cpu" and not name.startswith("cuda"):
+        raise ValueError(f"--device: expected cpu or cuda, got {name!r}")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: no CUDA device is available to torch {torch.__version__} "
+                         f"(torch.cuda.is_available() is False); use --device cpu")
+    return torch.device(name)
+
+
+def _on_device(model, device):
+    """``model`` moved to ``device``, with the constants it makes per transition length
+    (blend weights, seam window: CPU tensors made on first use) moved there too."""
+    model = model.to(device)
+    make = getattr(model, "_constant", None)
+    if device.type != "cpu" and make is not None:
+        model._constant = lambda *a, **k: make(*a, **k).to(device)
+    return model
+
+
+def _check_args(args):
+    for k in ("batch", "epochs", "stride", "val_stride", "threads"):
+        if not isinstance(args[k], int) or args[k] < 1:
+            raise ValueError(f"--{k.replace('_', '-')}: expected a positive whole number, got {args[k]!r}")
+    parse_range(args["lengths"], "--lengths")
+
+
+def _prepare_run(out, resume, force, given, args):
+    """``(args, checkpoint or None)``: the run's arguments (a resumed run's own, see
+    :func:`_resume_args`), after refusing an existing run without ``resume`` / ``force``."""
+    last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
+    if resume:
+        if not os.path.exists(last_path):
+            raise FileNotFoundError(f"{last_path}: no checkpoint to resume (--resume)")
+        ckpt = load_checkpoint(last_path)
+        return _resume_args(ckpt, args, given, last_path), ckpt
+    if os.path.isdir(out) and any(os.path.exists(p) for p in (last_path, best_path, log_path)) and not force:
+        raise ValueError(f"{out}: already holds a run (last.pt, best.pt or log.jsonl); use --resume to continue it "
+                         "or --force to start over")
+    return args, None
+
+
 def train(data, out, resume=False, force=False, **overrides):
-    """Train a model; returns the path of the best checkpoint. See the module docstring."""
+    """Train a model; returns the path of the best checkpoint. See the module docstring.
+
+    In a distributed run (the ``torchrun`` variables, :mod:`qtg_export.distributed`)
+    every process calls this with the same arguments: ``batch`` is the global batch, of
+    which each rank cuts and trains on its share; rank 0 alone validates and writes."""
     args = default_args()
     unknown = set(overrides) - set(args)
     if unknown:
@@ -339,33 +414,29 @@ def train(data, out, resume=False, force=False, **overrides):
     args.update(given)
     out = os.fspath(out)
     last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
-    ckpt = None
-    if resume:
-        if not os.path.exists(last_path):
-            raise FileNotFoundError(f"{last_path}: no checkpoint to resume (--resume)")
-        ckpt = load_checkpoint(last_path)
-        args = _resume_args(ckpt, args, given, last_path)
-    elif os.path.isdir(out) and any(os.path.exists(p) for p in (last_path, best_path, log_path)) and not force:
-        raise ValueError(f"{out}: already holds a run (last.pt, best.pt or log.jsonl); use --resume to continue it "
-                         "or --force to start over")
-    for k in ("batch", "epochs", "stride", "val_stride", "threads"):
-        if not isinstance(args[k], int) or args[k] < 1:
-            raise ValueError(f"--{k.replace('_', '-')}: expected a positive whole number, got {args[k]!r}")
+    world = distributed.from_environment()
+    args, ckpt = _prepare_run(out, resume, force, given, args)
+    _check_args(args)
+    part = world.share(args["batch"])
+    device = torch_device(args["device"])
+    if device.type == "cuda" and world.size > 1:
+        device = torch.device("cuda", world.local_rank)
+        torch.cuda.set_device(device)
     lo_len, hi_len = parse_range(args["lengths"], "--lengths")
     torch.set_num_threads(int(args["threads"]))
     torch.manual_seed(args["seed"])
 
     ds = dataset_mod.load(data)
     sampler = Sampler(ds, "train", args)
-    validation = Validation(ds, args)
-    n_train = len(ds.window_index("train", args["stride"]))
+    n_train = count_windows(ds, "train", args["stride"])
     if n_train == 0:
         raise ValueError(f"{data}: no training windows (split 'train' is empty or its clips are too short)")
+    validation = Validation(ds, args) if world.main else None
 
-    model = build(args["model"], **model_kwargs(args, ds))
+    model = _on_device(build(args["model"], **model_kwargs(args, ds)), device)
     opt = torch.optim.Adam(model.parameters(), lr=args["lr"], betas=(args["beta1"], args["beta2"]),
                            weight_decay=args["weight_decay"])
-    rng = np.random.default_rng(args["seed"])
+    rng = np.random.default_rng(args["seed"])  # the one stream every rank draws the global batch from
     epoch, step_in_epoch, global_step, best = 0, 0, 0, float("inf")
     if ckpt is not None:
         if ckpt["model_config"] != model.config:
@@ -376,28 +447,39 @@ def train(data, out, resume=False, force=False, **overrides):
         epoch, step_in_epoch, global_step, best = ckpt["epoch"], ckpt["step_in_epoch"], ckpt["global_step"], ckpt["best"]
         rng.bit_generator.state = ckpt["rng_state"]
         torch.set_rng_state(ckpt["torch_rng"])
-    losses = Losses(model, ds.parents, args)
+    distributed.init(world, device)
+    net = model
+    if world.size > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None,
+                                      forward_sync_buffers=False)
+    losses = Losses(net, ds.parents, args)
     stats = {"root_mean": ds.root_mean.tolist(), "root_std": ds.root_std.tolist()}
-    os.makedirs(out, exist_ok=True)
+    if world.main:
+        os.makedirs(out, exist_ok=True)
 
     def checkpoint(path):
+        if not world.main:
+            return
         ckpt_mod.save({
             "version": CHECKPOINT_VERSION, "kind": args["model"], "model_config": model.config,
-            "model": model.state_dict(), "optimizer": opt.state_dict(), "args": args,
+            "model": {k: v.cpu() for k, v in model.state_dict().items()}, "optimizer": opt.state_dict(), "args": args,
             "epoch": epoch, "step_in_epoch": step_in_epoch, "global_step": global_step, "best": best,
             "best_metric": "mean over val and held-out kinds, lengths 10/30/60 and kinds of MPJPE / interpolation's",
             "rng_state": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "stats": stats,
             "skeleton": {"names": ds.joint_names, "parents": ds.parents.tolist(), "offsets": ds.offsets.tolist()},
             "fps": ds.fps, "data": os.path.basename(str(data)), "license": ds.license, "attribution": ds.attribution,
-            "holdout_kinds": list(ds.holdout_kinds), "world_size": 1,
+            "holdout_kinds": list(ds.holdout_kinds), "world_size": world.size,
         }, path)
 
     steps_per_epoch = int(np.ceil(n_train / args["batch"]))
     bar = None
-    if args["progress"]:
+    if args["progress"] and world.main:
         from tqdm import tqdm
         bar = tqdm(total=args["epochs"], initial=epoch, desc=f"train {args['model']}", unit="epoch")
     t_start = time.perf_counter()
+    t_steps, steps_done = 0.0, 0  # time in training steps this sitting, for the windows per second
     stop = False
     with _Interrupt() as interrupt:
         while epoch < args["epochs"] and not stop:
@@ -407,44 +489,55 @@ def train(data, out, resume=False, force=False, **overrides):
             for group in opt.param_groups:
                 group["lr"] = lr
             while step_in_epoch < steps_per_epoch:
+                t0 = time.perf_counter()
                 length = int(rng.integers(lo_len, hi_len + 1))
-                windows, offsets = sampler.sample(rng, length, args["batch"])
-                loss, terms = losses(torch.as_tensor(windows), offsets)
+                windows, offsets = sampler.sample(rng, length, args["batch"], part)
+                loss, terms = losses(torch.as_tensor(windows, device=device), offsets)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
+                terms["loss"] = float(loss.detach())
+                terms = distributed.mean(world, terms, device)
+                t_steps += time.perf_counter() - t0
+                steps_done += 1
                 step_in_epoch += 1
                 global_step += 1
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + v
-                sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
                 n += 1
                 out_of_time = args["max_minutes"] and (time.perf_counter() - t_start) > 60 * args["max_minutes"]
-                if (args["max_steps"] and global_step >= args["max_steps"]) or out_of_time or interrupt.signal:
+                limit = args["max_steps"] and global_step >= args["max_steps"]
+                if distributed.any_true(world, limit or out_of_time or interrupt.signal, device):
                     stop = True
                     break
             if step_in_epoch >= steps_per_epoch:
                 epoch += 1
                 step_in_epoch = 0
-                model.eval()
-                score, record = validation(model)
-                record = {"epoch": epoch, "step": global_step, "lr": lr, **{k: v / max(n, 1) for k, v in sums.items()},
-                          "score": round(score, 5), **record, "seconds": round(time.perf_counter() - t_start, 1),
-                          "world_size": 1}
-                with open(log_path, "a") as f:
-                    f.write(json.dumps(record) + "\n")
-                if score < best:
-                    best = score
-                    checkpoint(best_path)
-                if bar is not None:
-                    bar.set_postfix(loss=f"{record['loss']:.4f}", score=f"{score:.3f}")
-                    bar.update(1)
+                if world.main:
+                    model.eval()
+                    score, record = validation(model)
+                    record = {"epoch": epoch, "step": global_step, "lr": lr,
+                              **{k: v / max(n, 1) for k, v in sums.items()}, "score": round(score, 5), **record,
+                              "seconds": round(time.perf_counter() - t_start, 1), "world_size": world.size}
+                    with open(log_path, "a") as f:
+                        f.write(json.dumps(record) + "\n")
+                    if score < best:
+                        best = score
+                        checkpoint(best_path)
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{record['loss']:.4f}", score=f"{score:.3f}")
+                        bar.update(1)
             checkpoint(last_path)
     if bar is not None:
         bar.close()
-    if not os.path.exists(best_path):
+    if world.main and not os.path.exists(best_path):
         checkpoint(best_path)
-    if interrupt.signal:
+    distributed.finish(world)
+    if world.main and steps_done:
+        print(f"trained {steps_done} steps in {t_steps:.1f} s: {steps_done * args['batch'] / t_steps:.0f} windows/s "
+              f"({world.size} process{'es' if world.size > 1 else ''} x {args['threads']} thread"
+              f"{'s' if args['threads'] > 1 else ''}, batch {args['batch']}, {device.type})")
+    if world.main and interrupt.signal:
         print(f"stopped by signal {interrupt.signal}: checkpoint {last_path} (epoch {epoch}, step {step_in_epoch} of "
               f"{steps_per_epoch}); continue with --resume")
     return best_path
