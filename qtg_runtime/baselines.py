@@ -1,18 +1,22 @@
 """Classical transition baselines, in NumPy, with the inputs and outputs of
 ``generate_transition`` so that a game can swap them for the network.
 
-Every function takes the world-space context of one or many transitions:
+Every function takes the world-space context of one or many transitions, exactly
+as :meth:`qtg_runtime.Model.generate_transition` does:
 
-* ``past_root`` ``(..., P, 3)`` and ``past_rot`` ``(..., P, J, 4)``: the last
-  ``P`` frames before the transition (``P = 2``; the last one is used, and the
-  last two for velocities),
-* ``target_root`` ``(..., K, 3)`` and ``target_rot`` ``(..., K, J, 4)``: the
-  first ``K`` frames after it (``K = 2``; the first, and the first two for
-  velocities),
+* ``past_root`` ``(..., 2, 3)`` and ``past_rot`` ``(..., 2, J, 4)``: the last
+  2 frames before the transition (the last one is used, and both for velocities),
+* ``target_root`` ``(..., 2, 3)`` and ``target_rot`` ``(..., 2, J, 4)``: the
+  first 2 frames after it (the first, and both for velocities),
 
 where ``rot[..., 0, :]`` is the root's global rotation and the other joints'
-rotations are local (quaternions ``(w, x, y, z)``, :mod:`qtg_runtime.quat`), and
-returns ``(root (..., length, 3), rot (..., length, J, 4))``.
+rotations are local (quaternions ``(w, x, y, z)``, :mod:`qtg_runtime.quat`, any
+scale), and returns ``(root (..., length, 3), rot (..., length, J, 4))``: float64
+if an input is float64, else float32. The arguments are checked by the model's own
+check (:func:`qtg_runtime.validate.check_context`: real dtypes, shapes, the same
+leading dimensions, finite values, no zero-norm quaternion), and ``length`` is a
+whole number of frames from 1 to :data:`qtg_runtime.validate.MAX_LENGTH`; anything
+else is a ``ValueError`` naming the argument.
 
 Time is counted in frames: ``t = 0`` is the last past frame, ``t = length + 1``
 the first target frame, and generated frame ``t = 1 .. length`` sits at the
@@ -24,17 +28,18 @@ import math
 
 import numpy as np
 
-from . import quat
+from . import quat, validate
 
 LENGTH = 30
 
 
 def zero_velocity(past_root, past_rot, target_root, target_rot, length=LENGTH):
     """The last past frame, held for ``length`` frames."""
-    past_root, past_rot, target_root, target_rot, lead = _check(past_root, past_rot, target_root, target_rot, length, 1)
+    dtype = _dtype(past_root, past_rot, target_root, target_rot)
+    past_root, past_rot, target_root, target_rot, lead, length = _check(past_root, past_rot, target_root, target_rot, length)
     root = np.broadcast_to(past_root[..., -1:, :], lead + (length, 3))
     rot = np.broadcast_to(past_rot[..., -1:, :, :], lead + (length,) + past_rot.shape[-2:])
-    return _out(root, rot, past_root)
+    return _out(root, rot, dtype)
 
 
 def interpolation(past_root, past_rot, target_root, target_rot, length=LENGTH):
@@ -42,7 +47,8 @@ def interpolation(past_root, past_rot, target_root, target_rot, length=LENGTH):
     joint rotation (the root's global one included) from the last past frame to
     the first target frame. Exact for a root moving at constant velocity and
     joints turning at constant angular velocity about fixed axes."""
-    past_root, past_rot, target_root, target_rot, lead = _check(past_root, past_rot, target_root, target_rot, length, 1)
+    dtype = _dtype(past_root, past_rot, target_root, target_rot)
+    past_root, past_rot, target_root, target_rot, lead, length = _check(past_root, past_rot, target_root, target_rot, length)
     s = _times(length) / (length + 1.0)
     a, b = past_root[..., -1:, :], target_root[..., :1, :]
     root = a + (b - a) * s[:, None]
@@ -50,7 +56,7 @@ def interpolation(past_root, past_rot, target_root, target_rot, length=LENGTH):
     J = past_rot.shape[-2]
     rot = quat.slerp(np.broadcast_to(qa, lead + (length, J, 4)), np.broadcast_to(qb, lead + (length, J, 4)),
                      np.broadcast_to(s[:, None], lead + (length, J)))
-    return _out(root, _continue_signs(past_rot[..., -1, :, :], rot), past_root)
+    return _out(root, _continue_signs(past_rot[..., -1, :, :], rot), dtype)
 
 
 def inertialization(past_root, past_rot, target_root, target_rot, length=LENGTH, method="quintic", halflife=6.0):
@@ -89,7 +95,8 @@ def inertialization(past_root, past_rot, target_root, target_rot, length=LENGTH,
     """
     if method not in ("quintic", "spring"):
         raise ValueError(f"inertialization method must be 'quintic' or 'spring', not {method!r}")
-    past_root, past_rot, target_root, target_rot, lead = _check(past_root, past_rot, target_root, target_rot, length, 2)
+    dtype = _dtype(past_root, past_rot, target_root, target_rot)
+    past_root, past_rot, target_root, target_rot, lead, length = _check(past_root, past_rot, target_root, target_rot, length)
     T = length + 1.0
     t = _times(length)
     if method == "quintic":
@@ -118,7 +125,7 @@ def inertialization(past_root, past_rot, target_root, target_rot, length=LENGTH,
     dst = quat.mul(quat.from_scaled_angle_axis((tt - T) * wg[..., None, :, :]), r0[..., None, :, :])
     off = decay(x0[..., None, :, :], v0[..., None, :, :], tt)
     rot = quat.normalize(quat.mul(quat.from_scaled_angle_axis(off), dst))
-    return _out(root, _continue_signs(q1, rot), past_root)
+    return _out(root, _continue_signs(q1, rot), dtype)
 
 
 def quintic_offset(x0, v0, t, duration):
@@ -173,41 +180,21 @@ def _continue_signs(last, rot):
     return quat.unroll(seq, axis=-3)[..., 1:, :, :]
 
 
-def _out(root, rot, like):
-    dtype = np.result_type(like.dtype, np.float32) if like.dtype.kind == "f" else np.float64
+def _dtype(*arrays):
+    """The output dtype, as :meth:`qtg_runtime.Model.generate_transition` chooses it:
+    float64 if any input is float64, else float32."""
+    return np.float64 if any(np.asarray(a).dtype == np.float64 for a in arrays) else np.float32
+
+
+def _out(root, rot, dtype):
     return np.array(root, dtype=dtype), np.array(rot, dtype=dtype)
 
 
-def _check(past_root, past_rot, target_root, target_rot, length, frames):
-    """Arrays of the context with their shapes checked; also the broadcast leading shape."""
-    if not isinstance(length, (int, np.integer)) or isinstance(length, bool) or length < 1:
-        raise ValueError(f"length must be a positive number of frames, not {length!r}")
-    arrays = {}
-    for name, value, last in (("past_root", past_root, (3,)), ("past_rot", past_rot, (None, 4)),
-                              ("target_root", target_root, (3,)), ("target_rot", target_rot, (None, 4))):
-        a = np.asarray(value)
-        if a.dtype.kind not in "fiu":
-            raise ValueError(f"{name}: expected a numeric array, got dtype {a.dtype}")
-        want = "(..., F, 3)" if len(last) == 1 else "(..., F, J, 4)"
-        if a.ndim < len(last) + 1 or (last[-1] != a.shape[-1]):
-            raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
-        arrays[name] = a.astype(np.float64) if a.dtype.kind != "f" else a
-    pr, pq, tr, tq = (arrays[k] for k in ("past_root", "past_rot", "target_root", "target_rot"))
-    if pq.shape[-2] != tq.shape[-2]:
-        raise ValueError(f"past_rot has {pq.shape[-2]} joints and target_rot {tq.shape[-2]}: expected the same skeleton")
-    for root_name, root, rot_name, rot in (("past_root", pr, "past_rot", pq), ("target_root", tr, "target_rot", tq)):
-        if root.shape[-2] != rot.shape[-3]:
-            raise ValueError(f"{root_name} has {root.shape[-2]} frames and {rot_name} {rot.shape[-3]}: expected the same")
-        if root.shape[-2] < frames:
-            raise ValueError(f"{root_name}: expected at least {frames} frame(s) of context, got shape {root.shape}")
-    try:
-        lead = np.broadcast_shapes(pr.shape[:-2], pq.shape[:-3], tr.shape[:-2], tq.shape[:-3])
-    except ValueError:
-        raise ValueError(f"the leading (batch) shapes of past_root {pr.shape}, past_rot {pq.shape}, target_root "
-                         f"{tr.shape} and target_rot {tq.shape} do not broadcast") from None
-    J = pq.shape[-2]
-    pr = np.broadcast_to(pr, lead + pr.shape[-2:])
-    tr = np.broadcast_to(tr, lead + tr.shape[-2:])
-    pq = quat.normalize(np.broadcast_to(pq, lead + pq.shape[-3:-2] + (J, 4)))
-    tq = quat.normalize(np.broadcast_to(tq, lead + tq.shape[-3:-2] + (J, 4)))
-    return pr, pq, tr, tq, tuple(lead)
+def _check(past_root, past_rot, target_root, target_rot, length):
+    """The context checked as :meth:`qtg_runtime.Model.generate_transition` checks it
+    (:func:`qtg_runtime.validate.check_context`), as float64 with unit quaternions, and
+    its leading shape."""
+    length = validate.check_length(length)
+    lead = validate.check_context(past_root, past_rot, target_root, target_rot)
+    pr, pq, tr, tq = (np.asarray(a, dtype=np.float64) for a in (past_root, past_rot, target_root, target_rot))
+    return pr, quat.normalize(pq), tr, quat.normalize(tq), lead, length

@@ -1,6 +1,7 @@
 """The classical baselines on hand-made motions whose transitions are known exactly."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -184,9 +185,9 @@ def test_batches_broadcast_and_match_single_calls():
             r, q = fn(*ctx)
             np.testing.assert_allclose(root[i], r, atol=1e-12)
             np.testing.assert_allclose(rot[i], q, atol=1e-12)
-    # A single target broadcast against two pasts.
-    root, _ = baselines.interpolation(batch[0], batch[1], context[2], context[3])
-    assert root.shape == (2, L, 3)
+    # Leading dimensions must be the same, as for the model: no broadcasting.
+    with pytest.raises(ValueError, match=r"target_root: leading \(batch\) dimensions \(\) differ from past_root's \(2,\)"):
+        baselines.interpolation(batch[0], batch[1], context[2], context[3])
 
 
 def test_outputs_are_unit_and_sign_continuous_with_the_past():
@@ -210,8 +211,8 @@ def test_dtype_and_length():
     (lambda c: (c[0][..., :2], *c[1:]), "past_root"),
     (lambda c: (c[0], c[1][..., :3], *c[2:]), "past_rot"),
     (lambda c: (*c[:3], c[3][:, :2]), "joints"),
-    (lambda c: (c[0][:1], *c[1:]), "frames"),
-    (lambda c: (np.stack([c[0]] * 2), np.stack([c[1]] * 3), *c[2:]), "broadcast"),
+    (lambda c: (c[0][:1], *c[1:]), r"past_root: expected shape \(\.\.\., 2, 3\)"),
+    (lambda c: (np.stack([c[0]] * 2), np.stack([c[1]] * 3), *c[2:]), r"past_rot: leading \(batch\) dimensions \(3,\)"),
     (lambda c: (c[0], c[1].astype(str), *c[2:]), "past_rot"),
 ])
 def test_bad_shapes_raise_clear_errors(bad, match):
@@ -228,8 +229,171 @@ def test_bad_options_raise():
         baselines.interpolation(*context, length=0)
     with pytest.raises(ValueError, match="halflife"):
         baselines.inertialization(*context, method="spring", halflife=0.0)
-    with pytest.raises(ValueError, match="at least 2"):
-        baselines.inertialization(context[0][1:], context[1][1:], *context[2:])
-    # Interpolation needs only the last past and the first target frame.
-    root, _ = baselines.interpolation(context[0][1:], context[1][1:], context[2][:1], context[3][:1])
-    assert root.shape == (L, 3)
+    # Two frames on each side for every method, as for the model.
+    for fn in (baselines.inertialization, baselines.interpolation, baselines.zero_velocity):
+        with pytest.raises(ValueError, match=r"past_rot: expected shape \(\.\.\., 2, 3, 4\)"):
+            fn(context[0], context[1][1:], *context[2:])
+
+
+# -- one validation for every entry point (issue 14, item 13) -----------------------------
+
+import qtg_runtime  # noqa: E402
+from hypothesis.extra import numpy as hnp  # noqa: E402
+
+from qtg_runtime import validate  # noqa: E402
+
+ALL = {"interpolation": baselines.interpolation, "inertialization": baselines.inertialization,
+       "spring": lambda *a, **k: baselines.inertialization(*a, method="spring", **k),
+       "zero_velocity": baselines.zero_velocity}
+
+
+def spoil(context, index, where, value):
+    arrays = [np.array(c, dtype=np.float64) for c in context]
+    arrays[index][where] = value
+    return arrays
+
+
+@pytest.mark.parametrize("name", sorted(ALL))
+@pytest.mark.parametrize("index,where,value,match", [
+    (0, (1, 2), np.nan, r"past_root: NaN or inf at index \(1, 2\)"),
+    (1, (0, 1, 3), np.inf, r"past_rot: NaN or inf at index \(0, 1, 3\)"),
+    (2, (0, 0), -np.inf, r"target_root: NaN or inf at index \(0, 0\)"),
+    (3, (1, 2), 0.0, r"target_rot: zero-norm quaternion at frame 1, joint 2"),
+    (1, (0, 0), 1e-7, r"past_rot: zero-norm quaternion at frame 0, joint 0"),
+], ids=["nan root", "inf rot", "-inf target", "zero target quaternion", "tiny past quaternion"])
+def test_bad_values_are_refused_as_by_the_model(name, index, where, value, match):
+    """Item 13: NaN in gave NaN out, a zero quaternion was accepted."""
+    context, _ = split(*fixed_motion())
+    with pytest.raises(ValueError, match=match):
+        ALL[name](*spoil(context, index, where, value))
+
+
+@pytest.mark.parametrize("name", sorted(ALL))
+@pytest.mark.parametrize("length", [0, -1, 1.5, 30.0, True, "30", 10_001, None])
+def test_bad_length_is_refused(name, length):
+    context, _ = split(*fixed_motion())
+    with pytest.raises(ValueError, match=r"length must be a whole number of frames from 1 to 10000, not "):
+        ALL[name](*context, length=length)
+
+
+def test_length_bounds_are_inclusive():
+    context, _ = split(*fixed_motion())
+    assert baselines.interpolation(*context, length=1)[0].shape == (1, 3)
+    assert baselines.zero_velocity(*context, length=np.int64(10_000))[0].shape == (10_000, 3)
+
+
+def test_dtypes_follow_the_model():
+    context, _ = split(*fixed_motion())
+    f32 = [c.astype(np.float32) for c in context]
+    ints = [np.round(c * 100).astype(np.int64) for c in context]
+    for fn in ALL.values():
+        assert fn(*f32)[0].dtype == np.float32
+        assert fn(*context)[0].dtype == np.float64
+        assert fn(*ints)[1].dtype == np.float32
+        assert fn(f32[0], context[1], *f32[2:])[1].dtype == np.float64  # one float64 input: float64
+        with pytest.raises(ValueError, match=r"past_rot: expected real numbers, got dtype complex128"):
+            fn(context[0], context[1].astype(complex), *context[2:])
+        with pytest.raises(ValueError, match=r"target_root: expected real numbers, got dtype bool"):
+            fn(*context[:2], context[2] > 0, context[3])
+
+
+def model_error(context):
+    model = qtg_runtime.load_model()
+    try:
+        model.generate_transition(*context)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def error(fn, context):
+    try:
+        fn(*context)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def unnamed(message):
+    """``message`` without joint names (the model knows its joints' names, the baselines do not)."""
+    if message is None:
+        return None
+    message = re.sub(r"np\.int64\((\d+)\)", r"\1", message)  # the model's batch index is printed as NumPy ints
+    message = re.sub(r"joints: [^)]*\)", "joints: ...)", message)
+    return re.sub(r"joint (\d+) \([^)]*\)", r"joint \1", message)
+
+
+J_MODEL = 21
+shapes = st.sampled_from(["ok", "frames", "joints", "lead", "ndim"])
+values = st.sampled_from(["ok", "nan", "inf", "zero", "huge"])
+
+
+@given(data=st.data(), shape=shapes, value=values, batch=st.sampled_from([(), (1,), (3,), (2, 2)]))
+def test_baselines_accept_and_refuse_exactly_what_the_model_does(data, shape, value, batch):
+    """Generated contexts, good and bad: every baseline raises the model's ValueError, with
+    the model's message, or (when the model accepts the context) returns finite unit
+    quaternions of the model's shapes."""
+    rng = np.random.default_rng(data.draw(st.integers(0, 2 ** 32 - 1), label="seed"))
+    J = J_MODEL
+    arrays = [rng.normal(0, 50, batch + (2, 3)), rng.normal(size=batch + (2, J, 4)),
+              rng.normal(0, 50, batch + (2, 3)), rng.normal(size=batch + (2, J, 4))]
+    k = data.draw(st.integers(0, 3), label="which array")
+    a = arrays[k]
+    if shape == "frames":
+        arrays[k] = a[..., :1, :] if k % 2 == 0 else a[..., :1, :, :]
+    elif shape == "joints" and k % 2:
+        arrays[k] = a[..., :-1, :]
+    elif shape == "lead":
+        arrays[k] = np.stack([a, a])
+    elif shape == "ndim":
+        arrays[k] = a.reshape(-1)
+    if value != "ok" and arrays[k].size:
+        flat = arrays[k].reshape(-1).copy()
+        i = data.draw(st.integers(0, flat.size - 1), label="index")
+        if value == "zero" and k % 2 and arrays[k].ndim >= 2 and arrays[k].shape[-1] == 4:
+            flat[i - i % 4:i - i % 4 + 4] = 0.0
+        else:
+            flat[i] = {"nan": np.nan, "inf": -np.inf, "zero": 0.0, "huge": 1e6}[value]
+        arrays[k] = flat.reshape(arrays[k].shape)
+    expected = unnamed(model_error(arrays))
+    for name, fn in ALL.items():
+        got = unnamed(error(fn, arrays))
+        if shape in ("joints", "ndim") and k == 1:  # the baselines take J from past_rot (the model knows it)
+            assert re.match(r"(past|target)_rot: expected shape \(\.\.\., 2, (J|20), 4\)", got), got
+            assert expected.startswith("past_rot: expected shape"), expected
+            continue
+        assert got == expected, (name, got, expected)
+        if expected is None:
+            root, rot = fn(*arrays)
+            assert root.shape == batch + (L, 3) and rot.shape == batch + (L, J, 4)
+            assert np.isfinite(root).all() and np.isfinite(rot).all()
+            np.testing.assert_allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-6)
+
+
+@st.composite
+def contexts(draw):
+    """Four arrays of nearly the context's shapes (a few are off), of any float values
+    (NaN, inf, zeros, 1e30 included)."""
+    lead = draw(hnp.array_shapes(min_dims=0, max_dims=2, max_side=3))
+    J = draw(st.integers(1, 3))
+    tails = [(2, 3), (2, J, 4), (2, 3), (2, J, 4)]
+    arrays = []
+    for tail in tails:
+        shape = lead + tail if draw(st.integers(0, 9)) else draw(hnp.array_shapes(max_dims=4, max_side=4))
+        dtype = draw(st.sampled_from([np.float64, np.float32]))
+        elements = st.floats(width=32, allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, 1e30, -1e-30])
+        arrays.append(draw(hnp.arrays(dtype, shape, elements=elements)))
+    return arrays
+
+
+@given(arrays=contexts())
+def test_arbitrary_arrays_give_a_value_error_or_a_finite_result(arrays):
+    """Any arrays: a ValueError naming an argument (the shared check), or finite output of
+    unit quaternions."""
+    for fn in ALL.values():
+        try:
+            root, rot = fn(*arrays)
+        except ValueError as e:
+            assert str(e).split(":")[0] in validate.NAMES, str(e)
+            continue
+        assert np.isfinite(root).all() and np.isfinite(rot).all()
