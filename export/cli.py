@@ -16,6 +16,7 @@ import sys
 
 # (name, module under qtg_export, help)
 COMMANDS = [
+    ("calibrate", "calibrate", "fit the safety gate of a trained QTG on held-out kinds of motion"),
     ("export", "exporter", "export a checkpoint to ONNX and to the NumPy weight file"),
     ("check", "exporter", "compare an exported .npz and .onnx pair (and the torch checkpoint)"),
     ("ops", "ops", "count multiply-accumulates per transition of QTG and RTN"),

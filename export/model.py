@@ -42,6 +42,24 @@ from torch import nn
 from qtg_runtime import form
 
 
+def interpolation_line(context, n):
+    """:func:`qtg_runtime.form.interpolation_line` on tensors: ``(B, 4, D)`` -> ``(B, n, D)``."""
+    a, b = context[:, 1], context[:, 2]
+    B = a.shape[0]
+    s = torch.arange(1, n + 1, dtype=context.dtype).reshape(1, n, 1) / (n + 1)
+    qa, qb = a[:, 3:].reshape(B, 1, -1, 4), b[:, 3:].reshape(B, 1, -1, 4)
+    theta = torch.acos((qa * qb).sum(-1).clamp(-1.0, 1.0))
+    sin = torch.sin(theta)
+    near = sin < 1e-6
+    sin = torch.where(near, torch.ones_like(sin), sin)
+    s_j = s.expand(B, n, theta.shape[-1])  # (B, n, J)
+    wa = torch.where(near, 1.0 - s_j, torch.sin((1.0 - s_j) * theta) / sin)
+    wb = torch.where(near, s_j, torch.sin(s_j * theta) / sin)
+    q = wa[..., None] * qa + wb[..., None] * qb
+    root = a[:, None, :3] * (1.0 - s) + b[:, None, :3] * s
+    return torch.cat([root, q.reshape(B, n, -1)], dim=-1)
+
+
 def normalize_quats(pose):
     """Pose vectors ``(..., D)`` with each joint's quaternion scaled to unit length."""
     root, q = pose[..., :3], pose[..., 3:]
@@ -116,9 +134,11 @@ class QTG(nn.Module):
         self.register_buffer("code_std", torch.ones(latent))
         self._constants = {}
 
-    def blend(self, n):
-        """``(n, 4)`` blend weights (:func:`qtg_runtime.form.blend_matrix`)."""
-        return self._constant("blend", n, form.blend_matrix(self.base, n))
+    def blend(self, n, kind=None):
+        """``(n, 4)`` blend weights (:func:`qtg_runtime.form.blend_matrix`) of the model's
+        base blend, or of ``kind``."""
+        kind = kind or self.base
+        return self._constant("blend-" + kind, n, form.blend_matrix(kind, n))
 
     def window(self, n):
         """``(n,)`` seam window (:func:`qtg_runtime.form.seam_window`)."""
@@ -168,10 +188,15 @@ class QTG(nn.Module):
         codes = self.encoder(context)
         y = self.decoder(self.latents(codes, n))
         g = context.new_ones(context.shape[0])
-        if self.base != "none":
-            if self.use_gate:
-                g = torch.sigmoid(self.gate_features(context, y, codes, n) @ self.gate_weight + self.gate_bias)
-            y = y * (self.window(n)[:, None] * g[:, None, None]) + torch.einsum("tk,bkd->btd", self.blend(n), context)
+        if self.base != "none" and self.use_gate:
+            # The gate scales all the model adds to interpolation (the correction, and the
+            # blend's own departure from interpolation): qtg_runtime.form.
+            g = torch.sigmoid(self.gate_features(context, y, codes, n) @ self.gate_weight + self.gate_bias)
+            line = interpolation_line(context, n)
+            y = y * self.window(n)[:, None] + torch.einsum("tk,bkd->btd", self.blend(n), context)
+            y = line + g[:, None, None] * (y - line)
+        elif self.base != "none":
+            y = y * self.window(n)[:, None] + torch.einsum("tk,bkd->btd", self.blend(n), context)
         out = normalize_quats(self.norm.inverse(y))
         return (out, g) if return_confidence else out
 

@@ -458,6 +458,10 @@ def train(data, out, resume=False, force=False, **overrides):
     stats = {"root_mean": ds.root_mean.tolist(), "root_std": ds.root_std.tolist()}
     if world.main:
         os.makedirs(out, exist_ok=True)
+        if force and ckpt is None:  # starting over: the old run's files go (its log is not appended to)
+            for path in (last_path, best_path, log_path):
+                if os.path.exists(path):
+                    os.unlink(path)
 
     def checkpoint(path):
         if not world.main:

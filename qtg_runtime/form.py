@@ -1,6 +1,10 @@
 """The output form of a QTG transition, shared by the training side and the runtime.
 
-A transition of ``N`` frames is ``blend + gate * window * correction``:
+A transition of ``N`` frames is ``blend + window * correction``, or with the safety
+gate ``line + gate * (blend + window * correction - line)``: the gate scales everything
+the model adds to ``line`` (:func:`interpolation_line`), the classical interpolation
+from the last past frame to the first target frame (root lerp, rotations slerp), so at
+``gate = 0`` the result *is* :func:`qtg_runtime.baselines.interpolation`:
 
 * ``blend`` (:func:`blend_matrix`): the classical curve through the context, a weighted
   sum of the 4 context frames ``[past0, past1, target0, target1]``. The network only
@@ -67,6 +71,27 @@ def seam_window(kind, n):
     if kind == "sine":
         return np.sin(np.pi * np.arange(1, n + 1) / (n + 1))
     raise ValueError(f"unknown seam window {kind!r}: use one of {', '.join(WINDOWS)}")
+
+
+def interpolation_line(context, n):
+    """``(B, n, D)``: linear interpolation of the root and slerp of every quaternion from
+    the last past frame to the first target frame of model-space context ``(B, 4, D)``
+    (whose target quaternions are signed nearest the past's, :mod:`qtg_runtime.space`),
+    at ``s = t / (n + 1)``, ``t = 1..n``."""
+    context = np.asarray(context)
+    a, b = context[:, 1], context[:, 2]  # (B, D)
+    s = (np.arange(1, n + 1) / (n + 1))[None, :, None]  # (1, n, 1)
+    B, D = a.shape
+    qa, qb = a[:, 3:].reshape(B, 1, -1, 4), b[:, 3:].reshape(B, 1, -1, 4)
+    theta = np.arccos(np.clip(np.sum(qa * qb, axis=-1), -1.0, 1.0))  # (B, 1, J)
+    sin = np.sin(theta)
+    near = sin < 1e-6
+    sin = np.where(near, 1.0, sin)
+    wa = np.where(near, 1.0 - s, np.sin((1.0 - s) * theta) / sin)  # (B, n, J)
+    wb = np.where(near, s, np.sin(s * theta) / sin)
+    q = wa[..., None] * qa + wb[..., None] * qb  # (B, n, J, 4)
+    root = a[:, None, :3] * (1.0 - s) + b[:, None, :3] * s
+    return np.concatenate([root, q.reshape(B, n, -1)], axis=-1)
 
 
 def time_to_arrival(n, scale):

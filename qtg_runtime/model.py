@@ -583,8 +583,11 @@ def _reference(weights, cfg, context, n):
         if cfg["gate"]:
             features = form.gate_features(context, y * std, codes, std[:3], w["code_mean"], w["code_std"], cfg["time_scale"])
             gate = form.gate(features, w["gate_weight"], w["gate_bias"][0])
-        window = form.seam_window(cfg.get("window", "none"), n)
-        y = y * window[:, None] * gate[:, None, None] + np.einsum("tk,bkd->btd", form.blend_matrix(cfg["base"], n), c)
+        window = form.seam_window(cfg.get("window", "none"), n)[:, None]
+        y = y * window + np.einsum("tk,bkd->btd", form.blend_matrix(cfg["base"], n), c)
+        if cfg["gate"]:
+            line = form.interpolation_line(c, n)
+            y = line + gate[:, None, None] * (y - line)
     y = y * std + mean
     root, q = y[..., :3], y[..., 3:].reshape(y.shape[:-1] + (-1, 4))
     q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-8)
@@ -717,15 +720,17 @@ def _fold_length(base, n):
     #       = (W_d2 a) * std * window + P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean]
     # with u = b_d2 * std: blend @ context is taken in difference form (the large
     # Hermite tangent weights then multiply small numbers), and the per-frame bias
-    # (rank 2) rides in the same product. With a gate the bias is added before the
-    # gate instead (its column of P is 0).
+    # (rank 2) rides in the same product. With a gate the bias is added to the
+    # correction before the window instead (its column of P is 0).
     W = form.blend_matrix(base["base"], n)
     window = form.seam_window(base["window_kind"], n) if base["base"] != "none" else np.ones(n)
     rowsum = W.sum(1)
     bias_col = np.zeros(n) if base["gate"] else window
     P = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, bias_col, 1.0 - rowsum, np.ones(n)], axis=1)  # (n, 7)
+    s = np.arange(1, n + 1) / (n + 1)
     fold = dict(base)
-    for k, v in (("N0", N0), ("N0t", N0.T), ("P", P), ("window", window[:, None])):
+    for k, v in (("N0", N0), ("N0t", N0.T), ("P", P), ("window", window[:, None]),
+                 ("line_s", s[None, :, None]), ("line_1s", (1.0 - s)[None, :, None])):
         fold[k] = _aligned(v)
         fold[k].flags.writeable = False
     if np.all(window == 1.0):
@@ -831,19 +836,22 @@ def _run_fast(f, context, ws, out, gate):
     h1 = dot(ws["z2"], f["dec1"], ws["h1"])
     maximum(h1, multiply(h1, LEAKY_SLOPE, ws["h1_tmp"]), out=h1)
     y = dot(h1, f["dec2"], ws["y"])
-    if f["gate"]:
-        add(y, f["dec_bias"], y)
-        g = _gate(f, context, ws["y_bt"], ws["e"].reshape(B, 4, L))
-        gate[:] = g
-        g = g[:, None, None]
-        multiply(ws["y_bt"], g if f["window"] is None else multiply(f["window"], g), ws["y_bt"])
-    elif f["window"] is not None:
-        multiply(ws["y_bt"], f["window"], ws["y_bt"])
-    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean, pad one].
     subtract(context[:, 1:], context[:, :-1], ws["ext_diff"])
     np.copyto(ws["ext_c1"], context[:, 1])
+    if f["gate"]:
+        add(y, f["dec_bias"], y)
+        gate[:] = _gate(f, context, ws["y_bt"], ws["e"].reshape(B, 4, L))
+    if f["window"] is not None:
+        multiply(ws["y_bt"], f["window"], ws["y_bt"])
+    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean, pad one].
     matmul(f["P"], ws["ext2"], out=ws["blend_out"])
     add(ws["y_add"], ws["blend_out"], ws["y_add"])
+    if f["gate"]:  # y = line + g (y - line): the gate on all the model adds to interpolation
+        line = _interpolation_line(f, context)
+        y_d = ws["y_bt"][..., :D]
+        subtract(y_d, line, y_d)
+        multiply(y_d, gate[:, None, None], y_d)
+        add(y_d, line, y_d)
     # Unit quaternions (the root's columns are divided by 1).
     norm = dot(multiply(y, y, ws["yy"]), f["quat_sum"], ws["norm_j"])
     np.sqrt(norm, norm)
@@ -851,6 +859,26 @@ def _run_fast(f, context, ws, out, gate):
     dot(norm, f["quat_spread"], ws["norm"])
     np.divide(ws["y_d"], ws["norm_d"], out.reshape(B * T, D))
     return out
+
+
+def _interpolation_line(f, context):
+    """:func:`qtg_runtime.form.interpolation_line` with the fold's constant times:
+    ``(B, 4, D)`` float32 -> ``(B, T, D)`` float32."""
+    B, D = context.shape[0], context.shape[2]
+    qa, qb = context[:, 1:2, 3:].reshape(B, 1, -1, 4), context[:, 2:3, 3:].reshape(B, 1, -1, 4)
+    theta = np.arccos(np.clip(_vecdot(qa, qb), -1.0, 1.0))  # (B, 1, J)
+    sin = np.sin(theta)
+    near = sin < 1e-6
+    sin[near] = 1.0
+    s, s1 = f["line_s"], f["line_1s"]
+    wa, wb = np.sin(s1 * theta) / sin, np.sin(s * theta) / sin  # (B, T, J)
+    if near.any():
+        wa = np.where(near, s1, wa)
+        wb = np.where(near, s, wb)
+    line = np.empty((B, s.shape[1], D), np.float32)
+    line[..., :3] = context[:, 1:2, :3] * s1 + context[:, 2:3, :3] * s
+    line[..., 3:] = (wa[..., None] * qa + wb[..., None] * qb).reshape(B, s.shape[1], D - 3)
+    return line
 
 
 def _gate(f, context, y, e):

@@ -1,0 +1,157 @@
+"""The safety gate and variable lengths: the same numbers in torch, the NumPy runtime
+(fast and reference) and ONNX; gate 0 is interpolation; calibration end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import qtg_runtime  # noqa: E402
+from qtg_export import calibrate, checkpoint, exporter, train  # noqa: E402
+from qtg_export.model import QTG, interpolation_line  # noqa: E402
+from qtg_runtime import baselines, form  # noqa: E402
+from qtg_runtime import model as rm  # noqa: E402
+
+
+def gated_torch_model(seed=0, D=87, **kw):
+    """A QTG with random weights everywhere (the decoder's last layer and the gate
+    included), so every term of the output is exercised."""
+    torch.manual_seed(seed)
+    model = QTG(D, latent=16, hidden=32, gru=24, window="sine", gate=True, root_mean=np.array([1.0, 90.0, 20.0]),
+                root_std=np.array([10.0, 3.0, 50.0]), **kw)
+    with torch.no_grad():
+        for p in model.decoder[-1].parameters():
+            p.normal_(std=0.05)
+        model.gate_weight.normal_(std=0.5)
+        model.gate_bias.fill_(0.3)
+        model.code_mean.normal_(std=0.1)
+        model.code_std.uniform_(0.5, 2.0)
+    return model.eval()
+
+
+def npz_of(model, tmp_path):
+    weights = {k: v.numpy() for k, v in model.state_dict().items()}
+    J = (model.config["pose_size"] - 3) // 4
+    meta = dict(kind="qtg", feedback="latent", model_config=model.config, transition_length=model.transition, fps=30.0,
+                normalisation=dict(root_mean=[float(x) for x in model.norm.mean[:3]],
+                                   root_std=[float(x) for x in model.norm.std[:3]]),
+                skeleton=dict(names=[f"j{i}" for i in range(J)], parents=[-1] + list(range(J - 1)),
+                              offsets=[[0.0, 10.0, 0.0]] * J), license="test", attribution="test")
+    path = tmp_path / "gated.npz"
+    rm.save(path, weights, meta)
+    return path
+
+
+def test_gate_features_agree_in_numpy_and_torch():
+    model = gated_torch_model()
+    past, target = exporter.random_windows(6, 87, seed=1)
+    context = torch.cat([torch.from_numpy(past), torch.from_numpy(target)], dim=1)
+    norm = model.norm(context)
+    codes = model.encoder(norm)
+    corr = torch.randn(6, 12, 87) * 0.1
+    got = model.gate_features(norm, corr, codes, 12).detach().numpy()
+    std = model.norm.std.numpy()
+    want = form.gate_features(context.numpy(), corr.numpy() * std, codes.detach().numpy(), std[:3],
+                              model.code_mean.numpy(), model.code_std.numpy(), model.time_scale)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+
+
+def test_interpolation_line_agrees_in_numpy_and_torch():
+    past, target = exporter.random_windows(4, 87, seed=2)
+    context = np.concatenate([past, target], axis=1).astype(np.float64)
+    for n in (1, 9, 60):
+        a = interpolation_line(torch.from_numpy(context), n).numpy()
+        np.testing.assert_allclose(a, form.interpolation_line(context, n), atol=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 10, 30, 60])
+def test_gated_model_is_the_same_in_torch_and_numpy(tmp_path, n):
+    model = gated_torch_model()
+    m = rm.load_model(npz_of(model, tmp_path))
+    past, target = exporter.random_windows(70, 87, seed=3)  # 70: across the runtime's chunk of 64
+    with torch.no_grad():
+        ref, ref_gate = model(torch.from_numpy(past), torch.from_numpy(target), length=n, return_confidence=True)
+    out, gate = m.run(past, target, length=n, return_confidence=True)
+    slow, slow_gate = m.run_reference(past, target, length=n, return_confidence=True)
+    assert 0.05 < float(gate.min()) and float(gate.max()) < 0.999  # the gate is really in play
+    np.testing.assert_allclose(gate, ref_gate.numpy(), atol=1e-5)
+    np.testing.assert_allclose(slow_gate, ref_gate.numpy(), atol=1e-5)
+    np.testing.assert_allclose(out, ref.numpy(), atol=2e-4, rtol=1e-5)
+    np.testing.assert_allclose(slow, ref.numpy(), atol=2e-4, rtol=1e-5)
+    one, one_gate = m.run(past[:1], target[:1], length=n, return_confidence=True)  # batch 1 has its own path
+    np.testing.assert_allclose(one, out[:1], atol=2e-5, rtol=1e-5)
+    np.testing.assert_allclose(one_gate, gate[:1], atol=1e-6)
+
+
+def test_onnx_graphs_of_a_gated_model_match_the_runtime(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    model = gated_torch_model()
+    m = rm.load_model(npz_of(model, tmp_path))
+    past, target = exporter.random_windows(5, 87, seed=4)
+    for n in (12, 30):
+        path = exporter.export_onnx(model, tmp_path / f"g-{n}.onnx", m.meta, length=n)
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        out, conf = sess.run(None, {"past": past, "target": target})
+        ref, gate = m.run(past, target, length=n, return_confidence=True)
+        assert out.shape == (5, n, 87) and conf.shape == (5,)
+        np.testing.assert_allclose(out, ref, atol=2e-4, rtol=1e-5)
+        np.testing.assert_allclose(conf, gate, atol=1e-5)
+        assert exporter.onnx_meta(path)["onnx_length"] == n
+
+
+def test_gate_zero_is_interpolation_exactly(tmp_path):
+    """A gate shut (bias -60) gives the classical interpolation, at every length."""
+    model = gated_torch_model()
+    with torch.no_grad():
+        model.gate_weight.zero_()
+        model.gate_bias.fill_(-60.0)
+    m = rm.load_model(npz_of(model, tmp_path))
+    rng = np.random.default_rng(5)
+    pr = rng.normal(size=(4, 2, 3)) * 20
+    tr = pr + rng.normal(size=(4, 2, 3)) * 40
+    qp = rng.normal(size=(4, 2, 21, 4))
+    qt = qp + rng.normal(size=(4, 2, 21, 4)) * 0.3
+    for n in (1, 8, 30, 60):
+        root, rot, conf = m.generate_transition(pr, qp, tr, qt, length=n, return_confidence=True)
+        b_root, b_rot = baselines.interpolation(pr, qp, tr, qt, length=n)
+        assert np.all(conf < 1e-20)
+        np.testing.assert_allclose(root, b_root, atol=1e-4)
+        np.testing.assert_allclose(np.abs(np.sum(rot * b_rot, axis=-1)), 1.0, atol=1e-6)
+
+
+def test_a_model_without_a_gate_reports_full_confidence():
+    m = qtg_runtime.load_model()
+    past, target = exporter.random_windows(3, m.pose_size, seed=6)
+    _, conf = m.run(past, target, return_confidence=True)
+    if not m.has_gate:
+        np.testing.assert_array_equal(conf, np.ones(3, np.float32))
+    else:
+        assert np.all((conf >= 0) & (conf <= 1))
+
+
+def test_calibration_end_to_end(sample_cache, tmp_path):
+    """Train a few steps, calibrate (soft and hard), export: the weight file has the gate
+    on, reports it, and its confidence is what torch computes."""
+    run = tmp_path / "run"
+    best = train.train(sample_cache, run, max_steps=3, latent=16, hidden=32, gru=24, batch=16, stride=10,
+                       progress=False, val_max_windows=8)
+    for hard in (False, True):
+        out = tmp_path / f"gated-{hard}.pt"
+        cal = calibrate.calibrate(best, sample_cache, out, hard=hard, steps=5, max_windows=16, progress=False)
+        assert cal["kind"] == ("hard" if hard else "soft") and len(cal["weight"]) == len(form.GATE_FEATURES)
+        assert any(k.startswith("holdout/") for k in cal["per_kind"])
+        ckpt = checkpoint.load(out)
+        assert ckpt["model_config"]["gate"] is True
+        weights, meta = exporter.weights_and_meta(ckpt, out)
+        npz = tmp_path / f"gated-{hard}.npz"
+        rm.save(npz, weights, meta)
+        m = rm.load_model(npz)
+        assert m.has_gate and json.loads(json.dumps(m.training["calibration"]))["kind"] == cal["kind"]
+        past, target = exporter.random_windows(4, m.pose_size, seed=7)
+        _, conf = m.run(past, target, return_confidence=True)
+        with torch.no_grad():
+            _, ref = checkpoint.build_model(ckpt)(torch.from_numpy(past), torch.from_numpy(target), return_confidence=True)
+        np.testing.assert_allclose(conf, ref.numpy(), atol=1e-5)
