@@ -33,10 +33,22 @@ _PATH_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, Permis
 def atomic_write_bytes(path, data):
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
     The file gets the usual permissions of a new file (0666 less the umask), not
-    the temporary file's 0600."""
+    the temporary file's 0600. A missing folder, a folder that is a file, or a path
+    that is a folder raise ``FileNotFoundError`` / ``NotADirectoryError`` /
+    ``IsADirectoryError`` naming ``path``."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    # Errors name ``path``, never the temporary file.
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{path}: is a folder, cannot write a file there")
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise NotADirectoryError(f"{path}: {folder} is a file, not a folder")
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"{path}: no folder {folder}")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    except OSError as e:
+        raise type(e)(e.errno, f"{path}: cannot write a file in {folder} ({e.strerror})") from None
     try:
         umask = os.umask(0o22)
         os.umask(umask)

@@ -235,3 +235,25 @@ def test_damaged_dataset_cache_is_a_value_error_naming_it(tmp_path, sample_cache
     with pytest.raises(ValueError, match=r"flipped\.npz: not a QTG dataset cache"):
         dataset.load(bad)
     assert json.loads(str(dataset.load(sample_cache).data["config"]))["transition"] == 30
+
+
+def test_atomic_write_errors_name_the_path_not_the_temporary_file(tmp_path):
+    """Item 10: an error named a temporary '.tmp-xxx' file; '--png afile/x.png' gave a traceback."""
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "folder").mkdir()
+    cases = [(tmp_path / "afile" / "x.png", NotADirectoryError, "is a file, not a folder"),
+             (tmp_path / "missing" / "x.npz", FileNotFoundError, "no folder"),
+             (tmp_path / "folder", IsADirectoryError, "is a folder")]
+    for path, error, words in cases:
+        with pytest.raises(error) as info:
+            files.atomic_write_bytes(path, b"data")
+        assert str(info.value).startswith(f"{path}: ") and words in str(info.value), str(info.value)
+        assert ".tmp-" not in str(info.value)
+    os.chmod(tmp_path / "folder", 0o500)
+    try:
+        if os.access(tmp_path / "folder", os.W_OK):  # root writes anywhere
+            return
+        with pytest.raises(PermissionError, match=r"folder/x\.bin: cannot write a file in"):
+            files.atomic_write_bytes(tmp_path / "folder" / "x.bin", b"data")
+    finally:
+        os.chmod(tmp_path / "folder", 0o700)
