@@ -135,7 +135,7 @@ def test_cache_name_changes_with_config(sample_dir, tmp_path):
     assert a == dataset.cache_name(sample_dir, dataset.Config())
     assert a.endswith(".npz") and f"v{dataset.CACHE_VERSION}" in a
     others = {dataset.cache_name(sample_dir, c) for c in (
-        dataset.Config(transition=20), dataset.Config(fps=60.0), dataset.Config(holdout_kind="run"),
+        dataset.Config(transition=20), dataset.Config(fps=60.0), dataset.Config(holdout_kinds=("run",)),
         dataset.Config(test_fraction=0.2), dataset.Config(joints=["Hips", "Spine"]))}
     assert a not in others and len(others) == 5
     # ... and with the source's content.
@@ -252,7 +252,18 @@ def test_split_is_deterministic_and_by_name():
 def test_clip_kind():
     assert dataset.clip_kind("dataset-2_walk-turn-left_active_001.bvh") == "walk-turn-left"
     assert dataset.clip_kind("/a/b/dataset-2_run_normal_005.bvh.gz") == "run"
-    assert dataset.clip_kind("noname.bvh") == "unknown"
+    assert dataset.clip_kind("noname.bvh") == "noname"  # no pattern: the stem
+    assert dataset.clip_kind("walk_03.bvh") == "walk"  # without its trailing number
+    assert dataset.clip_kind("13_01.bvh") == "unknown"  # only numbers: no kind
+    assert dataset.clip_kind("x_13_01.bvh") == "x"  # the pattern's group has no letter: the stem's words
+    assert dataset.clip_kind("Take 012.BVH") == "Take"
+    assert dataset.clip_kind("a-b.bvh", pattern=r"^(\w+)-") == "a"
+
+
+def test_mirror_kind():
+    assert dataset.mirror_kind("wave-left-hand") == "wave-right-hand"
+    assert dataset.mirror_kind("walk-turn-right") == "walk-turn-left"
+    assert dataset.mirror_kind("run") == "run"
 
 
 def test_nominal_fps():
@@ -293,16 +304,66 @@ def test_cli_prepare_on_the_archive(archive, tmp_path, capsys):
     assert re.search(r"clips loaded in [0-9.]+ s, [0-9.]+ s in all", text)
 
 
-def test_prepare_rejects_mixed_skeletons_and_unknown_joints(sample_clips, tmp_path):
-    folder = tmp_path / "mixed"
+def test_prepare_keeps_each_clips_bone_lengths(sample_clips, tmp_path):
+    """Actors differ in bone length: one cache holds them all, each clip with its own offsets."""
+    folder = tmp_path / "actors"
     folder.mkdir()
     shutil.copy(sample_clips[0], folder / sample_clips[0].name)
     m = bvh.load(sample_clips[1])
     m.offsets = m.offsets.copy()
-    m.offsets[m.index("LowerLeg_L")] *= 1.5  # a longer thigh: another skeleton
+    m.offsets[m.index("LowerLeg_L")] *= 1.5  # a longer thigh
     bvh.save(folder / sample_clips[1].name, m)
-    with pytest.raises(ValueError, match=rf"{re.escape(sample_clips[1].name)}: joint 'LowerLeg_L' has offset"):
+    dataset.prepare(folder, tmp_path / "x.npz", progress=False)
+    ds = dataset.load(tmp_path / "x.npz")
+    j = ds.joint_names.index("LowerLeg_L")
+    i0, i1 = ds.names.index(sample_clips[0].name), ds.names.index(sample_clips[1].name)
+    np.testing.assert_allclose(ds.clip_offsets[i1, j], 1.5 * ds.clip_offsets[i0, j], rtol=1e-6, atol=1e-5)  # written at 6 digits
+    np.testing.assert_allclose(np.delete(ds.clip_offsets[i1], j, axis=0), np.delete(ds.clip_offsets[i0], j, axis=0))
+
+
+def test_prepare_rejects_another_topology_naming_both_files(sample_clips, tmp_path):
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    shutil.copy(sample_clips[0], folder / sample_clips[0].name)
+    m = bvh.load(sample_clips[1])
+    m.names = [("Knee_L" if n == "LowerLeg_L" else n) for n in m.names]
+    bvh.save(folder / sample_clips[1].name, m)
+    first, second = sorted([sample_clips[0].name, sample_clips[1].name])
+    with pytest.raises(ValueError, match=rf"{re.escape(sample_clips[1].name)}: has no joint 'LowerLeg_L', which "
+                                         rf"{re.escape(sample_clips[0].name)} has"):
         dataset.prepare(folder, tmp_path / "x.npz", progress=False)
+
+
+def test_prepare_several_sources_records_source_kind_and_licence(sample_clips, tmp_path):
+    a, b = tmp_path / "loco-a", tmp_path / "loco-b"
+    a.mkdir()
+    b.mkdir()
+    for i, clip in enumerate(sample_clips):
+        shutil.copy(clip, (a if i % 2 else b) / clip.name)
+    (a / "LICENSE").write_text("CC0\n")
+    summary = dataset.prepare([a, b], tmp_path / "c.npz", progress=False, attribution="Studio X")
+    ds = dataset.load(tmp_path / "c.npz")
+    assert set(ds.sources) == {"loco-a", "loco-b"}
+    assert {ds.sources[ds.names.index(c.name)] for c in sample_clips[1::2]} == {"loco-a"}
+    assert ds.license == "CC0" and ds.attribution == "Studio X"
+    assert summary["kinds"]["run"]["source"] == sorted({ds.sources[i] for i in ds.clips(None, "run")})
+    assert sum(summary["kinds"][k][s]["clips"] for k in summary["kinds"] for s in dataset.SPLITS) == len(sample_clips)
+    with pytest.raises(ValueError, match="is in both"):
+        dataset.prepare([a, a], tmp_path / "d.npz", progress=False)
+    dataset.prepare(b, tmp_path / "e.npz", progress=False)
+    assert dataset.load(tmp_path / "e.npz").license == "unspecified"
+
+
+def test_prepare_reports_short_clips_and_empty_splits(sample_clips, tmp_path):
+    m = bvh.load(sample_clips[0])
+    m.rotations, m.positions = m.rotations[:20], m.positions[:20]
+    folder = tmp_path / "short"
+    folder.mkdir()
+    bvh.save(folder / "dataset-2_run_short_001.bvh", m)
+    summary = dataset.prepare(folder, tmp_path / "s.npz", progress=False)
+    assert summary["too_short"] == 1 and summary["kinds"]["run"]["too_short"] == 1
+    assert set(summary["empty_splits"]) >= {"train", "val", "test"} - {dataset.clip_split("dataset-2_run_short_001.bvh", dataset.Config())}
+    assert summary["holdout_kinds_missing"] == list(dataset.DEFAULT_HOLDOUT_KINDS)
     with pytest.raises(ValueError, match="no joint 'Tail'"):
         dataset.prepare(sample_clips[0], tmp_path / "y.npz", dataset.Config(joints=["Hips", "Tail"]), progress=False)
     assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
