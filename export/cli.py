@@ -12,6 +12,7 @@ stays fast.
 
 import argparse
 import importlib
+import math
 import sys
 
 # (name, module under qtg_export, help)
@@ -25,6 +26,64 @@ COMMANDS = [
     ("generate", "generate", "generate a transition between two BVH clips"),
     ("demo", "demo", "run the offline demo on the shipped sample and model"),
 ]
+
+
+# What a user gets wrong (a file, a folder, a value): one line on stderr, exit code 2.
+# Any other exception is a bug of ours and keeps its traceback.
+USER_ERRORS = (ValueError, KeyError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError,
+               FileExistsError)
+
+
+# ----------------------------------------------------------------------------- option types
+# For ``type=`` of argparse options: a bad value is "argument --batch: expected a positive
+# whole number, got '0'", exit code 2, before any work starts.
+
+def _number(text, kind, check, what):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not (math.isfinite(value) and check(value)):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def positive_int(text):
+    """A whole number >= 1."""
+    return _number(text, int, lambda v: v >= 1, "a positive whole number")
+
+
+def non_negative_int(text):
+    """A whole number >= 0."""
+    return _number(text, int, lambda v: v >= 0, "a whole number >= 0")
+
+
+def positive_float(text):
+    """A finite number > 0."""
+    return _number(text, float, lambda v: v > 0, "a positive number")
+
+
+def non_negative_float(text):
+    """A finite number >= 0."""
+    return _number(text, float, lambda v: v >= 0, "a number >= 0")
+
+
+def probability(text):
+    """A number from 0 to 1."""
+    return _number(text, float, lambda v: 0 <= v <= 1, "a number from 0 to 1")
+
+
+def unit_interval_open(text):
+    """A number from 0 up to (not including) 1, as Adam's betas."""
+    return _number(text, float, lambda v: 0 <= v < 1, "a number from 0 up to 1 (not 1)")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line on stderr (exit code 2) that names the option
+    and points to ``--help``, instead of the usage block and the error."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def cmd_prepare(a):
@@ -85,45 +144,45 @@ def add_train_arguments(s):
     s.add_argument("--model", choices=["qtg", "rtn"], default="qtg")
     s.add_argument("--out", required=True, help="run folder (checkpoints last.pt, best.pt and log.jsonl)")
     s.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    s.add_argument("--epochs", type=int)
-    s.add_argument("--batch", type=int)
-    s.add_argument("--lr", type=float)
-    s.add_argument("--beta1", type=float)
-    s.add_argument("--beta2", type=float)
-    s.add_argument("--weight-decay", dest="weight_decay", type=float)
-    s.add_argument("--lr-decay-epochs", dest="lr_decay_epochs", type=int, help="cosine decay of the lr to 0 over this many epochs")
-    s.add_argument("--stride", type=int, help="window stride of the training clips (default 5)")
+    s.add_argument("--epochs", type=positive_int)
+    s.add_argument("--batch", type=positive_int)
+    s.add_argument("--lr", type=positive_float)
+    s.add_argument("--beta1", type=unit_interval_open)
+    s.add_argument("--beta2", type=unit_interval_open)
+    s.add_argument("--weight-decay", dest="weight_decay", type=non_negative_float)
+    s.add_argument("--lr-decay-epochs", dest="lr_decay_epochs", type=positive_int, help="cosine decay of the lr to 0 over this many epochs")
+    s.add_argument("--stride", type=positive_int, help="window stride of the training clips (default 5)")
     s.add_argument("--seed", type=int)
-    s.add_argument("--w-pose", dest="w_pose", type=float, help="weight of the pose-vector MAE (paper loss)")
-    s.add_argument("--w-pos", dest="w_pos", type=float, help="weight of the global position term (m)")
-    s.add_argument("--w-vel", dest="w_vel", type=float, help="weight of the global velocity (seam) term")
-    s.add_argument("--w-recon", dest="w_recon", type=float, help="weight of the auto-encoder term (paper form)")
-    s.add_argument("--latent", type=int)
-    s.add_argument("--hidden", type=int)
-    s.add_argument("--gru", type=int)
+    s.add_argument("--w-pose", dest="w_pose", type=non_negative_float, help="weight of the pose-vector MAE (paper loss)")
+    s.add_argument("--w-pos", dest="w_pos", type=non_negative_float, help="weight of the global position term (m)")
+    s.add_argument("--w-vel", dest="w_vel", type=non_negative_float, help="weight of the global velocity (seam) term")
+    s.add_argument("--w-recon", dest="w_recon", type=non_negative_float, help="weight of the auto-encoder term (paper form)")
+    s.add_argument("--latent", type=positive_int)
+    s.add_argument("--hidden", type=positive_int)
+    s.add_argument("--gru", type=positive_int)
     s.add_argument("--base", choices=["hermite", "lerp", "none"], help="blend the QTG corrects ('none': the paper's form)")
     s.add_argument("--window", choices=["none", "sine"], help="seam window on the QTG correction (default sine, as shipped)")
-    s.add_argument("--threads", type=int, help="torch threads (default 1)")
-    s.add_argument("--max-minutes", dest="max_minutes", type=float, help="stop (with a checkpoint) after this long")
-    s.add_argument("--max-steps", dest="max_steps", type=int, help="stop (with a checkpoint) after this many steps in all")
+    s.add_argument("--threads", type=positive_int, help="torch threads (default 1)")
+    s.add_argument("--max-minutes", dest="max_minutes", type=positive_float, help="stop (with a checkpoint) after this long")
+    s.add_argument("--max-steps", dest="max_steps", type=positive_int, help="stop (with a checkpoint) after this many steps in all")
     s.add_argument("--lengths", help="transition lengths drawn per step, A-B frames (default 5-60)")
-    s.add_argument("--time-scale", dest="time_scale", type=int, help="frames that make 1.0 of the time-to-arrival input (default 30)")
+    s.add_argument("--time-scale", dest="time_scale", type=positive_int, help="frames that make 1.0 of the time-to-arrival input (default 30)")
     s.add_argument("--augment", help="comma-separated: mirror, reverse, tempo, or none (default mirror,reverse,tempo)")
-    s.add_argument("--p-mirror", dest="p_mirror", type=float, help="share of windows mirrored (default 0.5)")
-    s.add_argument("--p-reverse", dest="p_reverse", type=float, help="share of windows played backwards (default 0.25)")
-    s.add_argument("--p-tempo", dest="p_tempo", type=float, help="share of batches at another tempo (default 0.5)")
+    s.add_argument("--p-mirror", dest="p_mirror", type=probability, help="share of windows mirrored (default 0.5)")
+    s.add_argument("--p-reverse", dest="p_reverse", type=probability, help="share of windows played backwards (default 0.25)")
+    s.add_argument("--p-tempo", dest="p_tempo", type=probability, help="share of batches at another tempo (default 0.5)")
     s.add_argument("--tempo", help="tempo range A-B (default 0.8-1.25)")
-    s.add_argument("--val-max-windows", dest="val_max_windows", type=int, help="at most this many windows per validation set")
+    s.add_argument("--val-max-windows", dest="val_max_windows", type=positive_int, help="at most this many windows per validation set")
     s.add_argument("--force", action="store_true", help="start over in an OUT that already holds a run")
     s.add_argument("--device", help="cpu (default) or cuda (cuda:N): where the model trains")
-    s.add_argument("--nproc", type=int, help="train on N processes on this machine (torch.distributed; the batch "
+    s.add_argument("--nproc", type=positive_int, help="train on N processes on this machine (torch.distributed; the batch "
                                              "is split among them); on several machines use torchrun with "
                                              "-m qtg_export.train_entry")
     s.add_argument("--quiet", action="store_true")
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="qtg", description="Neural animation transitions: train, export, evaluate, generate.")
+    p = Parser(prog="qtg", description="Neural animation transitions: train, export, evaluate, generate.")
     from . import __version__
     p.add_argument("--version", action="version", version=f"qtg {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -135,7 +194,7 @@ def build_parser():
                    help="folder of .bvh/.bvh.gz files, a .tar.xz archive of them, or a folder of archives; "
                         "repeat for several sources")
     s.add_argument("--out", required=True, help="output .npz cache")
-    s.add_argument("--transition", type=int, default=30, help="default transition length T in frames (default 30)")
+    s.add_argument("--transition", type=positive_int, default=30, help="default transition length T in frames (default 30)")
     s.add_argument("--holdout-kinds", default=",".join(dataset_defaults.DEFAULT_HOLDOUT_KINDS),
                    help="comma-separated motion kinds held out from training (default %(default)s; '' for none)")
     s.add_argument("--kind-pattern", default=dataset_defaults.KIND_PATTERN,
@@ -152,12 +211,7 @@ def build_parser():
     s.set_defaults(func=cmd_train)
 
     for name, module, help_text in COMMANDS:
-        try:
-            mod = importlib.import_module(f"{__package__}.{module}")
-        except ModuleNotFoundError as e:
-            if e.name != f"{__package__}.{module}":
-                raise
-            continue  # not written yet
+        mod = importlib.import_module(f"{__package__}.{module}")
         s = sub.add_parser(name, help=help_text)
         getattr(mod, f"add_{name}_arguments", getattr(mod, "add_arguments", None))(s)
         s.set_defaults(func=getattr(mod, f"run_{name}", getattr(mod, "run", None)))
@@ -165,13 +219,25 @@ def build_parser():
 
 
 def main(argv=None):
+    """Run ``qtg``; returns the exit code. A user error (:data:`USER_ERRORS`: a bad file,
+    folder or value) is one line ``qtg COMMAND: error: ...`` on stderr and exit code 2;
+    Ctrl-C is one line and 130; anything else is a bug and raises."""
     parser = build_parser()
     a = parser.parse_args(argv)
     try:
         return a.func(a) or 0
-    except (ValueError, FileNotFoundError, KeyError) as e:
-        print(f"qtg {a.command}: error: {e}", file=sys.stderr)
+    except USER_ERRORS as e:
+        print(f"qtg {a.command}: error: {error_line(e)}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"qtg {a.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def error_line(e):
+    """The message of exception ``e`` on one line (a KeyError's without its quotes)."""
+    text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+    return " / ".join(line.strip() for line in str(text).splitlines() if line.strip()) or type(e).__name__
 
 
 if __name__ == "__main__":

@@ -156,26 +156,47 @@ def read_beside(source, names):
 
 
 def iter_sources(source):
-    """Yield ``(name, loader)`` for every ``.bvh`` / ``.bvh.gz`` in a folder or archive,
-    sorted by name; ``loader()`` returns the :class:`~qtg_runtime.bvh.Motion`."""
+    """Yield ``(name, loader)`` for every ``.bvh`` / ``.bvh.gz`` (any letter case) in a
+    folder or archive, sorted by name; ``loader()`` returns the
+    :class:`~qtg_runtime.bvh.Motion`. A damaged archive is a ``ValueError`` naming it; a
+    member that is not gzip or not UTF-8 text a :class:`~qtg_runtime.bvh.BVHError`
+    naming ``archive:member``."""
+    import lzma
+    import zlib
+
     source = os.fspath(source)
+    is_clip = lambda name: name.lower().endswith((".bvh", ".bvh.gz"))  # noqa: E731
     if os.path.isdir(source):
         names = []
-        for root, _, files in os.walk(source):
-            names += [os.path.join(root, f) for f in files if f.endswith((".bvh", ".bvh.gz"))]
+        for root, _, entries in os.walk(source):
+            names += [os.path.join(root, f) for f in entries if is_clip(f)]
         for path in sorted(names):
             yield os.path.basename(path), (lambda p=path: bvh.load(p))
-    elif tarfile.is_tarfile(source):
-        with tarfile.open(source) as tar:
-            members = sorted((m for m in tar.getmembers() if m.isfile() and m.name.endswith((".bvh", ".bvh.gz"))),
-                             key=lambda m: m.name)
-            for m in members:
-                raw = tar.extractfile(m).read()
-                if m.name.endswith(".gz"):
-                    raw = gzip.decompress(raw)
-                text = raw.decode("utf-8")
-                yield os.path.basename(m.name), (lambda t=text, n=f"{source}:{m.name}": bvh.loads(t, n))
-    elif os.path.isfile(source) and source.endswith((".bvh", ".bvh.gz")):
+    elif not os.path.exists(source):
+        raise FileNotFoundError(f"{source}: no such file or folder")
+    elif tarfile.is_tarfile(source) or re.search(r"\.(tar(\.(xz|gz|bz2))?|tgz)$", source.lower()):
+        try:  # (a damaged archive is no tar file to is_tarfile: opening it says what is wrong)
+            with tarfile.open(source) as tar:
+                members = sorted((m for m in tar.getmembers() if m.isfile() and is_clip(m.name)), key=lambda m: m.name)
+                for m in members:
+                    name = f"{source}:{m.name}"
+                    raw = tar.extractfile(m).read()
+                    try:
+                        if m.name.lower().endswith(".gz"):
+                            raw = gzip.decompress(raw)
+                        text = raw.decode("utf-8-sig")
+                    except UnicodeDecodeError as e:
+                        raise bvh.BVHError(name, 0, f"not a UTF-8 text file ({e})") from None
+                    except (OSError, EOFError, zlib.error) as e:  # gzip.BadGzipFile is an OSError
+                        raise bvh.BVHError(name, 0, f"not a readable .gz file ({e})") from None
+                    yield os.path.basename(m.name), (lambda t=text, n=name: bvh.loads(t, n))
+        except (tarfile.TarError, lzma.LZMAError, EOFError, zlib.error) as e:
+            raise ValueError(f"{source}: damaged archive ({type(e).__name__}: {e})") from None
+        except OSError as e:
+            if isinstance(e, (FileNotFoundError, PermissionError)):
+                raise
+            raise ValueError(f"{source}: damaged archive ({type(e).__name__}: {e})") from None
+    elif os.path.isfile(source) and is_clip(source):
         yield os.path.basename(source), (lambda: bvh.load(source))
     else:
         raise ValueError(f"{source}: not a folder, a .tar archive or a .bvh file")
@@ -307,7 +328,12 @@ def _atomic_savez(out, arrays):
     (``ZIP_STORED``, so that they can be memory-mapped), the others deflated."""
     out = os.fspath(out)
     folder = os.path.dirname(os.path.abspath(out))
-    os.makedirs(folder, exist_ok=True)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise NotADirectoryError(f"{out}: cannot make the folder {folder}: a file is in the way") from None
+    if os.path.isdir(out):
+        raise IsADirectoryError(f"{out}: is a folder, cannot write the cache there")
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(out))
     try:
         umask = os.umask(0o22)

@@ -127,7 +127,7 @@ class NpzReader:
         except _PATH_ERRORS:
             raise
         except _DAMAGED as e:
-            raise self.error(f"not a .npz file, or a damaged one ({_why(e)})") from None
+            raise self.error(f"not a zip archive, or a damaged one ({_why(e)})") from None
         self._infos = {}
         for info in self._zip.infolist():
             name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
