@@ -9,6 +9,8 @@ import io
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 
 import numpy as np
 
@@ -40,6 +42,18 @@ def _safe_globals():
     return [scalar, np.dtype, type(np.dtype(np.float64)), type(np.dtype(np.float32)), type(np.dtype(np.int64))]
 
 
+def _damaged_entry(path):
+    """The first entry of a zip-format checkpoint whose data fails its CRC (``torch.load``
+    does not check them: a flipped byte in a weight would load silently), else None."""
+    if not zipfile.is_zipfile(path):
+        return None  # torch.load reports it
+    try:
+        with zipfile.ZipFile(path) as z:
+            return z.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error):
+        return None  # torch.load reports it
+
+
 def load(path, kind=None):
     """A checkpoint dict, loaded safely, or a ValueError naming the file and what is
     wrong (damaged, not a checkpoint, another version, another model kind). The file is
@@ -54,6 +68,9 @@ def load(path, kind=None):
     with tempfile.TemporaryDirectory() as tmp:
         copy = os.path.join(tmp, "checkpoint.pt")
         shutil.copyfile(path, copy)
+        bad = _damaged_entry(copy)
+        if bad:
+            raise ValueError(f"{path}: not a readable QTG checkpoint (damaged: entry {bad!r} fails its CRC check)")
         try:
             with torch.serialization.safe_globals(_safe_globals()):
                 ckpt = torch.load(copy, map_location="cpu", weights_only=True)

@@ -246,7 +246,7 @@ def joint_errors(pred, truth, offsets, parents):
     return np.linalg.norm(gp - gt, axis=-1).mean(axis=(1, 2))
 
 
-@torch.inference_mode()
+@torch.no_grad()  # not inference_mode: the model keeps constants made here, and training uses them later
 def mpjpe_windows(model, windows, offsets, parents, n, batch=1024):
     """``(N,)`` mean per-joint global position error (cm) over the transition frames of
     windows ``(N, n + 4, D)`` on their skeletons ``offsets`` ``(N, J, 3)`` (on the model's device)."""

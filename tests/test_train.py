@@ -8,7 +8,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from qtg_export import dataset, train  # noqa: E402
-from qtg_export.model import QTG, RTN, blend_matrix, global_positions  # noqa: E402
+from qtg_export.model import QTG, RTN, global_positions  # noqa: E402
+from qtg_runtime.form import blend_matrix  # noqa: E402
 from qtg_runtime import space  # noqa: E402
 
 
@@ -95,7 +96,8 @@ def test_resume_continues_exactly(sample_cache, tmp_path):
     train.train(sample_cache, straight, max_steps=4, **SMALL)
     train.train(sample_cache, resumed, max_steps=2, **SMALL)
     w2, ckpt2 = _weights(resumed)
-    assert ckpt2["global_step"] == 2
+    assert ckpt2["global_step"] == 2 and ckpt2["world_size"] == 1
+    assert ckpt2["rng_state"] != _weights(straight)[1]["rng_state"], "the random state is not saved"
     train.train(sample_cache, resumed, resume=True, max_steps=4, progress=False)
     a, _ = _weights(straight)
     b, ckpt = _weights(resumed)
@@ -111,17 +113,17 @@ def test_smoke_training_lowers_the_loss(sample_cache, tmp_path):
     args = dict(train.default_args(), **SMALL)
     torch.manual_seed(0)
     model = QTG(**train.model_kwargs(args, ds))
-    losses = train.Losses(model, ds.offsets, ds.parents, args)
+    losses = train.Losses(model, ds.parents, args)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     with torch.no_grad():
-        first, _ = losses(windows)
+        first, _ = losses(windows, ds.offsets)
     for _ in range(50):
-        loss, _ = losses(windows)
+        loss, _ = losses(windows, ds.offsets)
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        last, _ = losses(windows)
+        last, _ = losses(windows, ds.offsets)
     assert float(last) < 0.85 * float(first)
 
 
@@ -131,7 +133,10 @@ def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
     best = train.train(sample_cache, out, **opts)
     rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert len(rows) == 1 and rows[0]["epoch"] == 1
-    assert np.isfinite(rows[0]["holdout_mpjpe_cm"])
+    assert rows[0]["world_size"] == 1 and rows[0]["step"] == 4  # 49 windows at stride 10, batch 16
+    scores = {k: v for k, v in rows[0].items() if k.endswith("_mpjpe_cm")}
+    assert {"val_30_mpjpe_cm", "holdout_30_mpjpe_cm"} <= set(scores), rows[0]
+    assert all(np.isfinite(v) and v > 0 for v in scores.values()) and np.isfinite(rows[0]["score"])
     model = train.model_from_checkpoint(train.load_checkpoint(best))
     assert model.config["latent"] == 16
 
@@ -139,3 +144,84 @@ def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
 def test_unknown_training_option_is_refused(sample_cache, tmp_path):
     with pytest.raises(ValueError, match="unknown training options"):
         train.train(sample_cache, tmp_path, learning_rate=1)
+
+
+def _old_sampler_windows(ds, args, rng, n, batch):
+    """The windows the sampler drew before mirroring moved per batch: every clip mirrored
+    up front, then cut (no tempo here, so the two orders are the same arithmetic)."""
+    from qtg_export import augment
+
+    sampler = train.Sampler(ds, "train", args)
+    rate, clip, first, mirrored, backwards = sampler.draw(rng, n, batch)
+    assert rate == 1.0
+    pos, rot = np.asarray(ds.data["root_pos"], np.float64), np.asarray(ds.data["rot"], np.float64)
+    twin = augment.mirror_pairs(ds.joint_names)
+    planes = augment.mirror_planes(ds.offsets, ds.parents, twin)
+    m_pos, m_rot = augment.mirror(pos, rot, ds.parents, twin, planes)
+    frames = ds.starts[clip][:, None] + first[:, None] + np.arange(n + 4)
+    p = np.where(mirrored[:, None, None], m_pos[frames], pos[frames])
+    r = np.where(mirrored[:, None, None, None], m_rot[frames], rot[frames])
+    p[backwards], r[backwards] = p[backwards, ::-1], r[backwards, ::-1]
+    p, r, _, _ = space.relativise(p, r)
+    return space.pack(p, r).astype(np.float32)
+
+
+def test_sampler_mirrors_drawn_windows_as_mirroring_whole_clips_does(sample_cache):
+    ds = dataset.load(sample_cache)
+    args = dict(train.default_args(), augment="mirror,reverse")
+    got, offsets = train.Sampler(ds, "train", args).sample(np.random.default_rng(3), 20, 64)
+    want = _old_sampler_windows(ds, args, np.random.default_rng(3), 20, 64)
+    assert got.shape == (64, 24, 3 + 4 * len(ds.joint_names)) and offsets.shape == (64, len(ds.joint_names), 3)
+    gp = space.global_positions(*space.unpack(got.astype(np.float64)), offsets[:, None], ds.parents)
+    wp = space.global_positions(*space.unpack(want.astype(np.float64)), offsets[:, None], ds.parents)
+    assert np.abs(gp - wp).max() < 1e-3  # cm; float32 windows
+
+
+def test_sampler_part_is_that_slice_of_the_whole_batch(sample_cache):
+    ds = dataset.load(sample_cache)
+    sampler = train.Sampler(ds, "train", train.default_args())
+    for seed in range(4):  # tempo, mirror and reverse all drawn in some of these
+        whole, off = sampler.sample(np.random.default_rng(seed), 12, 8)
+        rng = np.random.default_rng(seed)
+        half, off_half = sampler.sample(rng, 12, 8, slice(4, 8))
+        assert np.array_equal(half, whole[4:]) and np.array_equal(off_half, off[4:])
+        rest = np.random.default_rng(seed)
+        sampler.draw(rest, 12, 8)
+        assert rng.random() == rest.random(), "a part must consume the stream as the whole batch does"
+
+
+def test_count_windows_is_the_window_index_length(sample_cache):
+    ds = dataset.load(sample_cache)
+    for stride in (1, 5, 30):
+        for length in (None, 5, 60):
+            assert train.count_windows(ds, "train", stride, length) == len(ds.window_index("train", stride, length))
+
+
+def test_cache_frames_are_memory_mapped(sample_cache, tmp_path):
+    ds = dataset.load(sample_cache)
+    assert isinstance(ds.data["rot"], np.memmap) and isinstance(ds.data["root_pos"], np.memmap)
+    with np.load(sample_cache) as z:
+        assert np.array_equal(z["rot"], ds.data["rot"]) and np.array_equal(z["root_pos"], ds.data["root_pos"])
+        compressed = tmp_path / "compressed.npz"
+        np.savez_compressed(compressed, **{k: z[k] for k in z.files})
+    old = dataset.load(compressed)  # a cache written compressed (before this format) is read into memory
+    assert not isinstance(old.data["rot"], np.memmap)
+    assert np.array_equal(old.data["rot"], ds.data["rot"])
+
+
+def test_a_cache_whose_frames_disagree_with_its_clips_is_refused(sample_cache, tmp_path):
+    with np.load(sample_cache) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["rot"] = arrays["rot"][:-1]
+    bad = tmp_path / "bad.npz"
+    dataset._atomic_savez(bad, arrays)
+    with pytest.raises(ValueError, match=r"bad.npz: not a consistent QTG dataset cache \(root_pos"):
+        dataset.load(bad)
+
+
+def test_a_truncated_mapped_cache_is_refused_naming_it(sample_cache, tmp_path):
+    raw = sample_cache.read_bytes()
+    bad = tmp_path / "cut.npz"
+    bad.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="cut.npz: not a QTG dataset cache"):
+        dataset.load(bad)
