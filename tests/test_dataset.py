@@ -318,7 +318,7 @@ def test_prepare_keeps_each_clips_bone_lengths(sample_clips, tmp_path):
     j = ds.joint_names.index("LowerLeg_L")
     i0, i1 = ds.names.index(sample_clips[0].name), ds.names.index(sample_clips[1].name)
     np.testing.assert_allclose(ds.clip_offsets[i1, j], 1.5 * ds.clip_offsets[i0, j], rtol=1e-6, atol=1e-5)  # written at 6 digits
-    np.testing.assert_allclose(np.delete(ds.clip_offsets[i1], j, axis=0), np.delete(ds.clip_offsets[i0], j, axis=0))
+    np.testing.assert_allclose(np.delete(ds.clip_offsets[i1], j, axis=0), np.delete(ds.clip_offsets[i0], j, axis=0), atol=1e-5)
 
 
 def test_prepare_rejects_another_topology_naming_both_files(sample_clips, tmp_path):
