@@ -409,3 +409,80 @@ def test_plant_on_real_windows(sample_clips, model, legs, method):
         moved = np.linalg.norm(after[:, k, fj] - before[:, k, fj], axis=-1).max()
         step = np.linalg.norm(before[:, k, fj] - before[:, k - 1 if k > 0 else k + 1, fj], axis=-1).max()
         assert moved <= step + 1e-6
+
+
+# ----------------------------------------------------------------------------- the previous implementation
+
+
+def _reference():
+    """tests/feet_reference.py: the previous, slower ``plant`` (loaded by path, not on sys.path)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("feet_reference", Path(__file__).with_name("feet_reference.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return _reference()
+
+
+@pytest.mark.parametrize("method", ["drift", "qtg"])
+def test_plant_equals_the_previous_version(sample_clips, model, legs, reference, method):
+    """On the sample clips' windows, with and without context, both pins, several blends,
+    the FootRig and the plain legs: the same frames as the previous implementation."""
+    R, Q = _windows(sample_clips, model)
+    past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
+    root, rot = _drift(*past, *target, R=R, Q=Q) if method == "drift" else model.generate_transition(*past, *target)
+    rig = feet.prepare(model.offsets, model.parents, legs)
+    for context in (past + target, None):
+        for kw in ({}, {"pin": "start"}, {"blend": 0}, {"blend": 5, "speed_cm": 4.0}):
+            want_root, want = reference.plant(root, rot, model.offsets, model.parents, legs, context=context, **kw)
+            got_root, got = feet.plant(root, rot, model.offsets, model.parents, rig, context=context, **kw)
+            assert np.abs(want - rot).max() > 0.05  # the clean-up did something
+            np.testing.assert_array_equal(got_root, want_root)
+            np.testing.assert_allclose(got, want, atol=1e-7)  # arccos near 1 amplifies rounding
+            assert np.array_equal(got == rot, want == rot)  # the same entries untouched
+    # One window at a time (batch 1, float32) as the model calls it.
+    for i in (0, len(R) // 2):
+        ctx = tuple(a[i] for a in past + target)
+        want = reference.plant(root[i], rot[i], model.offsets, model.parents, legs, context=ctx)[1]
+        got = feet.plant(root[i].astype(np.float32), rot[i].astype(np.float32), model.offsets, model.parents,
+                         rig, context=tuple(a.astype(np.float32) for a in ctx))[1]
+        assert got.dtype == np.float32
+        np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+@given(st.integers(0, 2 ** 32 - 1), st.booleans(), st.booleans(), st.sampled_from(["mean", "start"]),
+       st.integers(0, 4))
+def test_pin_offsets_equal_the_previous_version(seed, fixed_start, fixed_end, pin, blend):
+    """Random walks of two legs that often rest: the same displacements as before."""
+    rng = np.random.default_rng(seed)
+    N = int(rng.integers(2, 25))
+    rest = rng.random((2, N, 2, 1)) < 0.6
+    walk = np.cumsum(np.where(rest, rng.normal(0, 0.5, (2, N, 2, 3)), rng.normal(0, 5, (2, N, 2, 3))), axis=1)
+    walk[..., 1] = np.where(rest[..., 0], 0.5, 8.0) + rng.random((2, N, 2))
+    pos = np.stack([walk, walk + [0.0, -0.3, 12.0]], axis=-2)  # (2 batch, N, S=2, ankle/toe, 3)
+    toes = [True, bool(seed % 2)]
+    kw = dict(blend=blend, fixed_start=fixed_start, fixed_end=fixed_end, toes=toes, pin=pin)
+    want = _reference().pin_offsets(pos, None, **kw)
+    np.testing.assert_allclose(feet.pin_offsets(pos, None, **kw), want, atol=1e-9)
+
+
+def test_leg_ik_equals_the_previous_version(reference):
+    rng = np.random.default_rng(7)
+    rot = quat.normalize(rng.normal(size=(200, 5, 4)))
+    parents, offsets = _leg_skeleton()
+    local = np.broadcast_to(offsets, rot.shape[:-1] + (3,)).copy()
+    g_rot, g_pos = skeleton.forward_kinematics(rot, local, parents)
+    target = g_pos[:, 3] + rng.normal(0, 20, (200, 3))
+    target[:10] = g_pos[:10, 3]  # no move
+    target[10:20] = g_pos[10:20, 1] + 500.0  # out of reach
+    args = rot[:, 1:4], quat.to_matrix(g_rot[:, 1:3]), g_pos[:, 1], g_pos[:, 2], g_pos[:, 3], target
+    # (Angles near 0 are arccos of cosines near 1: rounding of 1e-16 gives 1e-8.)
+    np.testing.assert_allclose(feet.leg_ik(*args), reference.leg_ik(*args), atol=1e-7)
+    for got, want in zip(feet.two_bone_ik(*args[2:]), reference.two_bone_ik(*args[2:])):
+        np.testing.assert_allclose(got, want, atol=1e-7)
