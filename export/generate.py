@@ -2,6 +2,7 @@
 
     qtg generate --from A.bvh:FRAME --to B.bvh:FRAME --out OUT.bvh [--place align|keep]
     qtg generate --clip C.bvh --at FRAME --out OUT.bvh
+    qtg generate --pairs LIST --out FOLDER [--jobs N]   (many: see qtg_export.pairs)
 
 Frames (0-based frame numbers of the file as it is, ``-1`` the last):
 
@@ -291,6 +292,10 @@ def add_generate_arguments(p):
     p.add_argument("--gif", metavar="OUT.gif", help="also write the transition played back as an animated GIF")
     p.add_argument("--every", type=int, default=5, help="in the strip, draw a still every N generated frames (default 5)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files (never an input file)")
+    batch = p.add_argument_group("many transitions")
+    batch.add_argument("--pairs", metavar="LIST", help="a text file of lines 'A.bvh:FRAME B.bvh:FRAME [OUT.bvh]': "
+                                                     "make them all, batched, into the folder --out")
+    batch.add_argument("--jobs", type=int, default=1, metavar="N", help="with --pairs: N processes (default 1)")
 
 
 def from_files(model, a_path, a_frame, b_path=None, b_frame=0, place_mode="align", method="qtg", within=False,
@@ -372,6 +377,12 @@ def _check_arguments(a):
 
 
 def run_generate(a):
+    if a.pairs:
+        from . import pairs
+
+        return pairs.run_pairs(a)
+    if a.jobs != 1:
+        raise ValueError("--jobs goes with --pairs")
     _check_arguments(a)
     scale = a.scale if a.scale is not None else UNITS[a.units or "cm"]
     within = a.clip is not None

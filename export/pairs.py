@@ -1,0 +1,208 @@
+"""``qtg generate --pairs LIST --out FOLDER``: many transitions, batched through the runtime.
+
+LIST is a text file, one transition a line (``#`` starts a comment; blank lines are
+skipped; fields separated by spaces, tabs or commas)::
+
+    A.bvh:FRAME  B.bvh:FRAME  [OUT.bvh]
+
+with the meaning of ``--from`` / ``--to`` (A's last past frame, default its last;
+B's first target frame, default 0). Relative clip paths are relative to LIST's folder,
+relative OUT names to FOLDER; without OUT the name is ``A-FRAME_to_B-FRAME.bvh``.
+
+Every clip is loaded once. The transitions are made in three steps: each pair's
+context is taken by :func:`qtg_runtime.rig.transition` up to the model call, the model
+runs once per ``--batch`` of contexts (``Model.generate_transition`` on ``(P, 2, ...)``
+arrays), and :func:`qtg_runtime.rig.transition` puts each result on its clip's skeleton:
+the files are the ones ``qtg generate --from A:F --to B:F`` writes. ``--jobs N`` splits
+the list over N processes.
+"""
+
+import os
+import re
+
+import numpy as np
+
+from qtg_runtime import rig
+
+from . import generate
+
+
+class _Captured(Exception):
+    """Raised by :class:`_Recorder` to stop :func:`qtg_runtime.rig.transition` at the model call."""
+
+    def __init__(self, context):
+        super().__init__("context captured")
+        self.context = context
+
+
+class _Recorder:
+    """A model that records the context it is given and stops the transition there."""
+
+    def __init__(self, model):
+        self._model = model
+
+    def __getattr__(self, name):
+        return getattr(self._model, name)
+
+    def generate_transition(self, past_root, past_rot, target_root, target_rot, length=None):
+        raise _Captured((past_root, past_rot, target_root, target_rot))
+
+
+class _Replay(_Recorder):
+    """A model that answers with a result computed before (in a batch)."""
+
+    def __init__(self, model, result):
+        super().__init__(model)
+        self._result = result
+
+    def generate_transition(self, past_root, past_rot, target_root, target_rot, length=None):
+        return self._result
+
+
+def read_list(path):
+    """``[(line number, A path, A frame, B path, B frame, out or None)]`` of a pairs list."""
+    generate.check_input(path, "--pairs")
+    folder = os.path.dirname(os.path.abspath(path))
+    here = lambda p: p if os.path.isabs(p) else os.path.join(folder, p)  # noqa: E731
+    rows = []
+    with open(path, encoding="utf-8") as f:
+        for number, line in enumerate(f, 1):
+            fields = [x for x in re.split(r"[\s,]+", line.split("#", 1)[0].strip()) if x]
+            if not fields:
+                continue
+            if len(fields) not in (2, 3):
+                raise ValueError(f"{path}:{number}: expected 'A.bvh:FRAME B.bvh:FRAME [OUT.bvh]', got {line.strip()!r}")
+            where = f"{path}:{number}:"
+            a, fa = generate.parse_spec(fields[0], -1, where)
+            b, fb = generate.parse_spec(fields[1], 0, where)
+            out = fields[2] if len(fields) == 3 else None
+            if out is not None:
+                generate._check_suffix(out, (".bvh", ".bvh.gz"), where)
+            rows.append((number, here(a), fa, here(b), fb, out))
+    if not rows:
+        raise ValueError(f"--pairs {path}: no pairs (lines 'A.bvh:FRAME B.bvh:FRAME [OUT.bvh]')")
+    return rows
+
+
+def default_name(a, fa, b, fb):
+    stem = lambda p: re.sub(r"\.bvh(\.gz)?$", "", os.path.basename(p), flags=re.IGNORECASE)  # noqa: E731
+    return f"{stem(a)}-{fa}_to_{stem(b)}-{fb}.bvh"
+
+
+def plan(rows, folder):
+    """``[(A, FA, B, FB, out path)]``: each row with its output path under ``folder``."""
+    out = []
+    for _, a, fa, b, fb, name in rows:
+        name = name or default_name(a, fa, b, fb)
+        out.append((a, fa, b, fb, name if os.path.isabs(name) else os.path.join(folder, name)))
+    return out
+
+
+class Clips:
+    """Clips loaded once each: ``get(path) -> (motion at the model's rate, frame scale, model joints)``."""
+
+    def __init__(self, model, scale=1.0, joint_map=None):
+        self.model, self.scale, self.joint_map, self.cache = model, scale, joint_map, {}
+
+    def get(self, path):
+        if path not in self.cache:
+            motion, frame_scale = generate.load_clip(path, self.model.fps, self.scale)
+            idx = generate.model_indices(motion, self.model.joint_names, path, self.joint_map, self.model)
+            self.cache[path] = motion, frame_scale, idx
+        return self.cache[path]
+
+
+def transitions(model, jobs, place="align", method="qtg", length=None, scale=1.0, joint_map=None, batch=256,
+                progress=None):
+    """Make and write the transitions ``jobs`` ``[(A, FA, B, FB, out)]``; returns the count.
+    ``progress(n)`` is called as each batch is written."""
+    clips = Clips(model, scale, joint_map)
+    done = 0
+    for start in range(0, len(jobs), batch):
+        chunk = jobs[start:start + batch]
+        items, contexts = [], []
+        for a_path, fa, b_path, fb, out in chunk:
+            A, a_scale, a_idx = clips.get(a_path)
+            B, b_scale, b_idx = clips.get(b_path)
+            ka = generate.frame_number(fa, a_scale, A.frames, generate.PAST - 1, 0, a_path, "A")
+            kb = generate.frame_number(fb, b_scale, B.frames, 0, generate.TARGET - 1, b_path, "B")
+            items.append((A, ka, B, kb, a_idx, b_idx, out))
+            contexts.append(_context(model, A, ka, B, kb, place, method, length, a_idx, b_idx))
+        results = _generate(model, method, length, contexts)
+        for (A, ka, B, kb, a_idx, b_idx, out), result in zip(items, results):
+            r = rig.transition(_Replay(model, result), A, ka, B, kb, place, "qtg", length, a_idx, b_idx)
+            generate.save_bvh(out, rig.scale_motion(r["motion"], 1.0 / scale), out)
+        done += len(chunk)
+        if progress:
+            progress(len(chunk))
+    return done
+
+
+def check_frames(clips, jobs):
+    """Load every clip of ``jobs`` and check every frame number (a ValueError names the
+    clip and the range)."""
+    for a_path, fa, b_path, fb, _ in jobs:
+        A, a_scale, _ = clips.get(a_path)
+        B, b_scale, _ = clips.get(b_path)
+        generate.frame_number(fa, a_scale, A.frames, generate.PAST - 1, 0, a_path, "A")
+        generate.frame_number(fb, b_scale, B.frames, 0, generate.TARGET - 1, b_path, "B")
+
+
+def _context(model, A, ka, B, kb, place, method, length, a_idx, b_idx):
+    """The ``(past_root, past_rot, target_root, target_rot)`` the runtime gives the generator."""
+    try:
+        rig.transition(_Recorder(model), A, ka, B, kb, place, "qtg", length, a_idx, b_idx)
+    except _Captured as c:
+        return c.context
+    raise RuntimeError("rig.transition did not call the model")  # pragma: no cover
+
+
+def _generate(model, method, length, contexts):
+    """``[(root (T, 3), rot (T, J, 4))]``: one generator call on the stacked contexts."""
+    gen, _ = rig.generator(model, method, length)
+    stacked = [np.stack(parts) for parts in zip(*contexts)]
+    root, rot = gen(*stacked)
+    return list(zip(root, rot))
+
+
+def _job(args):
+    """One process of ``--jobs``: ``(model path, jobs, options)`` -> count."""
+    model_path, jobs, options = args
+    return transitions(generate.load_model(model_path), jobs, **options)
+
+
+def run_pairs(a):
+    """``qtg generate --pairs``."""
+    for flag, value in (("--from", a.src), ("--to", a.dst), ("--clip", a.clip), ("--png", a.png), ("--gif", a.gif)):
+        if value:
+            raise ValueError(f"--pairs makes its transitions from the list: leave out {flag}")
+    if a.jobs < 1:
+        raise ValueError(f"--jobs: expected a positive whole number, got {a.jobs}")
+    if os.path.isfile(a.out):
+        raise ValueError(f"--out {a.out}: with --pairs, --out is a folder, and this is a file")
+    scale = a.scale if a.scale is not None else generate.UNITS[a.units or "cm"]
+    jobs = plan(read_list(a.pairs), a.out)
+    inputs = {p for job in jobs for p in job[0:3:2]}
+    for p in inputs:
+        generate.check_input(p, "--pairs clip")
+    generate.check_outputs([("--pairs output", job[4]) for job in jobs], list(inputs) + [a.pairs, a.model], a.force)
+    joint_map = rig.load_joint_map(a.joint_map) if a.joint_map else None
+    options = dict(place=a.place, method=a.method, length=a.length, scale=scale, joint_map=joint_map)
+    model = generate.load_model(a.model)
+    check_frames(Clips(model, scale, joint_map), jobs)  # every clip and frame, before anything is written
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="transitions", unit="pair", disable=getattr(a, "quiet", False))
+    if a.jobs == 1:
+        transitions(model, jobs, progress=bar.update, **options)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        size = max(1, min(64, -(-len(jobs) // a.jobs)))
+        parts = [jobs[i:i + size] for i in range(0, len(jobs), size)]
+        with ProcessPoolExecutor(a.jobs) as pool:
+            for n in pool.map(_job, [(a.model, part, options) for part in parts]):
+                bar.update(n)
+    bar.close()
+    print(f"wrote {len(jobs)} transitions to {a.out}")
+    return 0
