@@ -43,7 +43,7 @@ import threading
 
 import numpy as np
 
-from . import files, form, space
+from . import files, form, quat, skeleton, space, validate
 
 FORMAT = "qtg-weights"
 FORMAT_VERSION = 2
@@ -61,6 +61,9 @@ _CACHED_SIZES = 4
 # width of the widest SIMD loads): a batch-1 call took ~8% longer when the step
 # matrix started 16 bytes past one, as plain (16-byte aligned) allocations may.
 _ALIGN = 64
+# Context frames farther apart than this (cm, 10 km) are refused: float32 model space
+# would lose the motion (and overflow towards 1e38).
+MAX_DISTANCE_CM = 1e6
 
 
 # ----------------------------------------------------------------------------- file format
@@ -346,10 +349,14 @@ class Model:
         if past.shape[:-2] != target.shape[:-2]:
             raise ValueError(f"past {past.shape} and target {target.shape}: the leading (batch) dimensions differ")
         lead = past.shape[:-2]
-        context = np.concatenate((past.reshape(-1, 2, D), target.reshape(-1, 2, D)), axis=1, dtype=np.float32)
-        if not math.isfinite(np.add.reduce(context, None)):
-            _check_finite(past, "past")
-            _check_finite(target, "target")
+        with np.errstate(over="ignore"):  # float64 values beyond float32's range become inf: refused below
+            context = np.concatenate((past.reshape(-1, 2, D), target.reshape(-1, 2, D)), axis=1, dtype=np.float32)
+            finite = math.isfinite(np.add.reduce(context, None))
+        if not finite:
+            validate.check_finite(past, "past")
+            validate.check_finite(target, "target")
+        if not finite or (context.size and np.abs(context[..., :3]).max() > MAX_DISTANCE_CM):
+            _too_far(context, lead)
         return context, lead
 
     def _forward(self, context, n):
@@ -398,10 +405,10 @@ class Model:
         J, D = self.num_joints, self.pose_size
         T = self._length(length)
         pr, qp, tr, qt = (np.asarray(a) for a in (past_root, past_rot, target_root, target_rot))
-        lead = _lead_shape("past_root", pr, (2, 3), None)
-        _lead_shape("past_rot", qp, (2, J, 4), lead, self.joint_names)
-        _lead_shape("target_root", tr, (2, 3), lead)
-        _lead_shape("target_rot", qt, (2, J, 4), lead, self.joint_names)
+        lead = validate.lead_shape("past_root", pr, (2, 3), None)
+        validate.lead_shape("past_rot", qp, (2, J, 4), lead, self.joint_names)
+        validate.lead_shape("target_root", tr, (2, 3), lead)
+        validate.lead_shape("target_rot", qt, (2, J, 4), lead, self.joint_names)
         dtype = np.float64 if np.dtype(np.float64) in (pr.dtype, qp.dtype, tr.dtype, qt.dtype) else np.float32
         B = math.prod(lead)
         if B == 0:
@@ -414,40 +421,38 @@ class Model:
         root[:, :2, :3] = pr.reshape(B, 2, 3)
         root[:, 2:, :3] = tr.reshape(B, 2, 3)
         root[:, :, 3:] = rot[:, :, 0]
-        if not (math.isfinite(np.add.reduce(rot, None)) and math.isfinite(np.add.reduce(root, None))):
-            for name, a in (("past_root", pr), ("past_rot", qp), ("target_root", tr), ("target_rot", qt)):
-                _check_finite(a, name)
-        norm2 = _vecdot(rot, rot)  # (B, 4, J)
-        if norm2.min() < 1e-12:
-            b, f, j = np.argwhere(norm2 < 1e-12)[0]
-            where = f"frame {f % 2}, joint {j} ({self.joint_names[j]})" + (f", batch item {np.unravel_index(b, lead)}" if lead else "")
-            raise ValueError(f"{'past_rot' if f < 2 else 'target_rot'}: zero-norm quaternion at {where}")
+        with np.errstate(over="ignore", invalid="ignore"):  # a sum of huge values may overflow: checked below
+            finite = math.isfinite(np.add.reduce(rot, None)) and math.isfinite(np.add.reduce(root, None))
+        if not finite:
+            for name, a in zip(validate.NAMES, (pr, qp, tr, qt)):
+                validate.check_finite(a, name)
+        with np.errstate(over="ignore"):
+            norm2 = _vecdot(rot, rot)  # (B, 4, J)
+        if not math.isfinite(norm2.max()):  # quaternions of huge scale: rescale them first (any scale is allowed)
+            rot /= np.abs(rot).max(axis=-1, keepdims=True)
+            root[:, :, 3:] = rot[:, :, 0]
+            norm2 = _vecdot(rot, rot)
+        if norm2.min() < validate.MIN_NORM2:
+            validate.check_nonzero_quaternions(qp, "past_rot", self.joint_names, lead)
+            validate.check_nonzero_quaternions(qt, "target_rot", self.joint_names, lead)
         context, frame = _to_model_space(root, rot, norm2)
+        if np.abs(context[..., :3]).max() > MAX_DISTANCE_CM:
+            _too_far(context, lead)
         out, gate = self._forward(context, T)
         out = _to_world(out, frame, dtype)
         result = out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))
         return result + (gate.reshape(lead),) if return_confidence else result
 
 
-def _lead_shape(name, a, tail, lead, joint_names=None):
-    """Check ``a``'s trailing shape ``tail`` and its leading shape (``lead``, or any when
-    None); returns the leading shape."""
-    if a.dtype.kind not in "fiu":
-        raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
-    n = a.ndim - len(tail)
-    if n < 0 or a.shape[n:] != tail:
-        what = ("root positions (cm) of 2 frames" if tail[-1] == 3 else
-                f"(w, x, y, z) quaternions of 2 frames x {tail[1]} joints: {', '.join(joint_names[:3])}, ...")
-        raise ValueError(f"{name}: expected shape (..., {', '.join(map(str, tail))}) ({what}), got {a.shape}")
-    if lead is not None and a.shape[:n] != lead:
-        raise ValueError(f"{name}: leading (batch) dimensions {a.shape[:n]} differ from past_root's {lead}")
-    return a.shape[:n]
-
-
-def _check_finite(a, name):
-    if not np.isfinite(a).all():
-        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
-        raise ValueError(f"{name}: NaN or inf at index {idx}")
+def _too_far(context, lead):
+    """The ValueError for context frames too far apart (model space, float32)."""
+    with np.errstate(invalid="ignore"):
+        b, f = (int(i) for i in np.argwhere(~(np.abs(context[..., :3]).max(axis=-1) <= MAX_DISTANCE_CM))[0])
+    name = "past_root" if f < 2 else "target_root"
+    where = f"frame {f % 2}" + (f", batch item {tuple(int(i) for i in np.unravel_index(b, lead))}" if lead else "")
+    d = float(np.linalg.norm(context[b, f, :3].astype(np.float64)))
+    raise ValueError(f"{name}: {where} is {d:.3g} cm from the first past frame's ground point; the model works on "
+                     f"context frames within {MAX_DISTANCE_CM:.0e} cm of each other")
 
 
 # ----------------------------------------------------------------------------- world <-> model space
@@ -483,14 +488,30 @@ _vecdot = getattr(np, "vecdot", _einsum_vecdot)  # np.vecdot (numpy >= 2.0) is o
 def _heading_trig(q0):
     """``(B, 5)`` ``[cos a, cos a/2, sin a, sin a/2, 1]`` of the heading angle ``a`` of root
     rotations ``q0`` ``(B, 4)`` (any scale): ``a = atan2(fx, fz)`` of the ground-plane
-    forward axis they give. One rotation is done on Python floats (a few NumPy calls
-    cost more than the arithmetic)."""
+    forward axis they give, as :func:`qtg_runtime.skeleton.heading_angle` (which turns
+    towards the up axis's heading where the forward axis is steep). One rotation is done
+    on Python floats (a few NumPy calls cost more than the arithmetic)."""
     if len(q0) == 1:
         w, x, y, z = q0[0].tolist()
-        a = math.atan2(2.0 * (x * z + w * y), w * w - x * x - y * y + z * z)
+        n2 = w * w + x * x + y * y + z * z
+        fx, fz = 2.0 * (x * z + w * y) / n2, (w * w - x * x - y * y + z * z) / n2
+        steep = 1.0 - math.hypot(fx, fz) / skeleton.STEEP
+        if steep > 0.0:  # forward nearly vertical: the rare, careful way
+            v = skeleton.ground_heading_vector(*_axes(q0 / math.sqrt(n2)))[0]
+            fx, fz = float(v[0]), float(v[1])
+        a = math.atan2(fx, fz)
         return np.array([[math.cos(a), math.cos(0.5 * a), math.sin(a), math.sin(0.5 * a), 1.0]])
-    f = _vecdot((q0 @ _HEADING).reshape(len(q0), 2, 4), q0[:, None])  # (fx, fz)
+    f = _vecdot((q0 @ _HEADING).reshape(len(q0), 2, 4), q0[:, None]) / _vecdot(q0, q0)[:, None]  # (fx, fz), unit
+    steep = np.hypot(f[:, 0], f[:, 1]) < skeleton.STEEP
+    if steep.any():
+        f[steep] = skeleton.ground_heading_vector(*_axes(q0[steep] / np.linalg.norm(q0[steep], axis=-1, keepdims=True)))
     return np.cos(np.arctan2(f[:, :1], f[:, 1:]) * _TRIG_SCALE + _TRIG_SHIFT)
+
+
+def _axes(q):
+    """Forward (+Z) and up (+Y) axes ``(B, 3)`` each of unit quaternions ``q`` ``(B, 4)``."""
+    n = len(q)
+    return (quat.rotate(q, np.broadcast_to(skeleton.FORWARD, (n, 3))), quat.rotate(q, np.broadcast_to(skeleton.UP, (n, 3))))
 
 
 def _to_model_space(root, rot, norm2):

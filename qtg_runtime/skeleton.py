@@ -54,10 +54,33 @@ def heading(root_rot, forward=FORWARD):
     return quat.from_angle_axis(heading_angle(root_rot, forward), UP)
 
 
+# Where the forward axis's ground projection is shorter than this (the root faces
+# within ~14 degrees of straight up or down), the heading turns smoothly towards the
+# one the root's up axis gives, instead of spinning on a tiny projection.
+STEEP = 0.25
+
+
+def ground_heading_vector(f, u):
+    """The ground-plane direction ``(..., 2)`` (x, z) a root faces, from where its forward
+    axis ``f`` ``(..., 3)`` and its up axis ``u`` ``(..., 3)`` point: ``f``'s projection,
+    plus, when that is short (a root facing nearly straight up or down), ``-f_y`` times
+    ``u``'s projection, weighted ``1 - |f_xz| / STEEP`` (so exactly ``f``'s projection
+    otherwise). Lying face down, that is where the head points; the heading is continuous
+    through straight up and down."""
+    fxz = np.stack([f[..., 0], f[..., 2]], axis=-1)
+    uxz = np.stack([u[..., 0], u[..., 2]], axis=-1)
+    w = np.maximum(0.0, 1.0 - np.linalg.norm(fxz, axis=-1) / STEEP)[..., None]
+    return fxz - w * f[..., 1:2] * uxz
+
+
 def heading_angle(root_rot, forward=FORWARD):
-    """The heading of :func:`heading` as an angle about the up axis, ``(...)``."""
-    f = quat.rotate(quat.normalize(root_rot), np.broadcast_to(forward, np.shape(root_rot)[:-1] + (3,)))
-    return np.arctan2(f[..., 0], f[..., 2]) - np.arctan2(forward[0], forward[2])
+    """The heading of :func:`heading` as an angle about the up axis, ``(...)``: of the
+    ground-plane projection of where ``root_rot`` sends ``forward``, turned towards where
+    it sends :data:`UP` when that projection is short (:func:`ground_heading_vector`)."""
+    q = quat.normalize(root_rot)
+    shape = np.shape(root_rot)[:-1] + (3,)
+    v = ground_heading_vector(quat.rotate(q, np.broadcast_to(forward, shape)), quat.rotate(q, np.broadcast_to(UP, shape)))
+    return np.arctan2(v[..., 0], v[..., 1]) - np.arctan2(forward[0], forward[2])
 
 
 def remove_heading(root_rot, forward=FORWARD):

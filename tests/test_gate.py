@@ -9,7 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import qtg_runtime  # noqa: E402
-from qtg_export import calibrate, checkpoint, exporter, train  # noqa: E402
+from qtg_export import calibration, checkpoint, exporter, train  # noqa: E402
 from qtg_export.model import QTG, interpolation_line  # noqa: E402
 from qtg_runtime import baselines, form  # noqa: E402
 from qtg_runtime import model as rm  # noqa: E402
@@ -140,7 +140,7 @@ def test_calibration_end_to_end(sample_cache, tmp_path):
                        progress=False, val_max_windows=8)
     for hard in (False, True):
         out = tmp_path / f"gated-{hard}.pt"
-        cal = calibrate.calibrate(best, sample_cache, out, hard=hard, steps=5, max_windows=16, progress=False)
+        cal = calibration.calibrate(best, sample_cache, out, hard=hard, steps=5, max_windows=16, progress=False)
         assert cal["kind"] == ("hard" if hard else "soft") and len(cal["weight"]) == len(form.GATE_FEATURES)
         assert any(k.startswith("holdout/") for k in cal["per_kind"])
         ckpt = checkpoint.load(out)

@@ -640,3 +640,43 @@ print("ok")
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_extreme_but_finite_inputs_are_refused_or_computed_never_nan(model):
+    """Issue 14 item 8: a target 1e20 cm away overflowed float32 model space, quaternions
+    scaled by 1e160 overflowed their norms; both gave NaN with only RuntimeWarnings."""
+    rng = np.random.default_rng(0)
+    pr = rng.normal(size=(2, 3)) * 10
+    tr = pr + [0.0, 0.0, 150.0]
+    q = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (2, 21, 1)) + rng.normal(size=(2, 21, 4)) * 0.05
+    with pytest.raises(ValueError, match=r"target_root: frame 0 is 1e\+20 cm from the first past frame"):
+        model.generate_transition(pr, q, tr + [0.0, 0.0, 1e20], q)
+    with pytest.raises(ValueError, match="past: NaN or inf|within"):
+        model.run(np.full((1, 2, 87), 1e40), np.zeros((1, 2, 87)))
+    with np.errstate(all="raise"):
+        root, rot = model.generate_transition(pr, q * 1e160, tr, q * 1e-3)
+    ref_root, ref_rot = model.generate_transition(pr, q, tr, q)
+    assert np.isfinite(root).all() and np.isfinite(rot).all()
+    np.testing.assert_allclose(root, ref_root, atol=1e-3)
+    np.testing.assert_allclose(np.abs(np.sum(rot * ref_rot, axis=-1)), 1.0, atol=1e-5)
+    # far from the world origin is fine: only distances between the context frames matter
+    shift = np.array([1e7, 0.0, -1e7])  # on the ground, 100 km away (the height is kept in model space)
+    far_root, _ = model.generate_transition(pr + shift, q, tr + shift, q)
+    np.testing.assert_allclose(far_root - shift, ref_root, atol=1e-6)  # float64 in, float64 out
+
+
+def test_root_facing_straight_down_is_stable(model):
+    """Issue 14 item 12: a first past frame whose root faces straight down moved the
+    output root by 29 cm on a 1e-12 change."""
+    rng = np.random.default_rng(1)
+    down = quat.from_angle_axis(np.pi / 2, np.array([1.0, 0.0, 0.0]))
+    q = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (2, 21, 1)) + rng.normal(size=(2, 21, 4)) * 0.05
+    q[:, 0] = down
+    pr = np.array([[0.0, 20.0, 0.0], [0.0, 20.0, 1.0]])
+    tr = pr + [0.0, 0.0, 40.0]
+    a, _ = model.generate_transition(pr, q, tr, q)
+    for axis in np.eye(3):
+        q2 = q.copy()
+        q2[0, 0] = quat.mul(quat.from_angle_axis(1e-12, axis), down)
+        b, _ = model.generate_transition(pr, q2, tr, q)
+        assert np.abs(a - b).max() < 1e-3

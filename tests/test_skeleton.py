@@ -93,8 +93,8 @@ def test_heading_of_rotation_about_y_is_its_angle(a, tilt):
 def test_remove_heading_faces_forward(q):
     q = q / np.linalg.norm(q)
     f = quat.rotate(q, skeleton.FORWARD)
-    if np.hypot(f[0], f[2]) < 1e-4:
-        return  # forward axis (nearly) vertical: the heading is undefined
+    if np.hypot(f[0], f[2]) < skeleton.STEEP:
+        return  # forward axis steep: the heading leans on the up axis (test_heading_is_continuous_through_vertical)
     r = skeleton.remove_heading(q)
     fr = quat.rotate(r, skeleton.FORWARD)
     assert abs(fr[0]) < 1e-9 and fr[2] > 0.0, "forward axis must project onto +Z"
@@ -132,3 +132,26 @@ def test_ancestors_and_connected_subtree():
     # 4 and 6 meet at the root: 5 links 6, 1 and 3 link 4.
     assert skeleton.connected(parents, [6, 4]) == [0, 1, 3, 4, 5, 6]
     assert skeleton.connected(parents, [4]) == [4] and skeleton.connected(parents, []) == []
+
+
+def test_heading_is_continuous_through_vertical():
+    """Issue 14 item 12: a root facing straight down (or up) used to spin its heading on a
+    1e-12 change; now a tiny change of the rotation makes a tiny change of the heading,
+    and lying face down the character faces where its head points."""
+    down = quat.from_angle_axis(np.pi / 2, np.array([1.0, 0.0, 0.0]))  # +Z forward -> -Y: face down, head along +Z
+    assert abs(skeleton.heading_angle(down)) < 1e-9
+    rng = np.random.default_rng(0)
+    for base in (down, quat.from_angle_axis(-np.pi / 2, np.array([1.0, 0.0, 0.0])),
+                 quat.mul(quat.from_angle_axis(1.0, skeleton.UP), down)):
+        a0 = skeleton.heading_angle(base)
+        for _ in range(50):
+            axis = rng.normal(size=3)
+            tiny = quat.from_angle_axis(1e-9, axis / np.linalg.norm(axis))
+            a = skeleton.heading_angle(quat.mul(tiny, base))
+            assert abs(np.angle(np.exp(1j * (a - a0)))) < 1e-6
+        # and across the whole steep cap: a small turn, a small change
+        for angle in np.linspace(-0.5, 0.5, 41):
+            tilt = quat.from_angle_axis(angle, np.array([1.0, 0.0, 0.0]))
+            b = skeleton.heading_angle(quat.mul(tilt, base))
+            c = skeleton.heading_angle(quat.mul(quat.from_angle_axis(angle + 1e-6, np.array([1.0, 0.0, 0.0])), base))
+            assert abs(np.angle(np.exp(1j * (b - c)))) < 1e-4
