@@ -24,6 +24,7 @@ The top level imports only numpy, the standard library and ``qtg_runtime``.
 import json
 import os
 import shutil
+import sys
 import tempfile
 
 import numpy as np
@@ -206,6 +207,8 @@ def add_export_arguments(p):
                         "an ONNX graph has one length; the NumPy runtime takes any")
     p.add_argument("--no-check", dest="check", action="store_false",
                    help="skip the comparison of the written files (done when both are written)")
+    p.add_argument("--data", help="clips of the model's skeleton (a cache, or BVH files) to check on "
+                                  "(default: the bundled sample, when it is of the model's skeleton)")
 
 
 def _need(module, extra):
@@ -217,46 +220,96 @@ def _need(module, extra):
         raise ValueError(f"this needs {module}: pip install '.[{extra}]'") from None
 
 
+def _outputs(a):
+    """``[(kind, length, path)]`` of every file ``qtg export`` is asked to write, checked:
+    none may be an input or another output."""
+    outputs = []
+    if a.npz:
+        outputs.append(("npz", None, a.npz))
+    if a.onnx:
+        outputs.append(("onnx", None, a.onnx))
+        lengths = [x.strip() for x in a.onnx_lengths.split(",") if x.strip()]
+        for x in lengths:
+            if not x.isdigit():
+                raise ValueError(f"--onnx-lengths: {x!r} is not a whole number of frames")
+            n = form.check_length(int(x), "--onnx-lengths")
+            outputs.append(("onnx", n, length_path(a.onnx, n)))
+    seen = {os.path.realpath(a.checkpoint): "the checkpoint"}
+    for _, _, path in outputs:
+        real = os.path.realpath(path)
+        if real in seen:
+            raise ValueError(f"{path}: is also {seen[real]}; every output needs a file of its own")
+        if os.path.isdir(path):
+            raise ValueError(f"{path}: is a folder, expected a file name")
+        seen[real] = f"an output ({path})"
+    return outputs
+
+
 def run_export(a):
+    """Write every file to a temporary folder beside its target, check them, and only
+    then move them into place: a failed check leaves nothing behind."""
     if not a.npz and not a.onnx:
         raise ValueError("give --npz OUT.npz and/or --onnx OUT.onnx")
     _need("torch", "train")
     if a.onnx:
         _need("onnx", "onnx")
+    outputs = _outputs(a)
     ckpt = load_checkpoint(a.checkpoint)
     weights, meta = weights_and_meta(ckpt, a.checkpoint)
     meta = dict(meta, format=runtime_model.FORMAT, format_version=runtime_model.FORMAT_VERSION,
                 weights_sha256=runtime_model.weights_hash(weights))
-    if a.npz:
-        runtime_model.save(a.npz, weights, meta)
-        runtime_model.load_model(a.npz)  # read back: every check the runtime makes
-        print(f"wrote {a.npz} ({os.path.getsize(a.npz) / 1e6:.2f} MB, sha256 {meta['weights_sha256'][:16]}...)")
-    if a.onnx:
-        tm = torch_from_checkpoint(ckpt)
-        extra = [form.check_length(int(x), "--onnx-lengths") for x in a.onnx_lengths.split(",") if x.strip()]
-        for n, path in [(None, a.onnx)] + [(n, length_path(a.onnx, n)) for n in extra]:
-            export_onnx(tm, path, meta, length=n)
-            print(f"wrote {path} ({os.path.getsize(path) / 1e6:.2f} MB, opset {OPSET}, length {n or tm.transition})")
-    if a.npz and a.onnx and a.check:
-        report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint)
-        print(format_report(report))
-        if not report["ok"]:
-            return 1
+    for _, _, path in outputs:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    staging = tempfile.mkdtemp(prefix=".qtg-export-", dir=os.path.dirname(os.path.abspath(outputs[0][2])))
+    try:
+        staged = [(kind, n, path, os.path.join(staging, f"{i}-{os.path.basename(path)}")) for i, (kind, n, path) in enumerate(outputs)]
+        tm = torch_from_checkpoint(ckpt) if a.onnx else None
+        for kind, n, path, tmp in staged:
+            if kind == "npz":
+                runtime_model.save(tmp, weights, meta)
+                runtime_model.load_model(tmp)  # read back: every check the runtime makes
+            else:
+                export_onnx(tm, tmp, meta, length=n)
+        if a.npz and a.onnx and a.check:
+            npz_tmp = next(t for k, _, _, t in staged if k == "npz")
+            onnx_tmp = next(t for k, n, _, t in staged if k == "onnx" and n is None)
+            report = crosscheck(npz_tmp, onnx_tmp, checkpoint=a.checkpoint, data=a.data)
+            print(format_report(report))
+            if not report["ok"]:
+                print("qtg export: the check failed: nothing written", file=sys.stderr)
+                return 1
+        for kind, n, path, tmp in staged:
+            os.replace(tmp, path)
+            size = os.path.getsize(path) / 1e6
+            if kind == "npz":
+                print(f"wrote {path} ({size:.2f} MB, sha256 {meta['weights_sha256'][:16]}...)")
+            else:
+                print(f"wrote {path} ({size:.2f} MB, opset {OPSET}, length {n or tm.transition})")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return 0
 
 
 # ----------------------------------------------------------------------------- cross-check
 
-def sample_windows(n=64, seed=0):
-    """``(past (n, 2, D), target (n, 2, D))`` real context windows of the sample clips
-    (the first ``n`` windows of the prepared sample at stride 10, repeated if fewer)."""
+def sample_windows(n=64, seed=0, data=None, joints=None):
+    """``(past (n, 2, D), target (n, 2, D))`` real context windows (random ones of the clips
+    at stride 10, repeated if fewer) of ``data`` (a dataset cache, or BVH clips prepared
+    into a temporary one on the model joints ``joints``; default: the bundled sample)."""
     from . import dataset
 
-    with tempfile.TemporaryDirectory() as tmp:
-        out = os.path.join(tmp, "sample.npz")
-        dataset.prepare(SAMPLE_DIR, out, dataset.Config(), progress=False)
-        ds = dataset.load(out)
+    if data is not None and str(data).endswith(".npz"):
+        ds = dataset.load(data)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "sample.npz")
+            dataset.prepare(data or SAMPLE_DIR, out, dataset.Config(joints=joints), progress=False)
+            ds = dataset.load(out)
+    if joints is not None and list(ds.joint_names) != list(joints):
+        raise ValueError(f"{data}: its joints {ds.joint_names[:3]}... are not the model's {list(joints)[:3]}...")
     w = ds.windows(None, stride=10)
+    if not len(w):
+        raise ValueError(f"{data or SAMPLE_DIR}: no windows of {ds.window_length} frames to check on")
     rng = np.random.default_rng(seed)
     w = w[rng.permutation(len(w))[:n]] if len(w) >= n else w[np.arange(n) % len(w)]
     return np.ascontiguousarray(w[:, :space.PAST]), np.ascontiguousarray(w[:, -space.TARGET:])
@@ -309,10 +362,12 @@ def compare(outputs, offsets, parents, root_std):
     return res
 
 
-def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
-    """Run every available engine on random and real windows; returns a report dict
-    with ``rows`` (inputs, engine pair, pose diff in model units, root diff in cm, joint
-    position diff in cm), ``engines``, ``skipped`` (what could not run, and why), ``ok``."""
+def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=None):
+    """Run every available engine on random windows and on real windows of the model's
+    skeleton (``data``: a cache or BVH clips of it; by default the bundled sample when the
+    model has its joints, else none); returns a report dict with ``rows`` (inputs, engine
+    pair, pose diff in model units, root diff in cm, joint position diff in cm),
+    ``engines``, ``skipped`` (what could not run, and why), ``ok``."""
     model = runtime_model.load_model(npz)
     D = model.pose_size
     engines = {"numpy": lambda p, t: model.run(p, t, return_confidence=True)}
@@ -343,9 +398,14 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
     except ImportError:
         skipped["torch"] = "torch is not installed"
     rows = []
-    for kind in ("random", "real"):
+    kinds = ["random"]
+    if data is not None or _sample_fits(model):
+        kinds.append("real")
+    else:
+        skipped["real windows"] = "the bundled sample is not of this model's skeleton; give --data with clips of it"
+    for kind in kinds:
         if kind == "real":
-            past_all, target_all = sample_windows(max(batches), seed)
+            past_all, target_all = sample_windows(max(batches), seed, data, model.joint_names)
         else:
             past_all, target_all = random_windows(max(batches), D, seed)
         for B in batches:
@@ -374,6 +434,18 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0):
     return dict(rows=rows, engines=list(engines), skipped=skipped, ok=ok, npz=os.fspath(npz), onnx=os.fspath(onnx_path))
 
 
+def _sample_fits(model):
+    """Whether the bundled sample clips have the model's joints and parents."""
+    from qtg_runtime import bvh
+
+    first = sorted(f for f in os.listdir(SAMPLE_DIR) if f.endswith(".bvh.gz"))[0]
+    clip = bvh.load(os.path.join(SAMPLE_DIR, first))
+    if not set(model.joint_names) <= set(clip.names):
+        return False
+    idx = [clip.index(n) for n in model.joint_names]
+    return all(clip.parents[idx[j]] == idx[p] for j, p in enumerate(model.parents) if p >= 0)
+
+
 def format_report(report):
     lines = [f"{'inputs':14s} {'engines':24s} {'pose (model units)':>18s} {'root (cm)':>10s} {'joints (cm)':>12s}"]
     for case, pair, dp, dr, dg in report["rows"]:
@@ -390,12 +462,14 @@ def add_check_arguments(p):
     p.add_argument("npz", help="exported NumPy weight file")
     p.add_argument("onnx", help="exported ONNX graph")
     p.add_argument("--checkpoint", help="the checkpoint they came from (else torch is rebuilt from the .npz)")
+    p.add_argument("--data", help="clips of the model's skeleton (a cache, or BVH files) for the real windows "
+                                  "(default: the bundled sample, when it is of the model's skeleton)")
 
 
 def run_check(a):
     for path in (a.npz, a.onnx):
         if not os.path.exists(path):
             raise FileNotFoundError(f"{path}: no such file")
-    report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint)
+    report = crosscheck(a.npz, a.onnx, checkpoint=a.checkpoint, data=a.data)
     print(format_report(report))
     return 0 if report["ok"] else 1

@@ -179,3 +179,38 @@ def test_shipped_files_are_small_and_paired():
     assert os.path.getsize(npz) < 2_000_000 and os.path.getsize(onnx_path) < 2_000_000
     model = rm.load_model(npz)
     assert exporter.onnx_meta(onnx_path)["weights_sha256"] == model.sha256
+
+
+def test_export_refuses_an_output_that_is_an_input_or_another_output(ds, tmp_path, capsys):
+    """Issue 14 item 2: `--npz runE/best.pt` destroyed the checkpoint; `--npz X --onnx X`
+    wrote both to one file."""
+    ckpt, _ = make_checkpoint(ds)
+    path = tmp_path / "best.pt"
+    torch.save(ckpt, path)
+    before = path.read_bytes()
+    assert cli.main(["export", str(path), "--npz", str(path)]) == 2
+    assert "is also the checkpoint" in capsys.readouterr().err
+    assert cli.main(["export", str(path), "--npz", str(tmp_path / "x"), "--onnx", str(tmp_path / "x")]) == 2
+    assert "every output needs a file of its own" in capsys.readouterr().err
+    assert path.read_bytes() == before and not (tmp_path / "x").exists()
+
+
+def test_export_creates_folders_and_checks_another_skeleton(tmp_path, capsys):
+    """Issue 13.2: exporting a model of another rig checked it on windows of the bundled
+    sample (and failed); output folders had to exist."""
+    mean, std = [0.0, 90.0, 0.0], [20.0, 5.0, 40.0]  # like random_windows' roots
+    model = QTG(3 + 4 * 5, latent=8, hidden=16, gru=8, window="sine", root_mean=np.array(mean), root_std=np.array(std))
+    with torch.no_grad():
+        torch.nn.init.normal_(model.decoder[-1].weight, std=0.02)
+    ckpt = dict(version=CHECKPOINT_VERSION, kind="qtg", model_config=dict(model.config), model=model.state_dict(),
+                args={}, epoch=1, global_step=1, stats=dict(root_mean=mean, root_std=std),
+                skeleton=dict(names=["a", "b", "c", "d", "e"], parents=[-1, 0, 1, 2, 3], offsets=[[0.0, 1.0, 0.0]] * 5),
+                fps=30.0, license="CC0", attribution="test rig")
+    torch.save(ckpt, tmp_path / "rig.pt")
+    out = tmp_path / "new" / "folder"
+    assert cli.main(["export", str(tmp_path / "rig.pt"), "--npz", str(out / "m.npz"), "--onnx", str(out / "m.onnx"),
+                     "--onnx-lengths", "10"]) == 0
+    text = capsys.readouterr().out
+    assert "real windows" in text and "give --data" in text  # said, not silently skipped
+    assert sorted(p.name for p in out.iterdir()) == ["m-10.onnx", "m.npz", "m.onnx"]
+    assert rm.load_model(out / "m.npz").license == "CC0"
