@@ -203,114 +203,146 @@ def foot_contacts(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM):
     return np.concatenate([contact, pad], axis=-2) | np.concatenate([pad, contact], axis=-2)
 
 
-# ----------------------------------------------------------------------------- constant matrices
-# At batch 1 the cost of :func:`plant` is the number of NumPy calls, not the arithmetic:
-# small products are done as one 2-D matrix product with a constant matrix each.
-
-
-def _pairs_matrix(pairs, width):
-    """``(width, 2 * len(pairs))``: ``x @ m`` lists ``x[i]`` then ``x[j]`` of each pair."""
-    m = np.zeros((width, 2 * len(pairs)))
-    for p, (i, j) in enumerate(pairs):
-        m[i, p] = m[j, len(pairs) + p] = 1.0
-    return m
-
+# ----------------------------------------------------------------------------- small kernels
+# At batch 1 the cost of :func:`plant` is the number of NumPy calls; at batch 64 it is
+# NumPy's per-row overhead on tiny trailing axes. So the kernels below work on arrays
+# whose components come first (``(3, ...)`` vectors, ``(3, 3, ...)`` matrices, ``(4, ...)``
+# quaternions (w, x, y, z)) and whose long item axes come last, in few calls each.
 
 # Rotation matrix (row-major) and squared norm of a quaternion from its products q_i q_j.
-_QPAIRS = [(0, 0), (1, 1), (2, 2), (3, 3), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
-_QPICK = _pairs_matrix(_QPAIRS, 4)
-_QQ = np.zeros((10, 10))
-for _col, _terms in enumerate([{0: 1, 1: 1, 2: -1, 3: -1}, {7: 2, 6: -2}, {8: 2, 5: 2},
+_QI, _QJ = np.array([[0, 1, 2, 3, 0, 0, 0, 1, 1, 2], [0, 1, 2, 3, 1, 2, 3, 2, 3, 3]])
+_QQ = np.zeros((10, 10))  # (entry, product)
+for _row, _terms in enumerate([{0: 1, 1: 1, 2: -1, 3: -1}, {7: 2, 6: -2}, {8: 2, 5: 2},
                                {7: 2, 6: 2}, {0: 1, 1: -1, 2: 1, 3: -1}, {9: 2, 4: -2},
                                {8: 2, 5: -2}, {9: 2, 4: 2}, {0: 1, 1: -1, 2: -1, 3: 1}, {0: 1, 1: 1, 2: 1, 3: 1}]):
     for _p, _v in _terms.items():
-        _QQ[_p, _col] = _v
-# Hamilton product a * b = (a @ _MUL).reshape(4, 4) @ b.
-_MUL = np.zeros((4, 4, 4))
-for _i, _j, _k, _s in [(0, 0, 0, 1), (1, 1, 0, -1), (2, 2, 0, -1), (3, 3, 0, -1),
-                       (0, 1, 1, 1), (1, 0, 1, 1), (2, 3, 1, 1), (3, 2, 1, -1),
-                       (0, 2, 2, 1), (1, 3, 2, -1), (2, 0, 2, 1), (3, 1, 2, 1),
-                       (0, 3, 3, 1), (1, 2, 3, 1), (2, 1, 3, -1), (3, 0, 3, 1)]:
-    _MUL[_i, _k, _j] = _s  # a_i b_j contributes _s to component k
-_MUL = _MUL.reshape(4, 16)
-# The leg's vectors U = (ab, bc, ac, at), flat (12,): the cross products ac x ab, ac x at.
-_XPAIRS = [(6 + i, 3 * v + j) for v in (0, 3) for i, j in ((1, 2), (2, 0), (0, 1), (2, 1), (0, 2), (1, 0))]
-_XPICK = _pairs_matrix(_XPAIRS, 12)
-_XSUM = np.zeros((12, 6))
-for _p in range(12):
-    _XSUM[_p, 3 * (_p // 6) + _p % 3] = 1.0 if _p % 6 < 3 else -1.0
-# Of the Gram matrix of U, flat (16,): ac.ab, -ab.bc, (lab^2 - lcb^2) / 2, (lab^2 + lcb^2) / 2, ac.at.
-_GRAM = np.zeros((16, 5))
-for _col, _terms in enumerate([{8: 1}, {1: -1}, {0: 0.5, 5: -0.5}, {0: 0.5, 5: 0.5}, {11: 1}]):
-    for _p, _v in _terms.items():
-        _GRAM[_p, _col] = _v
-_LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])  # + lat^2 times this
-# Of the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing): the rotations' angles
-# (swing, hip bend, knee bend, -(hip bend + knee bend), -swing).
-_ANGLES = np.array([[0, -1, 0, 1, 0], [0, 0, -1, 1, 0], [0, 1, 0, -1, 0], [0, 0, 1, -1, 0], [1, 0, 0, 0, -1]], float)
+        _QQ[_row, _p] = _v
+# Hamilton product: (a * b)_k = sum_i a_i (_QMUL[i, k] @ b), each _QMUL[i, k] a signed pick.
+_QMUL = np.zeros((4, 4, 4))
+for _i, (_perm, _sign) in enumerate(zip([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]],
+                                        [[1, 1, 1, 1], [-1, 1, -1, 1], [-1, 1, 1, -1], [-1, -1, 1, 1]])):
+    _QMUL[_i, range(4), _perm] = _sign
+_QMUL = _QMUL.reshape(16, 4)
 _EYE = np.eye(3)
-_UP = np.array([1.0, 0.0, 1.0])  # keeps the horizontal part
+_UP = np.array([1.0, 0.0, 1.0])  # keeps the horizontal part of (x, y, z)
 
 
 def _matrices(q):
-    """Rotation matrices ``(n, 3, 3)`` of quaternions ``q (n, 4)`` of any norm (those of
-    ``q / |q|``), and the squared norms ``(n,)``."""
-    p = q @ _QPICK
-    r = (p[:, :10] * p[:, 10:]) @ _QQ
-    return (r[:, :9] / r[:, 9:]).reshape(-1, 3, 3), r[:, 9]
+    """Rotation matrices ``(3, 3, ...)`` of quaternions ``q (4, ...)`` of any norm (those
+    of ``q / |q|``), and the squared norms ``(...)``."""
+    products = q[_QI] * q[_QJ]
+    r = (_QQ @ products.reshape(10, -1)).reshape(products.shape)
+    return (r[:9] / r[9]).reshape((3, 3) + q.shape[1:]), r[9]
+
+
+def _mul(a, b):
+    """Matrix products ``(3, 3, ...)`` of matrices ``(3, 3, ...)`` (broadcasting)."""
+    return (a[:, :, None] * b[None]).sum(axis=1)
+
+
+def _apply(m, v):
+    """Matrices ``(3, 3, ...)`` times vectors ``(3, ...)``."""
+    return (m * v[None]).sum(axis=1)
+
+
+def _qmul(a, b):
+    """Hamilton products ``(4, ...)`` of quaternions ``(4, ...)`` (same shapes)."""
+    signed = (_QMUL @ b.reshape(4, -1)).reshape((4, 4) + b.shape[1:])
+    return (a[:, None] * signed).sum(axis=0)
+
+
+def _cross(a, b):
+    """Cross products ``(3, ...)`` of vectors ``(3, ...)`` (broadcasting)."""
+    return a[[1, 2, 0]] * b[[2, 0, 1]] - a[[2, 0, 1]] * b[[1, 2, 0]]
+
+
+def _norm(v):
+    return np.sqrt((v * v).sum(axis=0))
 
 
 # ----------------------------------------------------------------------------- two-bone IK
 
+# Of the dot products (lab^2, lcb^2, lac^2, lat^2, ac.ab, ab.bc, ac.at): the numerators of
+# the cosines of (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing), halved where the
+# denominator has a 2, less the lat^2 terms (_LAT2).
+_DOTS = np.array([[0, 1, 2, 3, 2, 0, 2], [0, 1, 2, 3, 0, 1, 3]])  # (ab, bc, ac, at) pairs
+_COS = np.array([[0, 0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, -1, 0], [0.5, -0.5, 0, 0, 0, 0, 0],
+                 [0.5, 0.5, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 1]])
+_LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])[:, None]
+# The denominators: products of (lab, lcb, lac, lat0, lat), clamped away from 0.
+_DEN = np.array([[2, 0, 0, 0, 2], [0, 1, 4, 1, 3]])
+# The rotations' angles (swing, hip bend, knee bend, -(hip bend + knee bend), -swing)
+# from the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
+_ANGLES = np.array([[0, 0, 0, 0, 1], [-1, 0, 1, 0, 0], [0, -1, 0, 1, 0], [1, 1, -1, -1, 0], [0, 0, 0, 0, -1]], float)
+
 
 def _bend_axis(ac, ab, n, forward):
-    """The knee's bend axes ``(n, 3)`` where the leg hip->knee ``ab``, hip->ankle ``ac``
-    is straight (the cross product ``n`` vanishes): across ``forward`` (the character's
-    facing), then any axis across the leg. Only called when some leg is straight."""
-    scale = np.linalg.norm(ac, axis=-1) * np.linalg.norm(ab, axis=-1)
-    for other in (forward, np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])):
-        bad = np.linalg.norm(n, axis=-1) <= 1e-4 * scale
+    """The knee's bend axes ``(3, n)`` where the leg hip->knee ``ab``, hip->ankle ``ac``
+    ``(3, n)`` is straight (their cross product ``n`` vanishes): across ``forward``
+    ``(3, n)`` (the character's facing), then any axis across the leg."""
+    scale = _norm(ac) * _norm(ab)
+    for other in (forward, np.array([1.0, 0.0, 0.0])[:, None], np.array([0.0, 0.0, 1.0])[:, None]):
+        bad = _norm(n) <= 1e-4 * scale
         if not bad.any():
             break
-        n = np.where(bad[:, None], np.cross(ac, np.broadcast_to(other, ac.shape)), n)
+        n = np.where(bad, _cross(ac, other), n)
     return n
 
 
 def _two_bone(u, forward, eps=1e-4):
-    """The two-bone IK of legs ``u (n, 4, 3)``: hip->knee, knee->ankle, hip->ankle and
-    hip->target vectors. Returns the rotation angles ``(n, 5)`` (swing, hip bend, knee
-    bend, -(hip bend + knee bend), -swing) and the unit bend and swing axes ``(n, 2, 3)``;
-    see :func:`two_bone_ik`. ``forward (n, 3)`` is only used where a leg is straight."""
-    gram = (u @ np.swapaxes(u, -1, -2)).reshape(-1, 16)
-    lengths = np.sqrt(gram[:, ::5])  # lab, lcb, lac, lat0
-    lab, lcb, lat0 = lengths[:, 0], lengths[:, 1], lengths[:, 3]
+    """The two-bone IK of the legs ``u (4, 3, n)``: hip->knee, knee->ankle, hip->ankle and
+    hip->target vectors. Returns the rotations' angles ``(5, n)`` (swing, hip bend, knee
+    bend, -(hip bend + knee bend), -swing) and the unit bend and swing axes ``(3, 2, n)``
+    (see :func:`two_bone_ik`); ``forward () -> (3, n)`` is called where a leg is straight."""
+    dots = (u[_DOTS[0]] * u[_DOTS[1]]).sum(axis=1)  # (7, n)
+    lengths = np.sqrt(dots[:4])  # lab, lcb, lac, lat0
+    lab, lcb, lat0 = lengths[0], lengths[1], lengths[3]
     lo = np.abs(lab - lcb) + eps
-    lat = np.minimum(np.maximum(lat0, lo), np.maximum(lab + lcb - eps, lo))
-    safe = np.maximum(lengths, 1e-12)  # lab_, lcb_, lac_, lat0_
-    num = gram @ _GRAM + np.multiply.outer(lat * lat, _LAT2)
-    den = np.concatenate([safe, lat[:, None]], axis=1)
-    den = den[:, [2, 0, 0, 0, 2]] * den[:, [0, 1, 4, 1, 3]]
-    angles = np.arccos(np.clip(num / den, -1.0, 1.0))
-    angles[:, 4] *= lat0 > eps
-    # The bend axis ac x ab and the swing axis ac x at.
-    flat = u.reshape(-1, 12)
-    p = flat @ _XPICK
-    axes = ((p[:, :12] * p[:, 12:]) @ _XSUM).reshape(-1, 2, 3)
-    norms = np.sqrt((axes * axes) @ np.ones(3))
-    if (norms[:, 0] <= 1e-4 * lengths[:, 2] * lab).any():
-        axes[:, 0] = _bend_axis(flat[:, 6:9], flat[:, 0:3], axes[:, 0], forward)
-        norms[:, 0] = np.linalg.norm(axes[:, 0], axis=-1)
-    axes /= np.maximum(norms, 1e-300)[:, :, None]
-    swing_ok = norms[:, 1] > 1e-9 * safe[:, 2] * safe[:, 3]
+    lat = np.clip(lat0, lo, np.maximum(lab + lcb - eps, lo))
+    den = np.concatenate([np.maximum(lengths, 1e-12), lat[None]])  # lab_, lcb_, lac_, lat0_, lat
+    cos = (_COS @ dots + _LAT2 * (lat * lat)) / (den[_DEN[0]] * den[_DEN[1]])
+    angles = np.arccos(np.clip(cos, -1.0, 1.0))
+    angles[4] *= lat0 > eps
+    axes = _cross(u[2][:, None], np.swapaxes(u[[0, 3]], 0, 1))  # (3, 2, n): ac x ab (bend), ac x at (swing)
+    norms = _norm(axes)
+    if (norms[0] <= 1e-4 * lengths[2] * lab).any():
+        axes[:, 0] = _bend_axis(u[2], u[0], axes[:, 0], forward())
+        norms[0] = _norm(axes[:, 0])
+    axes /= np.maximum(norms, 1e-300)
+    swing_ok = norms[1] > 1e-9 * den[2] * den[3]
     if not swing_ok.all():  # parallel (no swing) or opposite (swing pi about the bend axis)
-        axes[:, 1] = np.where(swing_ok[:, None], axes[:, 1], axes[:, 0])
-    return angles @ _ANGLES, axes
+        axes[:, 1] = np.where(swing_ok, axes[:, 1], axes[:, 0])
+    return _ANGLES @ angles, axes
+
+
+def _leg_ik(local, globals_, u, forward):
+    """:func:`leg_ik` of ``n`` legs: local ``(4, 3, n)`` unit quaternions, globals_
+    ``(2, 3, 3, n)``, u ``(4, 3, n)`` (as :func:`_two_bone`): ``(4, 3, n)``."""
+    angles, axes = _two_bone(u, forward)
+    # The axes in the hip's and the knee's frames: (m_hip, n_hip, n_knee, n_knee, m_knee).
+    frame = (globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None]).sum(axis=2).reshape(4, 3, -1)[[1, 0, 2, 2, 3]]
+    half = 0.5 * angles
+    r = np.empty((4,) + half.shape)
+    np.cos(half, out=r[0])
+    np.multiply(np.sin(half), np.swapaxes(frame, 0, 1), out=r[1:])
+    # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change.
+    twice = _qmul(r[:, [0, 3]], r[:, [1, 4]])  # swing * bend, -bend * -swing
+    left = np.concatenate([local[:, :2], twice[:, 1:]], axis=1)
+    right = np.concatenate([twice[:, :1], r[:, 2:3], local[:, 2:]], axis=1)
+    new = _qmul(left, right)
+    return new * np.copysign(1.0, (new * local).sum(axis=0))
+
+
+def _soa(x, tail):
+    """``x (..., *tail)`` as ``(*tail, n)``: components first, one item axis."""
+    x = np.asarray(x, np.float64)
+    flat = x.reshape((-1,) + tail)
+    return np.moveaxis(flat, 0, -1)
 
 
 def _leg_vectors(a, b, c, target):
-    """``(n, 4, 3)``: hip->knee, knee->ankle, hip->ankle, hip->target of ``(..., 3)`` points."""
-    u = np.stack(np.broadcast_arrays(b - a, c - b, c - a, target - a), axis=-2)
-    return u.reshape(-1, 4, 3)
+    """``(4, 3, n)``: hip->knee, knee->ankle, hip->ankle, hip->target of ``(3, n)`` points."""
+    return np.stack([b - a, c - b, c - a, target - a])
 
 
 def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
@@ -326,32 +358,11 @@ def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
     about the knee by ``knee_bend`` about ``bend_axis``, then the whole leg about the
     hip by ``hip_bend`` about ``bend_axis``, then by ``swing`` about ``swing_axis``.
     """
-    a, b, c, target = (np.asarray(x, np.float64) for x in (a, b, c, target))
-    shape = np.broadcast_shapes(a.shape, b.shape, c.shape, target.shape)[:-1]
-    u = _leg_vectors(a, b, c, target)
-    forward = np.broadcast_to(forward, shape + (3,)).reshape(-1, 3)
-    angles, axes = _two_bone(u, forward, eps)
-    angles, axes = angles.reshape(shape + (5,)), axes.reshape(shape + (2, 3))
+    shape = np.broadcast_shapes(*(np.shape(x) for x in (a, b, c, target, forward)))[:-1]
+    a, b, c, target, forward = (_soa(np.broadcast_to(x, shape + (3,)), (3,)) for x in (a, b, c, target, forward))
+    angles, axes = _two_bone(_leg_vectors(a, b, c, target), lambda: forward, eps)
+    angles, axes = np.moveaxis(angles, 0, -1).reshape(shape + (5,)), axes.transpose(2, 1, 0).reshape(shape + (2, 3))
     return angles[..., 1], angles[..., 2], angles[..., 0], axes[..., 0, :], axes[..., 1, :]
-
-
-def _leg_ik(local, globals_, u, forward):
-    """:func:`leg_ik` of ``n`` legs, flat: local ``(n, 3, 4)`` unit quaternions, globals_
-    ``(n, 2, 3, 3)``, u ``(n, 4, 3)`` (:func:`_leg_vectors`), forward ``(n, 3)``."""
-    angles, axes = _two_bone(u, forward)
-    # The axes in the hip's and the knee's frames, rows (n_hip, m_hip, n_knee, m_knee).
-    frame = (axes[:, None] @ globals_).reshape(-1, 4, 3)[:, [1, 0, 2, 2, 3]]
-    half = 0.5 * angles
-    # z: the locals, the five rotations about (m_hip, n_hip, n_knee, n_knee, m_knee), 1.
-    z = np.empty((len(u), 9, 4))
-    z[:, :3] = local
-    z[:, 3:8, 0] = np.cos(half)
-    np.multiply(np.sin(half)[:, :, None], frame, out=z[:, 3:8, 1:])
-    z[:, 8] = (1.0, 0.0, 0.0, 0.0)
-    left = (z.reshape(-1, 4) @ _MUL).reshape(-1, 9, 4, 4)
-    # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change.
-    new = (left[:, [0, 1, 6]] @ (left[:, [3, 8, 7]] @ z[:, [4, 5, 2], :, None]))[..., 0]
-    return new * np.copysign(1.0, (new * local).reshape(-1, 4) @ np.ones(4)).reshape(-1, 3, 1)
 
 
 def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
@@ -364,17 +375,16 @@ def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
     parent and the joints below the ankle keep their rotations; each result is
     signed nearest its input.
     """
-    local, globals_, forward = (np.asarray(x, np.float64) for x in (local, globals_, forward))
-    a, b, c, target = (np.asarray(x, np.float64) for x in (a, b, c, target))
-    shape = np.broadcast_shapes(local.shape[:-2], globals_.shape[:-3], forward.shape[:-1],
-                                *(x.shape[:-1] for x in (a, b, c, target)))
+    shape = np.broadcast_shapes(np.shape(local)[:-2], np.shape(globals_)[:-3],
+                                *(np.shape(x)[:-1] for x in (a, b, c, target, forward)))
 
-    def flat(x, tail):
-        return np.broadcast_to(x, shape + tail).reshape((-1,) + tail)
+    def soa(x, tail):
+        return _soa(np.broadcast_to(x, shape + tail), tail)
 
-    u = _leg_vectors(*(flat(x, (3,)) for x in (a, b, c, target)))
-    new = _leg_ik(flat(local, (3, 4)), flat(globals_, (2, 3, 3)), u, flat(forward, (3,)))
-    return new.reshape(shape + (3, 4))
+    a, b, c, target, forward = (soa(x, (3,)) for x in (a, b, c, target, forward))
+    local = np.swapaxes(soa(local, (3, 4)), 0, 1)  # (4, 3, n)
+    new = _leg_ik(local, soa(globals_, (2, 3, 3)), _leg_vectors(a, b, c, target), lambda: forward)
+    return np.moveaxis(new, -1, 0).swapaxes(1, 2).reshape(shape + (3, 4))
 
 
 # ----------------------------------------------------------------------------- pinning
@@ -506,13 +516,18 @@ def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, bl
 
 
 class FootRig(NamedTuple):
-    """What :func:`plant` needs of a skeleton, from :func:`prepare` (compute it once)."""
+    """What :func:`plant` needs of a skeleton, from :func:`prepare` (compute it once).
+
+    The legs' ancestors shared by both (the trunk: the root, ...) and each leg's own
+    chain down to the ankle, padded at its top with identity joints to a common length
+    ``L``; the last three levels are the hip, the knee and the ankle."""
 
     feet: Feet
     num_joints: int
-    chain: np.ndarray  # (S, L): per leg the root, the hip's ancestors, hip, knee, ankle (padded after the root)
-    steps: np.ndarray  # (S, L, 3, 1): per chain joint the offset of the next (the ankle's: the toe's, 0 if none)
-    pad: object  # (S, L, 1, 1) bool where a chain is padded (an identity joint), or None
+    joints: np.ndarray  # (U + L * S,): the trunk's U joints, then level by level the legs' chains
+    trunk_offsets: np.ndarray  # (U - 1, 3, 1, 1): the offsets of the trunk's joints below the root
+    leg_offsets: np.ndarray  # (L + 1, 3, S, 1, 1): per level the legs' joints' offsets, then the toes' (0: none)
+    pad: object  # (L, S, 1, 1) bool where a chain is padded, or None
 
 
 def _ancestors(parents, j):
@@ -526,9 +541,7 @@ def prepare(offsets, parents, feet):
     """The :class:`FootRig` of the skeleton ``offsets (J, 3)``, ``parents (J,)`` and its
     legs ``feet`` (:func:`find_feet`); None when ``feet`` is None. Pass it to
     :func:`plant` as ``feet`` to skip this set-up on every call."""
-    if feet is None:
-        return None
-    if isinstance(feet, FootRig):
+    if feet is None or isinstance(feet, FootRig):
         return feet
     offsets = np.asarray(offsets, np.float64)
     parents = [int(p) for p in np.asarray(parents).reshape(-1)]
@@ -537,60 +550,77 @@ def prepare(offsets, parents, feet):
                          f"got {offsets.shape}")
     chains = []
     for leg in feet:
+        if not all(-1 <= j < len(parents) for j in leg):
+            raise ValueError(f"prepare: leg {leg} has joints outside 0..{len(parents) - 1}")
         chain = _ancestors(parents, leg.ankle)
-        if chain[-3:] != [leg.hip, leg.knee, leg.ankle] or len(chain) < 4:
+        if len(chain) < 4 or chain[-3:] != [leg.hip, leg.knee, leg.ankle]:
             raise ValueError(f"prepare: leg {leg} is not a hip -> knee -> ankle chain below the root")
         chains.append(chain)
-    L = max(map(len, chains))
-    pad = np.zeros((len(chains), L), bool)
-    steps = np.zeros((len(chains), L, 3))
-    for s, (chain, leg) in enumerate(zip(chains, feet)):
-        n = L - len(chain)
-        pad[s, 1:1 + n] = True
-        chains[s] = chain[:1] + chain[:1] * n + chain[1:]
-        below = chain[1:] + [leg.toe]
-        steps[s, n:] = [offsets[j] if j >= 0 else 0.0 for j in below]
-    return FootRig(Feet(*feet), len(parents), np.array(chains), steps[..., None],
+    U = 0
+    while all(len(c) > U + 3 and c[U] == chains[0][U] for c in chains):
+        U += 1
+    trunk, legs = chains[0][:U], [c[U:] for c in chains]
+    L = max(map(len, legs))
+    pad = np.array([[i < L - len(c) for c in legs] for i in range(L)])
+    levels = [[c[i - (L - len(c))] if not pad[i, s] else trunk[0] for s, c in enumerate(legs)] for i in range(L)]
+    leg_offsets = np.array([[offsets[j] if not pad[i, s] else np.zeros(3) for s, j in enumerate(row)]
+                            for i, row in enumerate(levels)] + [[offsets[leg.toe] if leg.toe >= 0 else np.zeros(3)
+                                                                  for leg in feet]])
+    return FootRig(Feet(*feet), len(parents), np.array(trunk + [j for row in levels for j in row]),
+                   offsets[trunk[1:]].reshape(-1, 3, 1, 1), np.swapaxes(leg_offsets, 1, 2)[..., None, None].copy(),
                    pad[:, :, None, None] if pad.any() else None)
 
 
 def _leg_fk(rig, root, q):
-    """Global matrices ``(B, F, S, L, 3, 3)`` of the chain joints and positions
-    ``(B, F, S, L, 3)`` of the joints below them (hip ... ankle, toe), from root
-    positions ``(B, F, 3)`` and the chain's quaternions ``q (B, F, S, L, 4)``; and the
-    squared norms ``(B, F, S, L)`` of ``q``."""
-    shape = q.shape[:-1]
-    m, norm2 = _matrices(q.reshape(-1, 4))
-    g = m.reshape(shape + (3, 3))
+    """Forward kinematics of the legs from root positions ``root (3, B, F)`` and the
+    rig's joints' quaternions ``q (4, U + L * S, B, F)``: the hip's and the knee's
+    global matrices ``(2, 3, 3, S, B, F)``, the positions ``(4, 3, S, B, F)`` of hip,
+    knee, ankle and toe, the root's global matrices ``(3, 3, B, F)`` and the squared
+    norms ``(U + L * S, B, F)`` of ``q``."""
+    m, norm2 = _matrices(q)
+    U, L, S = len(rig.trunk_offsets) + 1, len(rig.leg_offsets) - 1, rig.leg_offsets.shape[2]
+    g, pos = m[:, :, 0], root
+    for i in range(1, U):  # down the trunk
+        pos = pos + _apply(g, rig.trunk_offsets[i - 1])
+        g = _mul(g, m[:, :, i])
+    g, pos = g[:, :, None], pos[:, None]  # both legs, level by level
+    legs = m[:, :, U:].reshape((3, 3, L, S) + q.shape[2:])
     if rig.pad is not None:
-        g = np.where(rig.pad, _EYE, g)
-    for i in range(1, shape[-1]):
-        np.matmul(g[..., i - 1, :, :], g[..., i, :, :], out=g[..., i, :, :])
-    step = (g @ rig.steps)[..., 0]
-    pos = np.empty(step.shape)
-    np.add(root[:, :, None, :], step[..., 0, :], out=pos[..., 0, :])
-    for i in range(1, shape[-1]):
-        np.add(pos[..., i - 1, :], step[..., i, :], out=pos[..., i, :])
-    return g, pos, norm2.reshape(shape)
+        legs = np.where(rig.pad, _EYE[:, :, None, None, None, None], legs)
+    globals_ = np.empty((2, 3, 3, S) + q.shape[2:])
+    positions = np.empty((4, 3, S) + q.shape[2:])
+    for i in range(L):
+        pos = pos + _apply(g, rig.leg_offsets[i])
+        g = _mul(g, legs[:, :, i])
+        if i >= L - 3:
+            positions[i - (L - 3)] = pos
+        if L - 3 <= i < L - 1:
+            globals_[i - (L - 3)] = g
+    positions[3] = pos + _apply(g, rig.leg_offsets[L])
+    return globals_, positions, m[:, :, 0], norm2
 
 
-def _context(root, rot, context, J):
-    """The whole window ``(B, F, 3)``, ``(B, F, J, 4)`` and the number of past and target frames."""
+def _window(root, rot, context, J):
+    """The whole window, components first: root positions ``(3, B, F)``, rotations
+    ``(4, J, B, F)`` (views where there is no context), and the numbers of past and
+    target frames."""
     lead = rot.shape[:-3]
     if context is None:
-        return root.reshape((-1,) + root.shape[-2:]), rot.reshape((-1,) + rot.shape[-3:]), 0, 0
-    if len(context) != 4:
-        raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), "
-                         f"got {len(context)} arrays")
-    pr, pq, tr, tq = (np.asarray(a) for a in context)
-    P, K = (pq.shape[-3] if pq.ndim >= 3 else 0), (tq.shape[-3] if tq.ndim >= 3 else 0)
-    for name, a, tail in (("past_root", pr, (P, 3)), ("past_rot", pq, (P, J, 4)),
-                          ("target_root", tr, (K, 3)), ("target_rot", tq, (K, J, 4))):
-        if a.shape != lead + tail:
-            raise ValueError(f"plant context {name}: expected shape {lead + tail}, got {a.shape}")
-    R = np.concatenate([pr, root, tr], axis=-2, dtype=np.float64)
-    Q = np.concatenate([pq, rot, tq], axis=-3, dtype=np.float64)
-    return R.reshape((-1,) + R.shape[-2:]), Q.reshape((-1,) + Q.shape[-3:]), P, K
+        R, Q, P, K = root, rot, 0, 0
+    else:
+        if len(context) != 4:
+            raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), "
+                             f"got {len(context)} arrays")
+        pr, pq, tr, tq = (np.asarray(a) for a in context)
+        P, K = (pq.shape[-3] if pq.ndim >= 3 else 0), (tq.shape[-3] if tq.ndim >= 3 else 0)
+        for name, a, tail in (("past_root", pr, (P, 3)), ("past_rot", pq, (P, J, 4)),
+                              ("target_root", tr, (K, 3)), ("target_rot", tq, (K, J, 4))):
+            if a.shape != lead + tail:
+                raise ValueError(f"plant context {name}: expected shape {lead + tail}, got {a.shape}")
+        R = np.concatenate([pr, root, tr], axis=-2, dtype=np.float64)
+        Q = np.concatenate([pq, rot, tq], axis=-3, dtype=np.float64)
+    R, Q = R.reshape((-1,) + R.shape[-2:]), Q.reshape((-1,) + Q.shape[-3:])
+    return R.transpose(2, 0, 1), Q.transpose(3, 2, 0, 1), P, K
 
 
 def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm=HEIGHT_CM,
@@ -632,11 +662,12 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     if rig.num_joints != J:
         raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
-    R, Q, P, K = _context(root, rot, context, J)
-    B, F = Q.shape[:2]
-    g, pos, norm2 = _leg_fk(rig, R, Q[:, :, rig.chain])
-    S = len(rig.chain)
-    foot = pos[..., -2:, :]  # (B, F, S, 2, 3): ankle, toe
+    R, Q, P, K = _window(root, rot, context, J)
+    B, F = Q.shape[2:]
+    q = Q[:, rig.joints]
+    globals_, positions, root_matrix, norm2 = _leg_fk(rig, R, q)
+    S = positions.shape[2]
+    foot = np.ascontiguousarray(positions[2:].transpose(3, 4, 2, 0, 1))  # (B, F, S, 2, 3): ankle, toe
     if floor is None:
         floor = foot[..., 1].min(axis=1)
     else:
@@ -646,22 +677,20 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     d = _pins(foot[:, lo:hi], floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None
     if d is None:
         return out_root, out_rot
-    d = d[:, P - lo:P - lo + T]  # (B, T, S, 3)
-    active = d.any(axis=-1)
+    # The displacements of the transition's frames, (3, S, B, F) as the legs.
+    shift = np.zeros((3, S, B, F))
+    shift[..., P:P + T] = d[:, P - lo:P - lo + T].transpose(3, 2, 0, 1)
+    active = shift.any(axis=0)
     if not active.any():
         return out_root, out_rot
-    # The leg IK on the transition's frames, every leg and frame at once.
-    sl = slice(P, P + T)
-    abc = pos[:, sl, :, -4:-1]  # (B, T, S, 3, 3): hip, knee, ankle
-    u = np.empty((B, T, S, 4, 3))
-    np.subtract(abc[..., 1:, :], abc[..., :-1, :], out=u[..., :2, :])
-    np.subtract(abc[..., 2, :], abc[..., 0, :], out=u[..., 2, :])
-    np.add(u[..., 2, :], d, out=u[..., 3, :])
-    q = Q[:, sl][:, :, rig.chain[:, -3:]]  # (B, T, S, 3, 4): hip, knee, ankle
-    local = q / np.sqrt(norm2[:, sl, :, -3:, None])
-    forward = g[:, sl, :, 0, :, 2]  # the root's z axis
-    new = _leg_ik(local.reshape(-1, 3, 4), g[:, sl, :, -3:-1].reshape(-1, 2, 3, 3), u.reshape(-1, 4, 3),
-                  forward.reshape(-1, 3)).reshape(q.shape)
-    new = np.where(active[..., None, None], new, q)
-    out_rot.reshape((-1,) + rot.shape[-3:])[:, :, rig.chain[:, -3:]] = new
+    # The leg IK on every leg and frame at once (the context's frames do not move).
+    n = S * B * F
+    legs = q[:, -3 * S:].reshape(4, 3, S, B, F)  # hip, knee, ankle
+    local = (legs / np.sqrt(norm2[-3 * S:].reshape(3, S, B, F))).reshape(4, 3, n)
+    a, b, c = (positions[i].reshape(3, n) for i in range(3))
+    u = _leg_vectors(a, b, c, c + shift.reshape(3, n))
+    new = _leg_ik(local, globals_.reshape(2, 3, 3, n), u,
+                  lambda: np.broadcast_to(root_matrix[:, 2, None], (3, S, B, F)).reshape(3, n))
+    new = np.where(active, new.reshape(4, 3, S, B, F), legs)[..., P:P + T]
+    out_rot.reshape((B, T, J, 4))[:, :, rig.joints[-3 * S:]] = new.reshape(4, 3 * S, B, T).transpose(2, 3, 1, 0)
     return out_root, out_rot
