@@ -1,27 +1,54 @@
-"""The README stays true: its Python example runs and prints what it says."""
+"""The README stays true: its Python examples run and print what they say, its commands
+exist, and its tables are what tools/readme_tables.py makes from the committed files."""
 
+import importlib.util
+import json
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+
+
+def load_tables():
+    spec = importlib.util.spec_from_file_location("readme_tables", ROOT / "tools" / "readme_tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+tables = load_tables()
 
 
 def python_blocks(text):
     return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
-def test_readme_python_example_runs_and_prints_the_documented_shapes():
-    blocks = python_blocks(README.read_text())
-    assert blocks, "README has no ```python example"
-    code = blocks[0]
-    expected = re.search(r"print\(new_root.shape, new_rot.shape\)\s*#\s*(.*)", code).group(1).strip()
-    # In a fresh interpreter, and with numpy alone: the runtime must not need the training side.
+def expected_prints(code):
+    """What each ``print(...)  # OUTPUT: note`` line of ``code`` says it prints (before any ': ')."""
+    return [m.split(": ")[0].strip() for m in re.findall(r"^\s*print\(.*\)\s*#\s*(.*)$", code, flags=re.M)]
+
+
+@pytest.mark.parametrize("index", range(len(python_blocks(README.read_text()))))
+def test_readme_python_example_runs_and_prints_what_it_says(index, tmp_path):
+    code = python_blocks(README.read_text())[index]
+    expected = expected_prints(code)
+    assert expected, f"example {index} prints nothing it documents"
+    # In a fresh interpreter in an empty folder, with numpy alone: the runtime must not need the training side.
     check = code + "\nimport sys\nassert not {'torch', 'onnx', 'onnxruntime', 'qtg_export'} & set(sys.modules)\n"
-    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == expected
+    assert out.stdout.strip().splitlines() == expected
+
+
+def test_readme_has_python_examples():
+    assert len(python_blocks(README.read_text())) >= 2
 
 
 def test_readme_quick_start_commands_are_the_makefile_targets():
@@ -29,26 +56,111 @@ def test_readme_quick_start_commands_are_the_makefile_targets():
     quick = text.split("## Quick start", 1)[1].split("##", 1)[0]
     commands = re.findall(r"^(make \w+)", quick, flags=re.M)
     assert commands == ["make demo", "make test"]
-    makefile = (README.parent / "Makefile").read_text()
+    makefile = (ROOT / "Makefile").read_text()
     for c in commands:
         assert re.search(rf"^{c.split()[1]}:", makefile, flags=re.M), c
-    assert "make test" in (README.parent / ".ci" / "run").read_text()
+    assert "make test" in (ROOT / ".ci" / "run").read_text()
 
 
-def test_result_files_the_readmes_cite_are_in_the_repository():
-    """Every benchmarks/results/ file (or glob) README.md and benchmarks/README.md point
-    to exists, and is tracked by git (an ignore rule once hid them from commits)."""
-    root = README.parent
-    git = subprocess.run(["git", "ls-files", "benchmarks/results"], cwd=root, capture_output=True, text=True)
-    in_git = git.returncode == 0  # not in a source copy without .git
-    tracked = set(git.stdout.split())
+def test_readme_cli_table_has_every_subcommand():
+    from qtg_export import cli
+
+    text = README.read_text().split("## CLI", 1)[1].split("\n## ", 1)[0]
+    listed = re.findall(r"^\| `(\w+)` \|", text, flags=re.M)
+    expected = ["prepare", "train"] + [name for name, _, _ in cli.COMMANDS]
+    assert sorted(listed) == sorted(expected)
+
+
+def test_readme_is_a_page_a_newcomer_reads():
+    assert len(README.read_text().splitlines()) <= 310
+
+
+def test_readme_tables_are_what_the_script_makes_from_the_committed_files():
+    text = README.read_text()
+    assert tables.build(text) == text, "README tables are stale: run python tools/readme_tables.py"
+
+
+def test_readme_tables_name_committed_files():
+    named = tables.blocks(README.read_text())
+    assert set(named) == set(tables.BLOCKS)
+    tracked = git_tracked()
+    for paths in named.values():
+        for p in paths:
+            assert (ROOT / p).is_file(), p
+            if tracked is not None:
+                assert p in tracked, f"{p}: not committed"
+
+
+def test_results_table_figures_come_from_the_file():
+    """Spot check: the 30-frame QTG cell of the first kind is the file's figure."""
+    text = README.read_text()
+    path = tables.blocks(text)["results"][0]
+    results = json.loads((ROOT / path).read_text())
+    n = str(tables.main_length(results))
+    r = results["by_length"][n]
+    kind = next(iter(r["by_kind"]))
+    v = r["vs_interpolation"]["qtg"]["per_kind"][kind]
+    line = next(x for x in text.splitlines() if x.startswith(f"| {n} | {kind} |"))
+    assert f"| {v['mpjpe_cm']:.2f} | {v['ratio']:.2f} | {100 * v['windows_worse']:.0f}% |" in line
+
+
+def stale_copy(tmp_path):
+    """A copy of the repository's README and files whose results table has one figure changed."""
+    readme = tmp_path / "README.md"
+    text = README.read_text()
+    body = text.split("<!-- results:begin", 1)[1]
+    changed = re.sub(r"\| (\d+\.\d\d) \|", lambda m: f"| {float(m.group(1)) + 1:.2f} |", body, count=1)
+    readme.write_text(text.split("<!-- results:begin", 1)[0] + "<!-- results:begin" + changed)
+    return readme
+
+
+def test_check_fails_on_a_stale_readme_and_the_script_repairs_it(tmp_path, capsys):
+    readme = stale_copy(tmp_path)
+    assert tables.main(["--check", "--readme", str(readme)]) == 1
+    assert "tables differ" in capsys.readouterr().err
+    assert tables.main(["--readme", str(readme)]) == 0
+    assert readme.read_text() == README.read_text()
+    assert tables.main(["--check", "--readme", str(readme)]) == 0
+
+
+def test_script_errors_name_the_file(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    shutil.copy(README, readme)
+    assert tables.main(["--readme", str(readme), "--results", "results/none/results.json"]) == 2
+    assert "results/none/results.json: no such file" in capsys.readouterr().err
+    bad = tmp_path / "r.json"
+    bad.write_text(json.dumps({"version": 1}))
+    with pytest.raises(ValueError, match="r.json: not a qtg evaluate results.json of version 2"):
+        tables.build(README.read_text(), {"results": [bad.name]}, root=tmp_path)
+    readme.write_text("no markers\n")
+    assert tables.main(["--readme", str(readme)]) == 2
+    assert "no '<!-- model:begin FILE -->'" in capsys.readouterr().err
+
+
+def git_tracked():
+    git = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    return set(git.stdout.split()) if git.returncode == 0 else None  # None: a source copy without .git
+
+
+def test_result_files_the_docs_cite_are_in_the_repository():
+    """Every result file (or glob) the READMEs and docs/ point to exists and is tracked by git
+    (an ignore rule once hid them from commits)."""
+    tracked = git_tracked()
     cited = set()
-    for doc in (README, root / "benchmarks" / "README.md"):
-        cited |= set(re.findall(r"benchmarks/results/([\w.?*\[\]-]+)", doc.read_text()))
+    for doc in [README, ROOT / "benchmarks" / "README.md"] + DOCS:
+        text = doc.read_text()
+        cited |= {f"benchmarks/results/{m}" for m in re.findall(r"benchmarks/results/([\w.?*\[\]-]+)", text)}
+        cited |= set(re.findall(r"(?<![\w/])(results/[\w-]+/[\w.-]+\.(?:json|md|csv|png))", text))
     assert cited, "no result files cited"
     for pattern in sorted(cited):
-        found = sorted(root.glob(f"benchmarks/results/{pattern}"))
-        assert found, f"benchmarks/results/{pattern}: no such file"
-        if in_git:  # a git checkout (CI clones): the files must be committed
-            missing = [p.name for p in found if f"benchmarks/results/{p.name}" not in tracked]
+        found = sorted(ROOT.glob(pattern))
+        assert found, f"{pattern}: no such file"
+        if tracked is not None:  # a git checkout (CI clones): the files must be committed
+            missing = [p.name for p in found if p.relative_to(ROOT).as_posix() not in tracked]
             assert not missing, f"not committed: {missing}"
+
+
+def test_docs_links_resolve():
+    for doc in [README] + DOCS:
+        for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", doc.read_text()):
+            assert (doc.parent / target).exists(), f"{doc.name}: link to {target}"
