@@ -376,6 +376,17 @@ def _check_arguments(a):
     _check_suffix(a.gif, (".gif",), "--gif")
 
 
+def confidence_note(model, context, length):
+    """One line on the safety gate's weight on the learned correction for this context
+    (1: the model's transition, 0: interpolation)."""
+    if not model.has_gate:
+        return "safety gate: none in this model (its correction is always applied in full)"
+    _, _, conf = model.generate_transition(*context, length=length, return_confidence=True)
+    c = float(np.asarray(conf).reshape(-1)[0])
+    return (f"safety gate: confidence {c:.2f} (the learned correction is applied at {c:.0%}; "
+            "0 would be interpolation)")
+
+
 def run_generate(a):
     if a.pairs:
         from . import pairs
@@ -419,6 +430,8 @@ def run_generate(a):
           "warm timings: qtg demo, qtg bench)")
     print(f"  target:    {b_path} frames {file_frames(r['b_frame'], r['b_frame'] + 1, r['b_scale'])}"
           + _rate_note(r["b_scale"], model.fps))
+    if a.method == "qtg":
+        print(f"  {confidence_note(model, r['context'], T)}")
     if r["place"] == "align":
         angle = np.degrees(2 * np.arctan2(r["turn"][2], r["turn"][0]))
         angle = (angle + 180.0) % 360.0 - 180.0
