@@ -6,11 +6,16 @@
 Windows of 2 + 30 + 2 frames every ``--stride`` frames of every ``--every``-th clip
 (30 fps). Foot skate as ``qtg evaluate`` measures it (metrics.foot_skate_cm over the
 last past frame and the transition, floors from the ground truth); MPJPE over the
-transition's frames.
+transition's frames. Then the time of one ``plant`` call at each ``--batch`` size
+(median and min over ``--repeat`` rounds, of the thread's CPU time and of the wall
+clock; the rig prepared once, as the model does); ``--reference`` also times the
+previous implementation (tests/feet_reference.py).
 """
 
 import argparse
+import importlib.util
 import sys
+import time
 import timeit
 from pathlib import Path
 
@@ -47,7 +52,12 @@ def main(argv=None):
     ap.add_argument("--every", type=int, default=10, help="take every N-th clip (default 10)")
     ap.add_argument("--stride", type=int, default=15, help="frames between windows (default 15)")
     ap.add_argument("--pin", choices=("mean", "start"), default="mean")
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 64], help="batch sizes to time (default 1 64)")
+    ap.add_argument("--repeat", type=int, default=31, help="timing rounds (default 31)")
+    ap.add_argument("--reference", action="store_true", help="also time the previous plant (tests/feet_reference.py)")
     args = ap.parse_args(argv)
+    if min(args.batch) < 1 or args.repeat < 1:
+        ap.error(f"--batch and --repeat: expected numbers >= 1, got {args.batch} and {args.repeat}")
     model = qtg_runtime.load_model()
     legs = feet.find_feet(model.joint_names, model.parents)
     paths = sorted(args.source.glob("*.bvh"))[::args.every]
@@ -57,7 +67,8 @@ def main(argv=None):
     R, Q = windows(paths, model.joint_names, T, args.stride)
     past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
     root, rot = model.generate_transition(*past, *target)
-    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target, pin=args.pin)
+    new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target,
+                                   pin=args.pin)
 
     def whole(r, q):
         return space.global_positions(np.concatenate([R[:, :2], r, R[:, -2:]], 1),
@@ -75,12 +86,26 @@ def main(argv=None):
         print(f"{name:12s} skate {skate:.3f} cm/frame ({skate / gt_skate:.2f}x truth, {ratio:.1%} of contact steps "
               f"> 1 cm)  MPJPE {mpjpe:.3f} cm  seam velocity jump start/end "
               f"{seams['velocity_start'].mean():.3f}/{seams['velocity_end'].mean():.3f} cm")
-    i = 0
-    ctx = tuple(a[i] for a in past + target)
-    one = (root[i], rot[i], model.offsets, model.parents, legs)
-    n = 200
-    t = min(timeit.repeat(lambda: feet.plant(*one, context=ctx), number=n, repeat=5)) / n
-    print(f"plant, batch 1, {T} frames: {t * 1e6:.0f} us")
+    rig = feet.prepare(model.offsets, model.parents, legs)
+    timed = [("plant", feet.plant, rig)]
+    if args.reference:
+        path = Path(__file__).resolve().parent.parent / "tests" / "feet_reference.py"
+        spec = importlib.util.spec_from_file_location("feet_reference", path)
+        reference = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(reference)
+        timed.append(("previous plant", reference.plant, legs))
+    for batch in args.batch:
+        pick = np.arange(batch) % len(R)
+        frames = (root[pick], rot[pick]) if batch > 1 else (root[0], rot[0])
+        ctx = tuple(a[pick] if batch > 1 else a[0] for a in past + target)
+        for name, fn, what in timed:
+            call = lambda: fn(*frames, model.offsets, model.parents, what, context=ctx, pin=args.pin)  # noqa: E731
+            n = max(1, int(0.05 / max(min(timeit.repeat(call, number=1, repeat=3)), 1e-6)))
+            cpu = np.array(timeit.Timer(call, timer=time.thread_time).repeat(number=n, repeat=args.repeat)) / n
+            wall = np.array(timeit.repeat(call, number=n, repeat=args.repeat)) / n
+            print(f"{name}, batch {batch}, {T} frames: CPU median {np.median(cpu) * 1e6:.0f} us, "
+                  f"min {cpu.min() * 1e6:.0f} us; wall median {np.median(wall) * 1e6:.0f} us, "
+                  f"min {wall.min() * 1e6:.0f} us ({args.repeat} x {n} calls)")
 
 
 if __name__ == "__main__":

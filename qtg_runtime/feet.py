@@ -600,13 +600,13 @@ def _leg_fk(rig, root, q):
     return globals_, positions, m[:, :, 0], norm2
 
 
-def _window(root, rot, context, J):
-    """The whole window, components first: root positions ``(3, B, F)``, rotations
-    ``(4, J, B, F)`` (views where there is no context), and the numbers of past and
-    target frames."""
+def _window(root, rot, context, joints, J):
+    """The whole window (past, transition, target frames), components first: root
+    positions ``(3, B, F)``, the quaternions ``(4, len(joints), B, F)`` of ``joints``,
+    and the numbers of past and target frames."""
     lead = rot.shape[:-3]
     if context is None:
-        R, Q, P, K = root, rot, 0, 0
+        roots, rots, P, K = [root], [rot], 0, 0
     else:
         if len(context) != 4:
             raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), "
@@ -617,10 +617,11 @@ def _window(root, rot, context, J):
                               ("target_root", tr, (K, 3)), ("target_rot", tq, (K, J, 4))):
             if a.shape != lead + tail:
                 raise ValueError(f"plant context {name}: expected shape {lead + tail}, got {a.shape}")
-        R = np.concatenate([pr, root, tr], axis=-2, dtype=np.float64)
-        Q = np.concatenate([pq, rot, tq], axis=-3, dtype=np.float64)
-    R, Q = R.reshape((-1,) + R.shape[-2:]), Q.reshape((-1,) + Q.shape[-3:])
-    return R.transpose(2, 0, 1), Q.transpose(3, 2, 0, 1), P, K
+        roots, rots = [pr, root, tr], [pq, rot, tq]
+    R = np.concatenate(roots, axis=-2, dtype=np.float64)
+    q = np.concatenate([r[..., joints, :] for r in rots], axis=-3, dtype=np.float64)
+    R, q = R.reshape((-1,) + R.shape[-2:]), q.reshape((-1,) + q.shape[-3:])
+    return R.transpose(2, 0, 1), np.ascontiguousarray(q.transpose(3, 2, 0, 1)), P, K
 
 
 def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm=HEIGHT_CM,
@@ -662,9 +663,8 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     if rig.num_joints != J:
         raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
-    R, Q, P, K = _window(root, rot, context, J)
-    B, F = Q.shape[2:]
-    q = Q[:, rig.joints]
+    R, q, P, K = _window(root, rot, context, rig.joints, J)
+    B, F = q.shape[2:]
     globals_, positions, root_matrix, norm2 = _leg_fk(rig, R, q)
     S = positions.shape[2]
     foot = np.ascontiguousarray(positions[2:].transpose(3, 4, 2, 0, 1))  # (B, F, S, 2, 3): ankle, toe
@@ -678,19 +678,20 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     if d is None:
         return out_root, out_rot
     # The displacements of the transition's frames, (3, S, B, F) as the legs.
+    n = S * B * F
     shift = np.zeros((3, S, B, F))
     shift[..., P:P + T] = d[:, P - lo:P - lo + T].transpose(3, 2, 0, 1)
-    active = shift.any(axis=0)
-    if not active.any():
+    moved = np.flatnonzero(shift.any(axis=0))  # the (leg, sequence, frame) items to move
+    if not len(moved):
         return out_root, out_rot
-    # The leg IK on every leg and frame at once (the context's frames do not move).
-    n = S * B * F
-    legs = q[:, -3 * S:].reshape(4, 3, S, B, F)  # hip, knee, ankle
-    local = (legs / np.sqrt(norm2[-3 * S:].reshape(3, S, B, F))).reshape(4, 3, n)
-    a, b, c = (positions[i].reshape(3, n) for i in range(3))
-    u = _leg_vectors(a, b, c, c + shift.reshape(3, n))
-    new = _leg_ik(local, globals_.reshape(2, 3, 3, n), u,
-                  lambda: np.broadcast_to(root_matrix[:, 2, None], (3, S, B, F)).reshape(3, n))
-    new = np.where(active, new.reshape(4, 3, S, B, F), legs)[..., P:P + T]
-    out_rot.reshape((B, T, J, 4))[:, :, rig.joints[-3 * S:]] = new.reshape(4, 3 * S, B, T).transpose(2, 3, 1, 0)
+    # The leg IK of those, all at once.
+    legs = q[:, -3 * S:].reshape(4, 3, n)  # hip, knee, ankle
+    local = legs[..., moved] / np.sqrt(norm2[-3 * S:].reshape(3, n)[:, moved])
+    a, b, c = positions[:3].reshape(3, 3, n)[..., moved]
+    u = _leg_vectors(a, b, c, c + shift.reshape(3, n)[:, moved])
+    new = legs.copy()
+    new[..., moved] = _leg_ik(local, globals_.reshape(2, 3, 3, n)[..., moved], u,
+                              lambda: np.broadcast_to(root_matrix[:, 2, None], (3, S, B, F)).reshape(3, n)[:, moved])
+    new = new.reshape(4, 3 * S, B, F)[..., P:P + T]
+    out_rot.reshape((B, T, J, 4))[:, :, rig.joints[-3 * S:]] = new.transpose(2, 3, 1, 0)
     return out_root, out_rot
