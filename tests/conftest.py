@@ -1,9 +1,15 @@
-"""Shared fixtures: the shipped sample clips, the training archive, a prepared sample cache.
+"""Shared fixtures: the shipped sample clips, the training archives, a prepared sample cache.
 
 Fixture names are part of the test suite's interface (other test files use them):
-``sample_dir``, ``sample_clips``, ``archive``, ``archive_source``, ``sample_cache``.
+``sample_dir``, ``sample_clips``, ``archive``, ``archive_source``, ``archives``, ``sample_cache``.
+
+In CI (the environment variable ``CI`` set, as ``.ci/run`` does) the run fails at the
+start when a package that cross-checks depend on is missing (:data:`REQUIRED_IN_CI`):
+those tests ``importorskip`` it elsewhere, and a skip there would hide that the NumPy
+runtime was never compared with onnxruntime and torch.
 """
 
+import importlib
 import os
 from pathlib import Path
 
@@ -24,8 +30,37 @@ except ImportError:  # hypothesis is in the test extra; tests that need it impor
 
 REPO = Path(__file__).resolve().parent.parent
 ARCHIVE_NAME = "bandai-namco-2-locomotion.tar.xz"
+GESTURES_NAME = "bandai-namco-2-gestures.tar.xz"
 # CI runs in a fresh clone with shared/ as a sibling of the repo: <repo>/../shared/data.
-ARCHIVE = REPO.parent / "shared" / "data" / ARCHIVE_NAME
+SHARED_DATA = REPO.parent / "shared" / "data"
+ARCHIVE = SHARED_DATA / ARCHIVE_NAME
+# Both archives, in the order the README's recipe passes them to `qtg prepare`.
+ARCHIVES = (ARCHIVE, SHARED_DATA / GESTURES_NAME)
+# The test extras whose absence would only skip tests (importorskip): in CI it fails the run.
+REQUIRED_IN_CI = ("torch", "onnx", "onnxruntime", "hypothesis", "jsonschema", "matplotlib", "PIL")
+
+
+def missing_packages(names=REQUIRED_IN_CI):
+    """``[(name, error)]`` of the packages ``names`` that do not import."""
+    missing = []
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError as e:
+            missing.append((name, e))
+    return missing
+
+
+def pytest_sessionstart(session):
+    """In CI, a missing cross-check dependency fails the run before any test is collected."""
+    if not os.environ.get("CI"):
+        return
+    missing = missing_packages()
+    if missing:
+        listed = "; ".join(f"{name} ({e})" for name, e in missing)
+        pytest.exit(f"CI is set but these packages do not import: {listed}. The cross-checks against "
+                    "onnxruntime and torch would be skipped; install the project with make venv ('.[all]')",
+                    returncode=3)
 # Where a session may have extracted the archive (faster to read than the .tar.xz).
 EXTRACTED = Path("/tmp/data/bandai-namco-2-locomotion")
 ARCHIVE_CLIPS = 647
@@ -54,6 +89,16 @@ def archive():
     if not ARCHIVE.is_file():
         pytest.skip(f"training archive absent: {ARCHIVE} (tests that need the whole dataset are skipped)")
     return ARCHIVE
+
+
+@pytest.fixture(scope="session")
+def archives():
+    """Both shared archives (locomotion, gestures), in the README's order; skips the test
+    when either is absent."""
+    absent = [str(a) for a in ARCHIVES if not a.is_file()]
+    if absent:
+        pytest.skip(f"shared archives absent: {', '.join(absent)} (tests that need both datasets are skipped)")
+    return list(ARCHIVES)
 
 
 @pytest.fixture(scope="session")
