@@ -15,6 +15,19 @@ its ONNX graph, know nothing of it):
   contacts that reach the context frames are pinned where the context has them,
   so neither the seams nor the ends of a contact pop.
 
+A caller that plants many transitions of one rig computes the rig's constants once::
+
+    rig = feet.prepare(offsets, parents, feet.find_feet(names, parents))  # a FootRig, or None
+    root, rot = feet.plant(root, rot, offsets, parents, rig, context=(past_root, past_rot,
+                                                                      target_root, target_rot))
+
+``plant`` runs the legs' forward kinematics only (from the root, both legs stacked),
+labels the contacts of both feet in one pass, finds the contact runs with running
+maxima and minima of frame indices, and solves the IK of every leg and frame that
+moves in one set of array operations; with no foot planted it stops after the
+contacts. tests/feet_reference.py keeps the previous implementation, which gave
+the same frames about twice as slowly.
+
 Frames are ``root (..., F, 3)`` root positions (cm, Y up) and ``rot (..., F, J, 4)``
 quaternions (w, x, y, z), the root's global and the others local to their parent,
 on the skeleton ``offsets (J, 3)``, ``parents (J,)``, as
@@ -320,7 +333,8 @@ def _leg_ik(local, globals_, u, forward):
     ``(2, 3, 3, n)``, u ``(4, 3, n)`` (as :func:`_two_bone`): ``(4, 3, n)``."""
     angles, axes = _two_bone(u, forward)
     # The axes in the hip's and the knee's frames: (m_hip, n_hip, n_knee, n_knee, m_knee).
-    frame = (globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None]).sum(axis=2).reshape(4, 3, -1)[[1, 0, 2, 2, 3]]
+    frame = (globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None]).sum(axis=2)  # (joint, axis, 3, n)
+    frame = frame.reshape(4, 3, -1)[[1, 0, 2, 2, 3]]
     half = 0.5 * angles
     r = np.empty((4,) + half.shape)
     np.cos(half, out=r[0])
@@ -342,7 +356,12 @@ def _soa(x, tail):
 
 def _leg_vectors(a, b, c, target):
     """``(4, 3, n)``: hip->knee, knee->ankle, hip->ankle, hip->target of ``(3, n)`` points."""
-    return np.stack([b - a, c - b, c - a, target - a])
+    u = np.empty((4,) + np.broadcast_shapes(a.shape, b.shape, c.shape, target.shape))
+    np.subtract(b, a, out=u[0])
+    np.subtract(c, b, out=u[1])
+    np.subtract(c, a, out=u[2])
+    np.subtract(target, a, out=u[3])
+    return u
 
 
 def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):

@@ -486,3 +486,34 @@ def test_leg_ik_equals_the_previous_version(reference):
     np.testing.assert_allclose(feet.leg_ik(*args), reference.leg_ik(*args), atol=1e-7)
     for got, want in zip(feet.two_bone_ik(*args[2:]), reference.two_bone_ik(*args[2:])):
         np.testing.assert_allclose(got, want, atol=1e-7)
+
+
+def test_plant_on_an_uneven_rig_equals_the_previous_version(reference):
+    """Legs of different depths (the right hip below an extra joint, no right toe) and a
+    trunk of two joints shared by both: padded chains give the same frames as before."""
+    names, parents = _chain([("Root", None), ("Pelvis", "Root"), ("UpLeg_L", "Pelvis"), ("Knee_L", "UpLeg_L"),
+                             ("Foot_L", "Knee_L"), ("Toe_L", "Foot_L"), ("Side_R", "Pelvis"), ("UpLeg_R", "Side_R"),
+                             ("Knee_R", "UpLeg_R"), ("Foot_R", "Knee_R"), ("Spine", "Root")])
+    legs = feet.find_feet(names, parents)
+    assert legs == feet.Feet(feet.Leg(2, 3, 4, 5), feet.Leg(7, 8, 9, -1))
+    rig = feet.prepare(np.zeros((11, 3)), parents, legs)
+    # The trunk (Root, Pelvis), then level by level (left, right): the left chain is padded.
+    assert rig.joints.tolist() == [0, 1, 0, 6, 2, 7, 3, 8, 4, 9] and rig.pad[:, :, 0, 0].tolist() == [
+        [True, False], [False, False], [False, False], [False, False]]
+    offsets = np.array([[0, 0, 0], [0, 2.0, 0], [9.0, -3, 0], [0, -40.0, 2], [0, -42.0, -2], [0, -4.0, 12],
+                        [-4.0, -1, 0], [-5.0, -2, 0], [0, -40.0, 2], [0, -42.0, -2], [0, 10.0, 0]])
+    rng = np.random.default_rng(3)
+    T = 24
+    rot = quat.normalize(quat.identity((2, T + 4, 11)) + rng.normal(0, 0.02, (2, T + 4, 11, 4)))
+    root = np.zeros((2, T + 4, 3)) + [0.0, 90.0, 0.0]
+    root[..., 0] += 0.6 * np.arange(T + 4)  # both feet low and sliding 0.6 cm/frame: planted
+    root[1, 12:, 1] += 20.0  # ... the second one lifts off half way
+    ctx = (root[:, :2], rot[:, :2], root[:, -2:], rot[:, -2:])
+    args = (root[:, 2:-2], rot[:, 2:-2], offsets, parents)
+    want = reference.plant(*args, legs, context=ctx)[1]
+    got = feet.plant(*args, feet.prepare(offsets, parents, legs), context=ctx)[1]
+    assert np.abs(want - rot[:, 2:-2]).max() > 0.01
+    np.testing.assert_allclose(got, want, atol=1e-7)
+    np.testing.assert_allclose(feet.plant(*args, legs)[1], reference.plant(*args, legs)[1], atol=1e-7)
+    with pytest.raises(ValueError, match="FootRig is of 11 joints"):
+        feet.plant(root[:, :, :5], rot[:, :, :5], offsets[:5], parents[:5], rig)
