@@ -264,9 +264,12 @@ def _qmul(a, b):
     return (a[:, None] * signed).sum(axis=0)
 
 
+_NEXT, _LAST = np.array([1, 2, 0]), np.array([2, 0, 1])  # (index arrays: faster than lists)
+
+
 def _cross(a, b):
     """Cross products ``(3, ...)`` of vectors ``(3, ...)`` (broadcasting)."""
-    return a[[1, 2, 0]] * b[[2, 0, 1]] - a[[2, 0, 1]] * b[[1, 2, 0]]
+    return a[_NEXT] * b[_LAST] - a[_LAST] * b[_NEXT]
 
 
 def _norm(v):
@@ -286,6 +289,9 @@ _LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])[:, None]
 _DEN = np.array([[2, 0, 0, 0, 2], [0, 1, 4, 1, 3]])
 # The rotations' angles (swing, hip bend, knee bend, -(hip bend + knee bend), -swing)
 # from the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
+_FRAME = np.array([1, 0, 2, 2, 3])  # of (n_hip, m_hip, n_knee, m_knee): the five rotations' axes
+_AB_AT = np.array([0, 3])  # of the leg's vectors (ab, bc, ac, at)
+_TWICE = np.array([[0, 3], [1, 4]])  # of the five rotations: (swing, -bend) times (bend, -swing)
 _ANGLES = np.array([[0, 0, 0, 0, 1], [-1, 0, 1, 0, 0], [0, -1, 0, 1, 0], [1, 1, -1, -1, 0], [0, 0, 0, 0, -1]], float)
 
 
@@ -311,12 +317,12 @@ def _two_bone(u, forward, eps=1e-4):
     lengths = np.sqrt(dots[:4])  # lab, lcb, lac, lat0
     lab, lcb, lat0 = lengths[0], lengths[1], lengths[3]
     lo = np.abs(lab - lcb) + eps
-    lat = np.clip(lat0, lo, np.maximum(lab + lcb - eps, lo))
+    lat = np.minimum(np.maximum(lat0, lo), np.maximum(lab + lcb - eps, lo))
     den = np.concatenate([np.maximum(lengths, 1e-12), lat[None]])  # lab_, lcb_, lac_, lat0_, lat
     cos = (_COS @ dots + _LAT2 * (lat * lat)) / (den[_DEN[0]] * den[_DEN[1]])
-    angles = np.arccos(np.clip(cos, -1.0, 1.0))
+    angles = np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
     angles[4] *= lat0 > eps
-    axes = _cross(u[2][:, None], np.swapaxes(u[[0, 3]], 0, 1))  # (3, 2, n): ac x ab (bend), ac x at (swing)
+    axes = _cross(u[2][:, None], np.swapaxes(u[_AB_AT], 0, 1))  # (3, 2, n): ac x ab (bend), ac x at (swing)
     norms = _norm(axes)
     if (norms[0] <= 1e-4 * lengths[2] * lab).any():
         axes[:, 0] = _bend_axis(u[2], u[0], axes[:, 0], forward())
@@ -334,13 +340,13 @@ def _leg_ik(local, globals_, u, forward):
     angles, axes = _two_bone(u, forward)
     # The axes in the hip's and the knee's frames: (m_hip, n_hip, n_knee, n_knee, m_knee).
     frame = (globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None]).sum(axis=2)  # (joint, axis, 3, n)
-    frame = frame.reshape(4, 3, -1)[[1, 0, 2, 2, 3]]
+    frame = frame.reshape(4, 3, -1)[_FRAME]
     half = 0.5 * angles
     r = np.empty((4,) + half.shape)
     np.cos(half, out=r[0])
     np.multiply(np.sin(half), np.swapaxes(frame, 0, 1), out=r[1:])
     # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change.
-    twice = _qmul(r[:, [0, 3]], r[:, [1, 4]])  # swing * bend, -bend * -swing
+    twice = _qmul(r[:, _TWICE[0]], r[:, _TWICE[1]])  # swing * bend, -bend * -swing
     left = np.concatenate([local[:, :2], twice[:, 1:]], axis=1)
     right = np.concatenate([twice[:, :1], r[:, 2:3], local[:, 2:]], axis=1)
     new = _qmul(left, right)
