@@ -218,7 +218,7 @@ def foot_contacts(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM):
 
 # ----------------------------------------------------------------------------- small kernels
 # At batch 1 the cost of :func:`plant` is the number of NumPy calls; at batch 64 it is
-# NumPy's per-row overhead on tiny trailing axes. So the kernels below work on arrays
+# NumPy's overhead on tiny trailing axes and its large temporaries. So the kernels below work on arrays
 # whose components come first (``(3, ...)`` vectors, ``(3, 3, ...)`` matrices, ``(4, ...)``
 # quaternions (w, x, y, z)) and whose long item axes come last, in few calls each.
 
@@ -241,8 +241,8 @@ _UP = np.array([1.0, 0.0, 1.0])  # keeps the horizontal part of (x, y, z)
 
 
 def _matrices(q):
-    """Rotation matrices ``(3, 3, ...)`` of quaternions ``q (4, ...)`` of any norm (those
-    of ``q / |q|``), and the squared norms ``(...)``."""
+    """Rotation matrices ``(3, 3, ...)`` of quaternions ``q (4, ...)`` of any nonzero
+    norm (those of ``q / |q|``), and the squared norms ``(...)``."""
     products = q[_QI] * q[_QJ]
     r = (_QQ @ products.reshape(10, -1)).reshape(products.shape)
     return (r[:9] / r[9]).reshape((3, 3) + q.shape[1:]), r[9]
@@ -287,11 +287,11 @@ _COS = np.array([[0, 0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, -1, 0], [0.5, -0.5, 0, 0
 _LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])[:, None]
 # The denominators: products of (lab, lcb, lac, lat0, lat), clamped away from 0.
 _DEN = np.array([[2, 0, 0, 0, 2], [0, 1, 4, 1, 3]])
-# The rotations' angles (swing, hip bend, knee bend, -(hip bend + knee bend), -swing)
-# from the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
 _FRAME = np.array([1, 0, 2, 2, 3])  # of (n_hip, m_hip, n_knee, m_knee): the five rotations' axes
 _AB_AT = np.array([0, 3])  # of the leg's vectors (ab, bc, ac, at)
 _TWICE = np.array([[0, 3], [1, 4]])  # of the five rotations: (swing, -bend) times (bend, -swing)
+# The rotations' angles (swing, hip bend, knee bend, -(hip bend + knee bend), -swing)
+# from the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
 _ANGLES = np.array([[0, 0, 0, 0, 1], [-1, 0, 1, 0, 0], [0, -1, 0, 1, 0], [1, 1, -1, -1, 0], [0, 0, 0, 0, -1]], float)
 
 
@@ -586,13 +586,14 @@ def prepare(offsets, parents, feet):
         U += 1
     trunk, legs = chains[0][:U], [c[U:] for c in chains]
     L = max(map(len, legs))
-    pad = np.array([[i < L - len(c) for c in legs] for i in range(L)])
-    levels = [[c[i - (L - len(c))] if not pad[i, s] else trunk[0] for s, c in enumerate(legs)] for i in range(L)]
-    leg_offsets = np.array([[offsets[j] if not pad[i, s] else np.zeros(3) for s, j in enumerate(row)]
-                            for i, row in enumerate(levels)] + [[offsets[leg.toe] if leg.toe >= 0 else np.zeros(3)
-                                                                  for leg in feet]])
-    return FootRig(Feet(*feet), len(parents), np.array(trunk + [j for row in levels for j in row]),
-                   offsets[trunk[1:]].reshape(-1, 3, 1, 1), np.swapaxes(leg_offsets, 1, 2)[..., None, None].copy(),
+    pad = np.array([[i < L - len(c) for c in legs] for i in range(L)])  # (L, S)
+    levels, steps = [], []  # per level the legs' joints (the root where padded) and offsets
+    for i in range(L):
+        levels += [trunk[0] if pad[i, s] else c[i - (L - len(c))] for s, c in enumerate(legs)]
+        steps.append([np.zeros(3) if pad[i, s] else offsets[levels[-len(legs) + s]] for s in range(len(legs))])
+    steps.append([offsets[leg.toe] if leg.toe >= 0 else np.zeros(3) for leg in feet])
+    return FootRig(Feet(*feet), len(parents), np.array(trunk + levels), offsets[trunk[1:]].reshape(-1, 3, 1, 1),
+                   np.swapaxes(np.array(steps), 1, 2)[..., None, None].copy(),
                    pad[:, :, None, None] if pad.any() else None)
 
 
