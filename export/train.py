@@ -30,6 +30,19 @@ Checkpoints are written atomically after every epoch (``last.pt``), whenever the
 improves (``best.pt``), and on SIGINT/SIGTERM; ``--resume`` continues from ``last.pt``
 exactly (weights, optimiser, epoch, step in the epoch, random state), and may extend
 the schedule (``--epochs``, ``--lr-decay-epochs``).
+
+Several processes (``--nproc N``, or ``torchrun ... -m qtg_export.train_entry``; see
+:mod:`qtg_export.distributed`): every rank draws the same global batch of ``--batch``
+windows from the one random stream and cuts and trains on its equal share;
+``DistributedDataParallel`` averages the gradients, so N processes make the update of
+one (to float rounding). Rank 0 alone validates, logs (with ``world_size``) and writes
+checkpoints, which hold nothing rank-specific: a run resumes on any number of
+processes. The stop decision (a signal to any rank, the time limit) is taken by all.
+``--device cuda`` trains on the GPU (``nccl`` between processes), the same code.
+
+Memory: the cache's frames are memory-mapped (:func:`qtg_export.dataset.load`) and only
+the drawn windows are read and augmented, so a training process's own memory does not
+grow with the data (validation holds at most ``--val-max-windows`` windows per set).
 """
 
 import json

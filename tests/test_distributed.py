@@ -93,3 +93,29 @@ def test_world_from_the_torchrun_variables():
     with pytest.raises(ValueError, match="whole numbers"):
         distributed.from_environment({"WORLD_SIZE": "two"})
     assert distributed.backend("cuda:1") == "nccl" and distributed.backend("cpu") == "gloo"
+
+
+def test_sigterm_to_the_launcher_stops_every_process_with_a_checkpoint(sample_cache, tmp_path):
+    import signal
+    import threading
+    import time
+
+    out = tmp_path / "stopped"
+    cmd = [sys.executable, "-m", "qtg_export.cli", "train", "--data", str(sample_cache), "--out", str(out),
+           "--latent", "8", "--hidden", "16", "--gru", "8", "--batch", "2", "--stride", "1", "--val-max-windows", "8",
+           "--threads", "1", "--epochs", "1", "--nproc", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+    err = []
+    threading.Thread(target=lambda: err.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True).start()
+    deadline = time.monotonic() + 180
+    while "train qtg" not in "".join(err):  # rank 0's bar: the loop has started
+        assert proc.poll() is None and time.monotonic() < deadline, "".join(err)
+        time.sleep(0.05)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, "".join(err)[-3000:]
+    assert f"stopped by signal {int(signal.SIGTERM)}" in stdout and stdout.count("stopped by signal") == 1
+    ckpt = train.load_checkpoint(out / "last.pt")
+    assert ckpt["world_size"] == 2 and ckpt["epoch"] == 0 and ckpt["step_in_epoch"] == ckpt["global_step"] >= 1
