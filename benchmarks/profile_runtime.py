@@ -195,7 +195,7 @@ def op_rows(model, B, loop):
     ``loop``, the calls :func:`count_numpy_calls` saw in ``_recurrence`` at a batch
     the runtime does not split."""
     f = model._fold_of(model.transition_length)
-    D, L, H, G, T = f["sizes"]
+    D, L, H, G, T = f.sizes
     rng = np.random.default_rng(0)
 
     def arr(*shape):
@@ -206,7 +206,7 @@ def op_rows(model, B, loop):
 
     products = loop["dot"] + loop["matmul"]
     other = sum(loop.values()) - products - loop["exp"] - loop["tanh"]
-    M = f["M"]
+    M = f.M
     s, q = arr(B, M.shape[0]), arr(B, M.shape[1])
     ru, ru2, g, g2, g3 = arr(B, 2 * G), arr(B, 2 * G), arr(B, G), arr(B, G), arr(B, G)
     slab, slab2 = arr(B, M.shape[1]), arr(B, M.shape[1])
@@ -226,25 +226,25 @@ def op_rows(model, B, loop):
         x, out = arr(rows_, right.shape[0]), arr(rows_, right.shape[1])
         return (what, f"({rows_}, {right.shape[0]}) @ {shape(right)}", median_us(lambda: np.dot(x, right, out)), 1)
 
-    rows.append(product("encoder layer 1", 4 * B, f["enc1"]))
-    rows.append(product("encoder layer 2", 4 * B, f["enc2"]))
-    rows.append(product("step 0's gates (`N0`)", B, f["N0"]))
-    rows.append(product("the call's target-velocity term (`V1`; `V` above batch 1)", B, f["V1"]))
-    rows.append(product("the last offset (`M_o`)", B, f["M_o"]))
-    rows.append(product("decoder layer 1, all frames", T * B, f["dec1"]))
+    rows.append(product("encoder layer 1", 4 * B, f.enc1))
+    rows.append(product("encoder layer 2", 4 * B, f.enc2))
+    rows.append(product("step 0's gates (`N0`)", B, f.N0))
+    rows.append(product("the call's target-velocity term (`V1`; `V` above batch 1)", B, f.V1))
+    rows.append(product("the last offset (`M_o`)", B, f.M_o))
+    rows.append(product("decoder layer 1, all frames", T * B, f.dec1))
     a, a2, a3 = arr(T * B, H), arr(T * B, H), arr(T * B, H)
     rows.append(("element-wise on the decoder's hidden layer (LeakyReLU: 2 calls)", f"({T * B}, {H})",
                  median_us(lambda: np.add(a, a2, a3)), 2))
-    rows.append(product("decoder layer 2, all frames", T * B, f["dec2"]))
-    DP = f["dec2"].shape[1]
+    rows.append(product("decoder layer 2, all frames", T * B, f.dec2))
+    DP = f.dec2.shape[1]
     y, y2, y3 = arr(T * B, DP), arr(T * B, DP), arr(T * B, DP)
     rows.append(("element-wise on the output (window, blend, squares, unit quaternions)", f"({T * B}, {DP})",
                  median_us(lambda: np.add(y, y2, y3)), 4))
-    P, ext, blend = f["P"], arr(B, 7, DP), arr(B, T, DP)
+    P, ext, blend = f.P, arr(B, 7, DP), arr(B, T, DP)
     rows.append(("blend of the context", f"{shape(P)} @ ({B}, 7, {DP})",
                  median_us(lambda: np.matmul(P, ext, out=blend)), 1))
-    rows.append(product("quaternion norms", T * B, f["quat_sum"]))
-    rows.append(product("spread over the quaternions' columns", T * B, f["quat_spread"]))
+    rows.append(product("quaternion norms", T * B, f.quat_sum))
+    rows.append(product("spread over the quaternions' columns", T * B, f.quat_spread))
     return rows
 
 

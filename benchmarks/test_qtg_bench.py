@@ -149,7 +149,7 @@ def test_profile_script_stages_and_call_counts(runtime_model, feeds):
     T = runtime_model.transition_length
     assert loop["matmul"] + loop["dot"] >= T - 1 and sum(counts.values()) > sum(loop.values())
     rows = profile_runtime.op_rows(runtime_model, 1, loop)
-    M = runtime_model._fold_of(runtime_model.transition_length)["M"]
+    M = runtime_model._fold_of(runtime_model.transition_length).M
     assert rows[0][1] == f"(1, {M.shape[0]}) @ ({M.shape[0]}, {M.shape[1]})" and rows[0][3] == loop["dot"] + loop["matmul"]
     assert all(us > 0 for _, _, us, _ in rows)
     # the wrappers are gone again

@@ -40,6 +40,7 @@ import json
 import math
 import os
 import threading
+from typing import NamedTuple
 
 import numpy as np
 
@@ -375,7 +376,7 @@ class Model:
     def _workspace(self, fold, B):
         """This thread's buffers for chunk size ``B`` at the fold's length."""
         cache = self._local.__dict__
-        key = (fold["sizes"][-1], B)
+        key = (fold.sizes[-1], B)
         ws = cache.get(key)
         if ws is None:
             if len(cache) >= _CACHED_SIZES:
@@ -462,14 +463,28 @@ def _too_far(context, lead):
 _HEADING = np.zeros((4, 8))
 _HEADING[[2, 3, 0, 1], [0, 1, 2, 3]] = 1.0
 _HEADING[[0, 1, 2, 3], [4, 5, 6, 7]] = [1.0, -1.0, -1.0, 1.0]
-# The 7x7 transform of [root position, root quaternion] as row vectors, from
-# [cos a, cos a/2, sin a, sin a/2, 1]: positions turn by -a about +Y (height kept),
-# the quaternion is multiplied by inv(heading) from the left.
-_FRAME = np.zeros((5, 49))
-for (_r, _c), (_k, _sign) in {(0, 0): (0, 1), (2, 2): (0, 1), (0, 2): (2, 1), (2, 0): (2, -1), (1, 1): (4, 1),
-                              (3, 3): (1, 1), (4, 4): (1, 1), (5, 5): (1, 1), (6, 6): (1, 1),
-                              (5, 3): (3, 1), (1 + 3, 6): (3, 1), (6, 4): (3, -1), (3, 5): (3, -1)}.items():
-    _FRAME[_k, 7 * _r + _c] = _sign
+
+
+def _left_mul_matrix(w, x, y, z):
+    """``(4, 4)``: the matrix of ``p -> (w, x, y, z) * p`` on column vectors ``p``."""
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+
+def _frame_matrix(cos_a, cos_half, sin_a, sin_half, one):
+    """``(7, 7)``: the transform ``local = world @ T`` of a row vector ``[root position,
+    root quaternion]`` into the frame of heading ``a`` (``heading = (cos a/2, 0, sin a/2, 0)``):
+    positions turn by ``-a`` about +Y, height kept (``p @ R_y(a) = R_y(-a) p``), and the
+    quaternion is multiplied by ``inv(heading)`` from the left. Every entry is one of
+    the five numbers or 0, so ``T`` is linear in them (:data:`_FRAME`)."""
+    T = np.zeros((7, 7))
+    T[:3, :3] = [[cos_a, 0.0, sin_a], [0.0, one, 0.0], [-sin_a, 0.0, cos_a]]  # R_y(a)
+    T[3:, 3:] = _left_mul_matrix(cos_half, 0.0, -sin_half, 0.0).T  # inv(heading) * q, as a row vector
+    return T
+
+
+# (5, 49): T = ([cos a, cos a/2, sin a, sin a/2, 1] @ _FRAME).reshape(7, 7), the batched
+# _frame_matrix in one product (its coefficient of each of the five numbers).
+_FRAME = np.stack([_frame_matrix(*e).ravel() for e in np.eye(5)]) + 0.0  # + 0.0: no negative zeros
 _ORIGIN = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
 # a -> a * _TRIG_SCALE + _TRIG_SHIFT = (a, a/2, a - pi/2, a/2 - pi/2, 0): their
 # cosines are the five numbers above.
@@ -617,21 +632,121 @@ def _reference(weights, cfg, context, n):
 
 # ----------------------------------------------------------------------------- fast path
 
-def _fold(weights, cfg):
-    """The constant matrices of the fast path that do not depend on the length, float32
-    (computed in float64); :func:`_fold_length` adds those that do.
+class Fold(NamedTuple):
+    """The fast path's constants (docs/fold.md): float32 arrays, read-only, each
+    on a 64-byte boundary (:func:`_aligned`). :func:`_fold` fills the fields that do not
+    depend on the length (the others are None there), :func:`_fold_length` those that do.
+    ``W`` is the padded width of a step row, ``DP`` of an output row."""
 
-    The state of step ``t >= 1`` is ``s = [h_t, o_{t-1}, tau_t, 1]`` ``(G + L + 2)``;
-    ``s @ M`` ``(G + L + 2, W)`` is ``q = [-a_r, -a_u, i_n, g_n, o_t, tau_{t+1}, 1, 0...]``:
-    the negated r and u gate pre-activations (``exp`` then gives ``1/sigmoid - 1``),
-    the input and hidden parts of the n gate, the next latent offset
-    ``o_t = z_target - z_t``, and the next step's constants; ``W`` pads the row to a
-    multiple of 64 floats (unaligned rows make the product slower). What ``M`` cannot
-    hold is the per-call term ``target_vel @ V`` of the r/u/n columns: added each step,
-    or (batch 1) written into the constant row of a per-thread copy of ``M``, as
-    ``[target_vel, 1] @ V1`` (``V1`` holds that row's own constants too). Step 0
-    (``h_0 = 0``) comes from the encoder: ``q_0 = [z1 - z0, z_target - z1, target_vel, 1] @ N0``.
-    """
+    sizes: tuple            # (D, L, H, G, n); n is None before _fold_length
+    # encoder
+    mean: np.ndarray        # (D,): subtracted from the context first
+    enc1: np.ndarray        # (D + 1, H): [x - mean, 1] -> layer 1, normalisation folded in
+    enc2: np.ndarray        # (H, L): layer 2, without its bias (it cancels in differences)
+    # recurrence: state s = [h, o, tau, 1] (G + L + 2)
+    M: np.ndarray           # (G + L + 2, W): s -> q = [-a_r, -a_u, i_n, g_n, o', tau', 1, 0...]
+    Mt: np.ndarray          # (W, G + L + 2): M for feature-major batches
+    M_o: np.ndarray         # (G + L + 2, L): M's offset columns (the last offset)
+    M_ot: np.ndarray        # (L, G + L + 2)
+    V: np.ndarray           # (L, 3G): target_vel -> r/u/n columns
+    Vt: np.ndarray          # (3G, L)
+    V1: np.ndarray          # (L + 1, 3G): [target_vel, 1] -> M's constant row (batch 1)
+    N0_base: np.ndarray     # (3L + 1, W) float64: step 0's matrix less its time terms
+    N0_time: tuple          # (signed w_tau (3G,), column of tau in q)
+    N0: np.ndarray          # (3L + 1, W), per length: [z1 - z0, z_target - z1, target_vel, 1] -> q_0
+    N0t: np.ndarray         # (W, 3L + 1), per length
+    # decoder and output
+    dec1: np.ndarray        # (L + 1, H): [z - b_e2, 1] -> layer 1
+    dec2: np.ndarray        # (H, DP): layer 2 times std, without its bias
+    dec_bias: np.ndarray    # (DP,): layer 2's bias times std
+    P_const: np.ndarray     # (3, DP): the rows [dec_bias, mean, pad one] of the output product
+    P: np.ndarray           # (n, 7), per length: blend, bias and mean weights of each frame
+    window: object          # (n, 1) seam window, per length; None where it is all ones
+    quat_sum: np.ndarray    # (DP, J + 1): y^2 -> each joint's squared norm, and the pad one
+    quat_spread: np.ndarray  # (J + 1, DP): norms -> their joint's columns (1 on the root's)
+    # safety gate and interpolation line
+    gate: bool
+    gate_weight: np.ndarray  # (7,)
+    gate_bias: float
+    root_inv_std: np.ndarray  # (3,)
+    code_shift: np.ndarray  # (L,): code_mean - b_e2
+    code_inv_std: np.ndarray  # (L,)
+    time_scale: int
+    line_s: np.ndarray      # (1, n, 1), per length: s = t / (n + 1)
+    line_1s: np.ndarray     # (1, n, 1), per length: 1 - s
+    # what _fold_length needs
+    blend_kind: str         # form.blend_matrix kind
+    window_kind: str
+
+
+class Step(NamedTuple):
+    """Views of one step in a workspace's ``buf`` (slabs ``k`` and ``k + 1``)."""
+
+    s: object               # [h_k, o_{k-1}, tau_k, 1] (slab k); None for step 0 (its q comes from N0)
+    q: np.ndarray           # slab k + 1
+    rui: np.ndarray         # q's r, u and i_n rows: the target-velocity term adds here
+    ru: np.ndarray          # -a_r, -a_u -> 1 / r, 1 / u
+    r: np.ndarray
+    u: np.ndarray
+    i: np.ndarray           # i_n, then scratch
+    g: np.ndarray           # g_n, then n, then h_{k+1}
+    h: np.ndarray           # h_k (slab k's g rows; zeros for step 0)
+
+
+class Workspace(NamedTuple):
+    """One thread's buffers for a batch of ``B`` at one length ``T``, and the views the
+    fast path writes through: float32, 64-byte aligned. At ``B = 1`` the step views are
+    vectors and the products are row-vector products; above, they are feature-major
+    ``(rows, B)`` (docs/fold.md, "Layouts")."""
+
+    # encoder
+    centred: np.ndarray     # (4B, D + 1): [context - mean, 1]
+    centred_x: np.ndarray   # (B, 4, D) view
+    a: np.ndarray           # (4B, H)
+    a_tmp: np.ndarray       # (4B, H)
+    e: np.ndarray           # (4B, L): codes less b_e2
+    e_next: np.ndarray      # (B, 3, L) views: codes 1..3 and 0..2
+    e_prev: np.ndarray
+    x0: np.ndarray          # (B, 3L + 1): [z1 - z0, z_target - z1, target_vel, 1]
+    x0_diff: np.ndarray     # (B, 3, L) view
+    x0_in: np.ndarray       # x0 as the step-0 product takes it: (3L + 1,) or (3L + 1, B)
+    tv: np.ndarray          # target_vel: batch 1 [target_vel, 1] (L + 1,); above (L, B)
+    tv_term: np.ndarray     # batch 1: M's constant row (3G,); above (3G, B), added each step
+    # recurrence
+    M: np.ndarray           # batch 1: a private copy of fold.M; above fold.Mt
+    one: object             # 1.0, or (2G,) ones at batch 1
+    buf: np.ndarray         # (T + 2, W) or (T + 2, W, B): slab k + 1 is step k's q
+    q0: np.ndarray          # slab 1
+    steps: tuple            # T Steps
+    last_in: np.ndarray     # [h_T, o_{T-1}, tau_T, 1] (slab T)
+    last_out: np.ndarray    # o_T (slab T + 1)
+    # decoder and output, rows (b, t)
+    e2: np.ndarray          # z_target less b_e2
+    offsets: np.ndarray     # o_1 .. o_T, (T, L) or (B, T, L) view of buf
+    z: np.ndarray           # (B, T, L + 1): [z_t - b_e2, 1]
+    z_out: np.ndarray       # (B, T, L) view (batch 1: (T, L))
+    z2: np.ndarray          # (BT, L + 1) view
+    h1: np.ndarray          # (BT, H)
+    h1_tmp: np.ndarray
+    y: np.ndarray           # (BT, DP): the output rows
+    y_bt: np.ndarray        # (B, T, DP) view
+    y_d: np.ndarray         # (BT, D) view
+    yy: np.ndarray          # (BT, DP)
+    norm_j: np.ndarray      # (BT, J + 1)
+    norm: np.ndarray        # (BT, DP)
+    norm_d: np.ndarray      # (BT, D) view
+    ext: np.ndarray         # (B, 7, DP): [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one]
+    ext_diff: np.ndarray    # (B, 3, D) view
+    ext_c1: np.ndarray      # (B, D) view
+    ext2: np.ndarray        # ext as the blend product takes it: (7, DP) or (B, 7, DP)
+    blend: np.ndarray       # (B, T, DP)
+    blend_out: np.ndarray   # blend, (T, DP) at batch 1
+    y_add: np.ndarray       # y, shaped as blend_out
+
+
+def _fold(weights, cfg):
+    """The :class:`Fold` of a model's weights, less its per-length fields (computed in
+    float64, stored float32). The algebra is in docs/fold.md."""
     w = {k: np.asarray(v, np.float64) for k, v in weights.items()}
     D, L, H, G = (cfg[k] for k in ("pose_size", "latent", "hidden", "gru"))
     scale = cfg["time_scale"]  # the time input falls by 1 / scale a step (form.time_to_arrival)
@@ -641,20 +756,16 @@ def _fold(weights, cfg):
     W_vel, W_off, W_tv, w_tau = W_ih[:, :L], W_ih[:, L:2 * L], W_ih[:, 2 * L:3 * L], W_ih[:, 3 * L]
     sign = np.concatenate([-np.ones(2 * G), np.ones(G)])  # negate r, u; keep n
     Q = 4 * G + L
-    width = -(-(Q + 2) // 64) * 64
+    width = -(-(Q + 2) // 64) * 64  # W: whole cache lines
     r3, g_, o_, tau_, one_ = slice(0, 3 * G), slice(3 * G, 4 * G), slice(4 * G, Q), Q, Q + 1
     b_hh_ru = np.concatenate([b_hh[:2 * G], np.zeros(G)])  # the hidden bias that adds to the input's
 
     def gates(m):  # (3G, k) map into the r/u/i_n columns, signed: (k, 3G)
         return (m * sign[:, None]).T
 
-    f = {}
     # Encoder with the normalisation folded in (the mean is subtracted from the
     # context first: folding it into the bias would cancel large terms in float32).
-    # Its last bias cancels in every difference and comes back in the decoder.
-    f["mean"] = mean
-    f["enc1"] = np.vstack([(w["encoder.0.weight"] / std).T, w["encoder.0.bias"]])  # (D + 1, H): rows for [x, 1]
-    f["enc2"] = w["encoder.2.weight"].T
+    enc1 = np.vstack([(w["encoder.0.weight"] / std).T, w["encoder.0.bias"]])
     # Step matrix: rows h, o, tau, 1.
     M = np.zeros((G + L + 2, width))
     M[:G, r3] = gates((W_vel - W_off) @ W_o + np.concatenate([W_hh[:2 * G], np.zeros((G, G))]))
@@ -669,151 +780,129 @@ def _fold(weights, cfg):
     M[G + L + 1, o_] = -b_o
     M[G + L + 1, tau_] = -1.0 / scale
     M[G + L + 1, one_] = 1.0
-    f["M"] = M
-    f["M_o"] = M[:, o_]
-    f["V"] = gates(W_tv)  # (L, 3G): target_vel -> r/u/n columns
-    # Step 0: rows z1 - z0, z_target - z1, target_vel, 1; the constant row's time terms
-    # depend on the length (_fold_length), the rest does not.
+    V = gates(W_tv)
+    # Step 0: rows z1 - z0, z_target - z1, target_vel, 1; its time terms: _fold_length.
     N0 = np.zeros((3 * L + 1, width))
     N0[:L, r3] = gates(W_vel)
     N0[L:2 * L, r3] = gates(W_off)
     N0[L:2 * L, o_] = np.eye(L)
-    N0[2 * L:3 * L, r3] = f["V"]
+    N0[2 * L:3 * L, r3] = V
     N0[3 * L, r3] = sign * (b_ih + b_hh_ru)
     N0[3 * L, g_] = b_hh[2 * G:]
     N0[3 * L, one_] = 1.0
-    f["V1"] = np.vstack([f["V"], M[G + L + 1, r3]])  # (L + 1, 3G): [target_vel, 1] -> the constant row at batch 1
-    for k in ("M", "M_o", "V"):  # feature-major batches multiply from the left
-        f[k + "t"] = f[k].T
-    # Decoder, rows [z', 1] with z' = e2 - o_t = z_t - b_e2.
+    # Decoder on [z - b_e2, 1].
     W_d1 = w["decoder.0.weight"]
-    f["dec1"] = np.vstack([W_d1.T, W_d1 @ w["encoder.2.bias"] + w["decoder.0.bias"]])  # (L + 1, H)
-    # Output rows are padded to DP columns (a multiple of 32: the product is faster);
-    # the last pad column is exactly 1 (from P's last column). The quaternion norms
-    # are y^2 @ S (one column per joint, and one that picks that 1), then @ S^T spreads
-    # each norm over its joint's 4 columns and the 1 over the root's: one division
-    # then normalises the quaternions and leaves the root as it is.
+    dec1 = np.vstack([W_d1.T, W_d1 @ w["encoder.2.bias"] + w["decoder.0.bias"]])
+    # Output rows padded to DP columns (a multiple of 32); the last pad column is 1.
     DP = -(-D // 32) * 32
     dec2 = np.zeros((H, DP))
     dec2[:, :D] = (w["decoder.2.weight"] * std[:, None]).T
-    f["dec2"] = dec2
     P_const = np.zeros((3, DP))
     P_const[0, :D] = w["decoder.2.bias"] * std
     P_const[1, :D] = mean
     P_const[2, DP - 1] = 1.0
-    f["P_const"] = P_const  # the last three rows of the right side of the output product
-    f["dec_bias"] = P_const[0]  # (DP,): with a gate, the decoder's bias is added before it
-    # Gate constants (form.gate_features on the fast path's arrays): the encoder's codes
-    # here lack its last bias, so it moves into their mean.
-    f["root_inv_std"] = 1.0 / std[:3]
-    f["code_shift"] = w["code_mean"] - w["encoder.2.bias"]
-    f["code_inv_std"] = 1.0 / w["code_std"]
-    f["gate_weight"] = w["gate_weight"]
     J = (D - 3) // 4
-    S = np.zeros((DP, J + 1))
-    S[3:D, :J] = np.kron(np.eye(J), np.ones((4, 1)))
-    S[DP - 1, J] = 1.0
-    f["quat_sum"] = S  # (DP, J + 1)
-    f["quat_spread"] = S.T.copy()
-    f["quat_spread"][J, :3] = 1.0
-    f["quat_spread"][J, D:] = 1.0  # (J + 1, DP)
-    fold = {k: _aligned(v) for k, v in f.items()}
-    for v in fold.values():
-        v.flags.writeable = False
-    fold.update(sizes=(D, L, H, G), base=cfg["base"], window_kind=cfg.get("window", "none"), time_scale=scale,
-                gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_bias=float(w["gate_bias"][0]),
-                N0_time=(sign * w_tau, tau_), N0_base=N0)
-    return fold
+    quat_sum = np.zeros((DP, J + 1))
+    quat_sum[3:D, :J] = np.kron(np.eye(J), np.ones((4, 1)))
+    quat_sum[DP - 1, J] = 1.0
+    quat_spread = quat_sum.T.copy()
+    quat_spread[J, :3] = 1.0
+    quat_spread[J, D:] = 1.0
+
+    def frozen(a):
+        a = _aligned(a)
+        a.flags.writeable = False
+        return a
+
+    return Fold(
+        sizes=(D, L, H, G, None),
+        mean=frozen(mean), enc1=frozen(enc1), enc2=frozen(w["encoder.2.weight"].T),
+        M=frozen(M), Mt=frozen(M.T), M_o=frozen(M[:, o_]), M_ot=frozen(M[:, o_].T),
+        V=frozen(V), Vt=frozen(V.T), V1=frozen(np.vstack([V, M[G + L + 1, r3]])),
+        N0_base=N0, N0_time=(sign * w_tau, tau_), N0=None, N0t=None,
+        dec1=frozen(dec1), dec2=frozen(dec2), dec_bias=frozen(P_const[0]), P_const=frozen(P_const), P=None,
+        window=None, quat_sum=frozen(quat_sum), quat_spread=frozen(quat_spread),
+        gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_weight=frozen(w["gate_weight"]),
+        gate_bias=float(w["gate_bias"][0]), root_inv_std=frozen(1.0 / std[:3]),
+        code_shift=frozen(w["code_mean"] - w["encoder.2.bias"]), code_inv_std=frozen(1.0 / w["code_std"]),
+        time_scale=scale, line_s=None, line_1s=None, blend_kind=cfg["base"], window_kind=cfg.get("window", "none"))
 
 
 def _fold_length(base, n):
-    """The fold of length ``n``: :func:`_fold`'s matrices (shared) and the ones that
-    depend on ``n``: step 0's matrix ``N0`` (its time input ``n / S`` and the next step's
-    ``(n - 1) / S``), the output product ``P`` (the blend of ``n`` frames and the seam
-    window) and the window."""
-    D, L, H, G = base["sizes"]
-    S = base["time_scale"]
-    r_sign_w_tau, tau_ = base["N0_time"]
-    N0 = base["N0_base"].astype(np.float64)
-    N0[3 * L, :3 * G] += r_sign_w_tau * (n / S)
+    """The :class:`Fold` of length ``n``: ``base`` (:func:`_fold`) with its per-length
+    fields: step 0's matrix ``N0`` (time inputs ``n / S`` and ``(n - 1) / S``), the
+    output weights ``P`` (the blend of ``n`` frames), the seam window and the
+    interpolation line's times."""
+    D, L, H, G, _ = base.sizes
+    S = base.time_scale
+    signed_w_tau, tau_ = base.N0_time
+    N0 = base.N0_base.copy()
+    N0[3 * L, :3 * G] += signed_w_tau * (n / S)
     N0[3 * L, tau_] = (n - 1) / S
-    # Output: (decoder(z) * window + blend @ norm(context)) * std + mean
-    #       = (W_d2 a) * std * window + P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean]
-    # with u = b_d2 * std: blend @ context is taken in difference form (the large
-    # Hermite tangent weights then multiply small numbers), and the per-frame bias
-    # (rank 2) rides in the same product. With a gate the bias is added to the
-    # correction before the window instead (its column of P is 0).
-    W = form.blend_matrix(base["base"], n)
-    window = form.seam_window(base["window_kind"], n) if base["base"] != "none" else np.ones(n)
+    W = form.blend_matrix(base.blend_kind, n)
+    window = form.seam_window(base.window_kind, n) if base.blend_kind != "none" else np.ones(n)
     rowsum = W.sum(1)
-    bias_col = np.zeros(n) if base["gate"] else window
-    P = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, bias_col, 1.0 - rowsum, np.ones(n)], axis=1)  # (n, 7)
+    bias_col = np.zeros(n) if base.gate else window  # with a gate the bias is added before the window
+    P = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, bias_col, 1.0 - rowsum, np.ones(n)], axis=1)
     s = np.arange(1, n + 1) / (n + 1)
-    fold = dict(base)
-    for k, v in (("N0", N0), ("N0t", N0.T), ("P", P), ("window", window[:, None]),
-                 ("line_s", s[None, :, None]), ("line_1s", (1.0 - s)[None, :, None])):
-        fold[k] = _aligned(v)
-        fold[k].flags.writeable = False
-    if np.all(window == 1.0):
-        fold["window"] = None
-    fold["sizes"] = (D, L, H, G, n)
-    return fold
+
+    def frozen(a):
+        a = _aligned(a)
+        a.flags.writeable = False
+        return a
+
+    return base._replace(sizes=(D, L, H, G, n), N0=frozen(N0), N0t=frozen(N0.T), P=frozen(P),
+                         window=None if np.all(window == 1.0) else frozen(window[:, None]),
+                         line_s=frozen(s[None, :, None]), line_1s=frozen((1.0 - s)[None, :, None]))
 
 
 def _workspace(fold, B):
-    """Buffers for one batch size, and every view the fast path works on.
+    """The :class:`Workspace` for batch ``B`` at the fold's length.
 
-    ``buf`` ``(T + 2, W, B)``, feature-major: slab ``k + 1`` is step ``k``'s ``q``; its
-    ``g_n`` rows end up holding ``h_{k+1}``, so ``[h_{k+1}, o_k, tau_{k+1}, 1]`` lies
-    contiguous in it as the next step's input. Slab 0 holds ``h_0 = 0``; slab ``T + 1``
-    gets the last offset. Every gate block is then a contiguous ``(n, B)`` array.
-    At ``B = 1`` the views are vectors, the products take the row-vector form (faster
-    there), and the step matrix is a private copy whose constant row takes the
-    call's target-velocity term. The decoder works on rows ``(b, t)``.
+    ``buf`` holds the recurrence: slab ``k + 1`` is step ``k``'s ``q``, whose ``g_n``
+    rows end up holding ``h_{k+1}``, so that ``[h_{k+1}, o_k, tau_{k+1}, 1]`` lies
+    contiguous in it as the next step's state. Slab 0 holds ``h_0 = 0``; slab ``T + 1``
+    gets the last offset.
     """
-    D, L, H, G, T = fold["sizes"]
+    D, L, H, G, T = fold.sizes
     S = G + L + 2
-    width = fold["M"].shape[1]
-    DP = fold["dec2"].shape[1]
+    W = fold.M.shape[1]
+    DP = fold.dec2.shape[1]
 
     def zeros(*shape):
         return _aligned(np.zeros(shape, np.float32))
 
-    ws = dict(centred=zeros(B * 4, D + 1), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=zeros(B * 4, L),
-              x0=zeros(B, 3 * L + 1), z=zeros(B, T, L + 1), h1=zeros(B * T, H), h1_tmp=zeros(B * T, H),
-              y=zeros(B * T, DP), yy=zeros(B * T, DP), norm=zeros(B * T, DP), norm_j=zeros(B * T, (D - 3) // 4 + 1),
-              ext=zeros(B, 7, DP),
-              blend=zeros(B, T, DP), one=1.0)
-    ws["centred"][:, D] = 1.0
-    ws["x0"][:, 3 * L] = 1.0
-    ws["z"][:, :, L] = 1.0
-    ws["ext"][:, 4:] = fold["P_const"]
-    e = ws["e"].reshape(B, 4, L)
-    ws.update(centred_x=ws["centred"][:, :D].reshape(B, 4, D), e_next=e[:, 1:], e_prev=e[:, :-1],
-              x0_diff=ws["x0"][:, :3 * L].reshape(B, 3, L), z2=ws["z"].reshape(B * T, L + 1),
-              y_bt=ws["y"].reshape(B, T, DP), y_d=ws["y"][:, :D], norm_d=ws["norm"][:, :D],
-              ext_diff=ws["ext"][:, :3, :D], ext_c1=ws["ext"][:, 3, :D])
-    buf = zeros(T + 2, width, B)
+    centred, e, x0, z, y, norm = zeros(B * 4, D + 1), zeros(B * 4, L), zeros(B, 3 * L + 1), zeros(B, T, L + 1), zeros(B * T, DP), zeros(B * T, DP)
+    ext, blend = zeros(B, 7, DP), zeros(B, T, DP)
+    centred[:, D] = 1.0
+    x0[:, 3 * L] = 1.0
+    z[:, :, L] = 1.0
+    ext[:, 4:] = fold.P_const
+    e3 = e.reshape(B, 4, L)
+    buf = zeros(T + 2, W, B)
     offsets = buf[2:, 4 * G:4 * G + L].transpose(2, 0, 1)  # (B, T, L): o_1 .. o_T
     if B == 1:
-        M = _aligned(fold["M"])  # private copy: row S - 1 gets the call's constants
-        ws.update(M=M, M_const=M[S - 1, :3 * G], tv1=ws["x0"][0, 2 * L:], x0_vec=ws["x0"][0], q0=buf[1, :, 0], one=_aligned(np.ones(2 * G)),
-                  last_in=buf[T, 3 * G:3 * G + S, 0], last_out=buf[T + 1, 4 * G:4 * G + L, 0],
-                  e2=e[0, 2], offsets=offsets[0], z_out=ws["z"][0, :, :L], ext2=ws["ext"][0],
-                  blend_out=ws["blend"][0], y_add=ws["y"])
+        M = _aligned(fold.M)  # private: its constant row takes the call's target-velocity term
         buf = buf[..., 0]
+        per_batch = dict(x0_in=x0[0], tv=x0[0, 2 * L:], tv_term=M[S - 1, :3 * G], M=M, one=_aligned(np.ones(2 * G)),
+                         e2=e3[0, 2], offsets=offsets[0], z_out=z[0, :, :L], ext2=ext[0], blend_out=blend[0], y_add=y)
     else:
-        ws.update(M=fold["Mt"], v=zeros(3 * G, B), tv=ws["x0"][:, 2 * L:3 * L].T, x0_vec=ws["x0"].T,
-                  q0=buf[1], last_in=buf[T, 3 * G:3 * G + S], last_out=buf[T + 1, 4 * G:4 * G + L],
-                  e2=e[:, 2:3], offsets=offsets, z_out=ws["z"][:, :, :L], ext2=ws["ext"],
-                  blend_out=ws["blend"], y_add=ws["y_bt"])
+        per_batch = dict(x0_in=x0.T, tv=x0[:, 2 * L:3 * L].T, tv_term=zeros(3 * G, B), M=fold.Mt, one=1.0,
+                         e2=e3[:, 2:3], offsets=offsets, z_out=z[:, :, :L], ext2=ext, blend_out=blend,
+                         y_add=y.reshape(B, T, DP))
     steps = []
     for k in range(T):
-        q = buf[k + 1]
-        steps.append((buf[k][3 * G:3 * G + S], q, q[:3 * G], q[:2 * G], q[:G], q[G:2 * G],
-                      q[2 * G:3 * G], q[3 * G:4 * G], buf[k][3 * G:4 * G]))
-    ws.update(buf=buf, first=steps[0][3:], steps=steps[1:])
-    return ws
+        q, prev = buf[k + 1], buf[k]
+        steps.append(Step(s=prev[3 * G:3 * G + S] if k else None, q=q, rui=q[:3 * G], ru=q[:2 * G], r=q[:G],
+                          u=q[G:2 * G], i=q[2 * G:3 * G], g=q[3 * G:4 * G], h=prev[3 * G:4 * G]))
+    return Workspace(
+        centred=centred, centred_x=centred[:, :D].reshape(B, 4, D), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=e,
+        e_next=e3[:, 1:], e_prev=e3[:, :-1], x0=x0, x0_diff=x0[:, :3 * L].reshape(B, 3, L),
+        buf=buf, q0=buf[1], steps=tuple(steps), last_in=buf[T, 3 * G:3 * G + S], last_out=buf[T + 1, 4 * G:4 * G + L],
+        z=z, z2=z.reshape(B * T, L + 1), h1=zeros(B * T, H), h1_tmp=zeros(B * T, H),
+        y=y, y_bt=y.reshape(B, T, DP), y_d=y[:, :D], yy=zeros(B * T, DP), norm_j=zeros(B * T, (D - 3) // 4 + 1),
+        norm=norm, norm_d=norm[:, :D], ext=ext, ext_diff=ext[:, :3, :D], ext_c1=ext[:, 3, :D], blend=blend,
+        **per_batch)
 
 
 def _aligned(a):
@@ -828,57 +917,57 @@ def _aligned(a):
 
 def _run_fast(f, context, ws, out, gate):
     """``context`` ``(B, 4, D)`` float32 -> ``out`` ``(B, T, D)`` float32 and, with a gate,
-    ``gate`` ``(B,)`` (left as it is without one); see :func:`_fold`. Every intermediate
-    is in ``ws`` (:func:`_workspace`)."""
-    D, L, H, G, T = f["sizes"]
+    ``gate`` ``(B,)`` (left as it is without one). ``f`` a :class:`Fold`, ``ws`` its
+    :class:`Workspace` for ``B``; the steps are those of docs/fold.md."""
+    D, L, H, G, T = f.sizes
     B = context.shape[0]
     dot, matmul, add, subtract, multiply, maximum = np.dot, np.matmul, np.add, np.subtract, np.multiply, np.maximum
     # Encoder on the 4 context frames (without its last bias, which cancels).
-    subtract(context, f["mean"], ws["centred_x"])
-    a = dot(ws["centred"], f["enc1"], ws["a"])
-    maximum(a, multiply(a, LEAKY_SLOPE, ws["a_tmp"]), out=a)
-    dot(a, f["enc2"], ws["e"])
-    subtract(ws["e_next"], ws["e_prev"], ws["x0_diff"])  # [z1 - z0, z_target - z1, target_vel]
-    # Step 0's gates, the call's target-velocity term, then the loop.
+    subtract(context, f.mean, ws.centred_x)
+    a = dot(ws.centred, f.enc1, ws.a)
+    maximum(a, multiply(a, LEAKY_SLOPE, ws.a_tmp), out=a)
+    dot(a, f.enc2, ws.e)
+    subtract(ws.e_next, ws.e_prev, ws.x0_diff)  # [z1 - z0, z_target - z1, target_vel]
+    # Step 0's q, the call's target-velocity term, the loop, the last offset.
     if B == 1:
-        dot(ws["x0_vec"], f["N0"], ws["q0"])
-        dot(ws["tv1"], f["V1"], ws["M_const"])
+        dot(ws.x0_in, f.N0, ws.q0)
+        dot(ws.tv, f.V1, ws.tv_term)
         with np.errstate(over="ignore", under="ignore"):  # exp(-a) may overflow to inf (sigmoid -> 0) or underflow
-            _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], None)
-        dot(ws["last_in"], f["M_o"], ws["last_out"])
+            _recurrence(ws.steps, ws.M, ws.one, None)
+        dot(ws.last_in, f.M_o, ws.last_out)
     else:
-        dot(f["N0t"], ws["x0_vec"], ws["q0"])
-        dot(f["Vt"], ws["tv"], ws["v"])
+        dot(f.N0t, ws.x0_in, ws.q0)
+        dot(f.Vt, ws.tv, ws.tv_term)
         with np.errstate(over="ignore", under="ignore"):
-            _recurrence(ws["first"], ws["steps"], ws["M"], ws["one"], ws["v"])
-        dot(f["M_ot"], ws["last_in"], ws["last_out"])
+            _recurrence(ws.steps, ws.M, ws.one, ws.tv_term)
+        dot(f.M_ot, ws.last_in, ws.last_out)
     # Decoder on all T frames at once, rows (b, t): z_t = e2 + b_e2 - o_t.
-    subtract(ws["e2"], ws["offsets"], ws["z_out"])
-    h1 = dot(ws["z2"], f["dec1"], ws["h1"])
-    maximum(h1, multiply(h1, LEAKY_SLOPE, ws["h1_tmp"]), out=h1)
-    y = dot(h1, f["dec2"], ws["y"])
-    subtract(context[:, 1:], context[:, :-1], ws["ext_diff"])
-    np.copyto(ws["ext_c1"], context[:, 1])
-    if f["gate"]:
-        add(y, f["dec_bias"], y)
-        gate[:] = _gate(f, context, ws["y_bt"], ws["e"].reshape(B, 4, L))
-    if f["window"] is not None:
-        multiply(ws["y_bt"], f["window"], ws["y_bt"])
-    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, u, mean, pad one].
-    matmul(f["P"], ws["ext2"], out=ws["blend_out"])
-    add(ws["y_add"], ws["blend_out"], ws["y_add"])
-    if f["gate"]:  # y = line + g (y - line): the gate on all the model adds to interpolation
+    subtract(ws.e2, ws.offsets, ws.z_out)
+    h1 = dot(ws.z2, f.dec1, ws.h1)
+    maximum(h1, multiply(h1, LEAKY_SLOPE, ws.h1_tmp), out=h1)
+    y = dot(h1, f.dec2, ws.y)
+    subtract(context[:, 1:], context[:, :-1], ws.ext_diff)
+    np.copyto(ws.ext_c1, context[:, 1])
+    if f.gate:
+        add(y, f.dec_bias, y)
+        gate[:] = _gate(f, context, ws.y_bt, ws.e.reshape(B, 4, L))
+    if f.window is not None:
+        multiply(ws.y_bt, f.window, ws.y_bt)
+    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one].
+    matmul(f.P, ws.ext2, out=ws.blend_out)
+    add(ws.y_add, ws.blend_out, ws.y_add)
+    if f.gate:  # y = line + g (y - line): the gate on all the model adds to interpolation
         line = _interpolation_line(f, context)
-        y_d = ws["y_bt"][..., :D]
+        y_d = ws.y_bt[..., :D]
         subtract(y_d, line, y_d)
         multiply(y_d, gate[:, None, None], y_d)
         add(y_d, line, y_d)
     # Unit quaternions (the root's columns are divided by 1).
-    norm = dot(multiply(y, y, ws["yy"]), f["quat_sum"], ws["norm_j"])
+    norm = dot(multiply(y, y, ws.yy), f.quat_sum, ws.norm_j)
     np.sqrt(norm, norm)
     maximum(norm, 1e-8, out=norm)
-    dot(norm, f["quat_spread"], ws["norm"])
-    np.divide(ws["y_d"], ws["norm_d"], out.reshape(B * T, D))
+    dot(norm, f.quat_spread, ws.norm)
+    np.divide(ws.y_d, ws.norm_d, out.reshape(B * T, D))
     return out
 
 
@@ -891,7 +980,7 @@ def _interpolation_line(f, context):
     sin = np.sin(theta)
     near = sin < 1e-6
     sin[near] = 1.0
-    s, s1 = f["line_s"], f["line_1s"]
+    s, s1 = f.line_s, f.line_1s
     wa, wb = np.sin(s1 * theta) / sin, np.sin(s * theta) / sin  # (B, T, J)
     if near.any():
         wa = np.where(near, s1, wa)
@@ -907,58 +996,41 @@ def _gate(f, context, y, e):
     :func:`~qtg_runtime.form.gate`) on the fast path's arrays: context ``(B, 4, D)``,
     the correction ``y`` ``(B, T, DP)`` in model-space units (its padding columns are
     0), the codes without the encoder's last bias ``e`` ``(B, 4, L)``."""
-    D, L, H, G, T = f["sizes"]
+    D, L, H, G, T = f.sizes
     sq = np.square(y[:, :, :D])
     vel = np.concatenate((context[:, 1:2] - context[:, :1], context[:, 3:] - context[:, 2:3]), axis=1)
     vel_sq = np.square(vel)
-    z = (e - f["code_shift"]) * f["code_inv_std"]
+    z = (e - f.code_shift) * f.code_inv_std
     feats = np.empty((len(context), 7))
     feats[:, 0] = sq[..., 3:].sum(axis=(1, 2)) / (T * (D - 3))
-    feats[:, 1] = np.square(y[:, :, :3] * f["root_inv_std"]).sum(axis=(1, 2)) / (T * 3)
+    feats[:, 1] = np.square(y[:, :, :3] * f.root_inv_std).sum(axis=(1, 2)) / (T * 3)
     feats[:, 2] = vel_sq[..., 3:].sum(axis=(1, 2)) / (2 * (D - 3))
-    feats[:, 3] = np.square(vel[..., :3] * f["root_inv_std"]).sum(axis=(1, 2)) / 6
+    feats[:, 3] = np.square(vel[..., :3] * f.root_inv_std).sum(axis=(1, 2)) / 6
     feats[:, 4] = np.square(context[:, 2, 3:] - context[:, 1, 3:]).sum(axis=1) / (D - 3)
     feats[:, 5] = np.square(z).sum(axis=(1, 2)) / (4 * L)
     feats[:, :6] = 0.5 * np.log(feats[:, :6] + form.GATE_EPS)
-    feats[:, 6] = math.log(T / f["time_scale"])
-    return form.gate(feats, f["gate_weight"], f["gate_bias"]).astype(np.float32)
+    feats[:, 6] = math.log(T / f.time_scale)
+    return form.gate(feats, f.gate_weight, f.gate_bias).astype(np.float32)
 
 
-def _recurrence(first, steps, M, one, v):
-    """The GRU loop in the views of :func:`_workspace`: 9 NumPy calls a step (8 for
-    step 0); with ``v`` (batch > 1: the call's target-velocity term, feature-major)
-    10, and the product multiplies from the left. With ``e = exp(-a)``,
-    ``sigmoid(a) = 1 / (1 + e)``."""
+def _recurrence(steps, M, one, v):
+    """The GRU loop over the :class:`Step` views of a workspace: per step the product
+    ``q = s @ M`` (batch 1, ``v`` None) or ``q = M s`` plus the call's target-velocity
+    term ``v`` (feature-major), then the gates. Step 0's ``q`` is already there. With
+    ``e = exp(-a)``, ``sigmoid(a) = 1 / (1 + e)``."""
     dot, add, subtract, divide, exp, tanh = np.dot, np.add, np.subtract, np.divide, np.exp, np.tanh
-    ru, r, u, i, g, h = first
-    exp(ru, ru)
-    add(ru, one, ru)                # 1 / r, 1 / u
-    divide(g, r, g)                 # r * g_n
-    add(g, i, g)
-    tanh(g, g)                      # n
-    subtract(h, g, i)               # h - n
-    divide(i, u, i)                 # u (h - n)
-    add(i, g, g)                    # h' = n + u (h - n) = (1 - u) n + u h
-    if v is None:
-        for s, q, _, ru, r, u, i, g, h in steps:
-            dot(s, M, q)            # q = [-a_r, -a_u, i_n, g_n, o, tau, 1]
-            exp(ru, ru)
-            add(ru, one, ru)
-            divide(g, r, g)
-            add(g, i, g)
-            tanh(g, g)
-            subtract(h, g, i)
-            divide(i, u, i)
-            add(i, g, g)
-    else:
-        for s, q, rui, ru, r, u, i, g, h in steps:
-            dot(M, s, q)
-            add(rui, v, rui)        # the call's target-velocity term
-            exp(ru, ru)
-            add(ru, one, ru)
-            divide(g, r, g)
-            add(g, i, g)
-            tanh(g, g)
-            subtract(h, g, i)
-            divide(i, u, i)
-            add(i, g, g)
+    for s, q, rui, ru, r, u, i, g, h in steps:
+        if s is not None:
+            if v is None:
+                dot(s, M, q)        # q = [-a_r, -a_u, i_n, g_n, o, tau, 1]
+            else:
+                dot(M, s, q)
+                add(rui, v, rui)
+        exp(ru, ru)
+        add(ru, one, ru)            # 1 / r, 1 / u
+        divide(g, r, g)             # r * g_n
+        add(g, i, g)
+        tanh(g, g)                  # n
+        subtract(h, g, i)           # h - n
+        divide(i, u, i)             # u (h - n)
+        add(i, g, g)                # h' = n + u (h - n) = (1 - u) n + u h

@@ -545,8 +545,8 @@ def test_fast_path_arrays_are_aligned(model, sample):
         fold = model._fold_of(30)
         ws = model._workspace(fold, B)
         names = ["M", "buf", "centred", "a", "a_tmp", "e", "x0", "z", "h1", "h1_tmp", "y", "yy", "norm", "norm_j", "ext", "blend"] + (["one"] if B == 1 else [])
-        arrays = {k: ws[k] for k in names}
-        arrays.update({f"fold {k}": v for k, v in fold.items() if isinstance(v, np.ndarray) and k != "N0_base"})
+        arrays = {k: getattr(ws, k) for k in names}
+        arrays.update({f"fold {k}": v for k, v in fold._asdict().items() if isinstance(v, np.ndarray) and k != "N0_base"})
         misaligned = {k: a.ctypes.data % rm._ALIGN for k, a in arrays.items() if a.ctypes.data % rm._ALIGN}
         assert not misaligned, (B, misaligned)
 
