@@ -433,6 +433,9 @@ def train(data, out, resume=False, force=False, **overrides):
     part = world.share(args["batch"])
     device = torch_device(args["device"])
     if device.type == "cuda" and world.size > 1:
+        if world.local_rank >= torch.cuda.device_count():
+            raise ValueError(f"--device cuda: process {world.rank} (local rank {world.local_rank}) has no GPU of its "
+                             f"own; this machine has {torch.cuda.device_count()}: start at most that many per machine")
         device = torch.device("cuda", world.local_rank)
         torch.cuda.set_device(device)
     lo_len, hi_len = parse_range(args["lengths"], "--lengths")
