@@ -237,7 +237,6 @@ for _i, (_perm, _sign) in enumerate(zip([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1
     _QMUL[_i, range(4), _perm] = _sign
 _QMUL = _QMUL.reshape(16, 4)
 _EYE = np.eye(3)
-_UP = np.array([1.0, 0.0, 1.0])  # keeps the horizontal part of (x, y, z)
 
 
 def _matrices(q):
@@ -417,64 +416,65 @@ def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
 
 @functools.lru_cache(maxsize=64)
 def _frame_index(N):
-    """``(N, 1)`` frame indices and ``(N, 1)`` fractions ``k / max(N - 1, 1)``."""
-    k = np.arange(N)[:, None]
+    """``(N,)`` frame indices and ``(N,)`` fractions ``k / max(N - 1, 1)``."""
+    k = np.arange(N)
     return k, k / max(N - 1, 1)
 
 
 @functools.lru_cache(maxsize=64)
-def _row_base(B, N, S):
-    """``(B, 1, S)``: the flat row of frame 0 of each (batch, leg) sequence in a
-    ``(B, S, N + 2)`` array of rows, whose first and last row per sequence are padding."""
-    base = np.arange(B * S).reshape(B, 1, S) * (N + 2) + 1
+def _row_base(shape, N):
+    """``shape + (1,)``: the flat index of frame 0 of each sequence in an array of
+    ``shape + (N + 2,)`` rows, whose first and last entry per row are padding."""
+    base = np.arange(int(np.prod(shape))).reshape(shape + (1,)) * (N + 2) + 1
     base.flags.writeable = False
     return base
 
 
 def _runs(start, end):
-    """Of run start and end flags ``(B, N, S)``: per frame, the start of the run it is in
+    """Of run start and end flags ``(..., N)``: per frame, the start of the run it is in
     or the last before (-1: none), the end of the run it is in or the next (N: none), the
     end of the last run before (-1) and the start of the next (N)."""
-    N = start.shape[1]
+    N = start.shape[-1]
     k, _ = _frame_index(N)
-    last = np.maximum.accumulate
-    next_ = np.minimum.accumulate
-    return (last(np.where(start, k, -1), axis=1), next_(np.where(end, k, N)[:, ::-1], axis=1)[:, ::-1],
-            last(np.where(end, k, -1), axis=1), next_(np.where(start, k, N)[:, ::-1], axis=1)[:, ::-1])
+    last, next_ = np.maximum.accumulate, np.minimum.accumulate
+    return (last(np.where(start, k, -1), axis=-1), next_(np.where(end, k, N)[..., ::-1], axis=-1)[..., ::-1],
+            last(np.where(end, k, -1), axis=-1), next_(np.where(start, k, N)[..., ::-1], axis=-1)[..., ::-1])
 
 
 def _pins(foot, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes, pin):
-    """:func:`pin_offsets` of ``foot (B, N, S, 2, 3)`` (one batch axis), floor
-    ``(B, S, 2)``: ``(B, N, S, 3)``, or None when no foot is planted anywhere."""
-    B, N, S = foot.shape[:3]
-    low = foot[..., 1] < floor[:, None] + height_cm  # (B, N, S, 2)
-    step = foot[:, 1:] - foot[:, :-1]
-    planted = low[:, 1:] & low[:, :-1] & (np.hypot(step[..., 0], step[..., 2]) < speed_cm)
+    """:func:`pin_offsets` with components first and frames last: foot ``(2, 3, S, B, N)``
+    (ankle, toe), floor ``(2, S, B)``, toes ``(S,)`` or None: ``(3, S, B, N)``, or None
+    when no foot is planted anywhere."""
+    N = foot.shape[-1]
+    low = foot[:, 1] < (floor + height_cm)[..., None]  # (2, S, B, N)
+    step = foot[..., 1:] - foot[..., :-1]
+    planted = low[..., 1:] & low[..., :-1] & (np.hypot(step[:, 0], step[:, 2]) < speed_cm)
     if toes is not None:
-        planted[..., 1] &= toes
+        planted[1] &= toes[:, None, None]
     if not planted.any():
         return None
     # The anchor's horizontal motion over planted steps (the ankle's, else the toe's), summed.
-    moved = np.where(planted[..., 0, None], step[..., 0, :], np.where(planted[..., 1, None], step[..., 1, :], 0.0))
-    total = np.zeros((B, N, S, 3))
-    np.cumsum(moved * _UP, axis=1, out=total[:, 1:])
+    moved = np.where(planted[0], step[0], np.where(planted[1], step[1], 0.0))  # (3, S, B, N - 1)
+    moved[1] = 0.0
+    total = np.zeros(moved.shape[:-1] + (N,))
+    np.cumsum(moved, axis=-1, out=total[..., 1:])
     # Contact frames, padded with a frame out of contact at both ends; run starts and ends.
-    pad = np.zeros((B, N + 2, S), bool)
-    contact = planted[..., 0] | planted[..., 1]
-    pad[:, 1:N] = contact
-    pad[:, 2:N + 1] |= contact
-    c = pad[:, 1:-1]
-    start, end, prev_end, next_start = _runs(c > pad[:, :-2], c > pad[:, 2:])
-    # Per-frame values gathered from rows (B, S, N + 2), padded with zero rows.
-    rows = np.zeros((B, S, N + 2, 3))
-    flat = rows.reshape(-1, 3)
-    base = _row_base(B, N, S)
+    pad = np.zeros(planted.shape[1:-1] + (N + 2,), bool)
+    contact = planted[0] | planted[1]
+    pad[..., 1:N] = contact
+    pad[..., 2:N + 1] |= contact
+    c = pad[..., 1:-1]
+    start, end, prev_end, next_start = _runs(c > pad[..., :-2], c > pad[..., 2:])
+    # Per-frame values gathered from rows (3, S, B, N + 2) padded with zeros.
+    rows = np.zeros(total.shape[:-1] + (N + 2,))
+    flat = rows.reshape(3, -1)
+    base = _row_base(c.shape[:-1], N)
     if pin == "mean":  # a free run pinned at the anchor's mean position over the run
-        np.cumsum(np.where(c[..., None], total, 0.0).swapaxes(1, 2), axis=2, out=rows[:, :, 1:-1])
-        anchor = (flat[end + base] - flat[start + (base - 1)]) / (end - start + 1)[..., None]
+        np.cumsum(np.where(c, total, 0.0), axis=-1, out=rows[..., 1:-1])
+        anchor = (flat[:, end + base] - flat[:, start + (base - 1)]) / (end - start + 1)
     else:  # where it touched down
-        rows[:, :, 1:-1] = total.swapaxes(1, 2)
-        anchor = flat[start + base]
+        rows[..., 1:-1] = total
+        anchor = flat[:, start + base]
     if fixed_start or fixed_end:
         # Runs reaching a fixed end are pinned where that frame has the foot (total is 0
         # at frame 0); one reaching both moves as the context does, evenly over the run.
@@ -482,11 +482,11 @@ def _pins(foot, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes,
         reach = end == N - 1 if fixed_end else False
         held = start == 0 if fixed_start else False
         weight = np.where(reach, np.where(held, frac, 1.0), 0.0)
-        anchor = np.where((reach | held)[..., None], total[:, -1:] * weight[..., None], anchor)
+        anchor = np.where(reach | held, total[..., -1:] * weight, anchor)
     in_run = anchor - total
     # Outside runs: the neighbouring runs' end and start displacements fade out and in,
     # over blend + 1 frames or the room there is (a fixed end counts as a run).
-    rows[:, :, 1:-1] = in_run.swapaxes(1, 2)
+    rows[..., 1:-1] = in_run
     k, _ = _frame_index(N)
     room = next_start - prev_end
     if fixed_end:
@@ -496,8 +496,8 @@ def _pins(foot, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes,
     length = np.maximum(np.minimum(room, blend + 1), 1)
     fade_out = np.maximum(length - (k - prev_end), 0) / length
     fade_in = np.maximum(length - (next_start - k), 0) / length
-    out = flat[prev_end + base] * fade_out[..., None] + flat[next_start + base] * fade_in[..., None]
-    return np.where(c[..., None], in_run, out)
+    out = flat[:, prev_end + base] * fade_out + flat[:, next_start + base] * fade_in
+    return np.where(c, in_run, out)
 
 
 def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, blend=BLEND,
@@ -526,15 +526,15 @@ def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, bl
     if pin not in ("mean", "start"):
         raise ValueError(f"pin_offsets pin: expected 'mean' or 'start', got {pin!r}")
     lead, (N, S) = f.shape[:-4], f.shape[-4:-2]
-    f = f.reshape((-1, N, S, 2, 3))
+    f = f.reshape((-1, N, S, 2, 3)).transpose(3, 4, 2, 0, 1)  # (2, 3, S, B, N)
     if floor is None:
-        floor = f[..., 1].min(axis=1)
+        floor = f[:, 1].min(axis=-1)
     else:
-        floor = np.broadcast_to(np.asarray(floor, np.float64), lead + (S, 2)).reshape(-1, S, 2)
+        floor = np.broadcast_to(np.asarray(floor, np.float64), lead + (S, 2)).reshape(-1, S, 2).transpose(2, 1, 0)
     if toes is not None:
         toes = np.asarray(toes, bool)
     d = _pins(f, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes, pin) if N > 1 else None
-    return np.zeros(lead + (N, S, 3)) if d is None else d.reshape(lead + (N, S, 3))
+    return np.zeros(lead + (N, S, 3)) if d is None else d.transpose(2, 3, 1, 0).reshape(lead + (N, S, 3))
 
 
 # ----------------------------------------------------------------------------- the clean-up
@@ -693,20 +693,20 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     B, F = q.shape[2:]
     globals_, positions, root_matrix, norm2 = _leg_fk(rig, R, q)
     S = positions.shape[2]
-    foot = np.ascontiguousarray(positions[2:].transpose(3, 4, 2, 0, 1))  # (B, F, S, 2, 3): ankle, toe
+    foot = positions[2:]  # (2, 3, S, B, F): ankle, toe
     if floor is None:
-        floor = foot[..., 1].min(axis=1)
+        floor = foot[:, 1].min(axis=-1)
     else:
-        floor = np.broadcast_to(np.asarray(floor, np.float64), lead + (S, 2)).reshape(B, S, 2)
+        floor = np.broadcast_to(np.asarray(floor, np.float64), lead + (S, 2)).reshape(B, S, 2).transpose(2, 1, 0)
     # The inner frames: the last past frame, the transition, the first target frame.
     lo, hi = max(P - 1, 0), P + T + (1 if K else 0)
-    d = _pins(foot[:, lo:hi], floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None
+    d = _pins(foot[..., lo:hi], floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None
     if d is None:
         return out_root, out_rot
     # The displacements of the transition's frames, (3, S, B, F) as the legs.
     n = S * B * F
     shift = np.zeros((3, S, B, F))
-    shift[..., P:P + T] = d[:, P - lo:P - lo + T].transpose(3, 2, 0, 1)
+    shift[..., P:P + T] = d[..., P - lo:P - lo + T]
     moved = np.flatnonzero(shift.any(axis=0))  # the (leg, sequence, frame) items to move
     if not len(moved):
         return out_root, out_rot
