@@ -247,9 +247,9 @@ def _matrices(q):
     return (r[:9] / r[9]).reshape((3, 3) + q.shape[1:]), r[9]
 
 
-def _mul(a, b):
+def _mul(a, b, out=None):
     """Matrix products ``(3, 3, ...)`` of matrices ``(3, 3, ...)`` (broadcasting)."""
-    return (a[:, :, None] * b[None]).sum(axis=1)
+    return (a[:, :, None] * b[None]).sum(axis=1, out=out)
 
 
 def _apply(m, v):
@@ -616,13 +616,12 @@ def _leg_fk(rig, root, q):
     globals_ = np.empty((2, 3, 3, S) + q.shape[2:])
     positions = np.empty((4, 3, S) + q.shape[2:])
     for i in range(L):
-        pos = pos + _apply(g, rig.leg_offsets[i])
-        g = _mul(g, legs[:, :, i])
-        if i >= L - 3:
-            positions[i - (L - 3)] = pos
-        if L - 3 <= i < L - 1:
-            globals_[i - (L - 3)] = g
-    positions[3] = pos + _apply(g, rig.leg_offsets[L])
+        at = i - (L - 3)  # 0, 1, 2 at the hip, knee, ankle
+        pos = np.add(pos, _apply(g, rig.leg_offsets[i]), out=positions[at] if at >= 0 else None)
+        if i < L - 1:
+            g = _mul(g, legs[:, :, i], out=globals_[at] if at >= 0 else None)
+    # The toe: the ankle's rotation only turns its offset (no ankle matrix needed).
+    np.add(pos, _apply(g, _apply(legs[:, :, L - 1], rig.leg_offsets[L])), out=positions[3])
     return globals_, positions, m[:, :, 0], norm2
 
 
