@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 import qtg_runtime
-from qtg_runtime import bvh
+from qtg_runtime import bvh, form
 from qtg_runtime.files import atomic_write_bytes
 
 from . import exporter, generate, methods, timing
@@ -74,7 +74,7 @@ def time_method(fn, context, repeats=50, budget=1.0):
     return float(np.median(t)) / 1e3, len(t)
 
 
-def clip_errors(model, path):
+def clip_errors(model, path, length=None):
     """Mean joint position error (cm) against the ground truth of QTG, interpolation
     and inertialization of every transition window inside the clip ``path`` (every
     first frame, stride 1), one batch per method. Returns ``({method: (N,) cm},
@@ -84,20 +84,20 @@ def clip_errors(model, path):
     A, _ = generate.load_clip(path, model.fps)
     idx = generate.model_indices(A, model.joint_names, path)
     root, rot = generate.model_arrays(A, idx)
-    T = model.transition_length
+    T = length or model.transition_length
     L = generate.PAST + T + generate.TARGET
     frames = np.arange(A.frames - L + 1)[:, None] + np.arange(L)
     wr, wq = root[frames], rot[frames]
     true = generate.joint_positions(A, idx)[frames][:, generate.PAST:generate.PAST + T]
     offsets, parents = A.offsets[idx], generate.model_parents(A, idx)
     out = {}
-    for name, fn in methods.transition_methods(model).items():
+    for name, fn in methods.transition_methods(model, T).items():
         r, q = fn(wr[:, :generate.PAST], wq[:, :generate.PAST], wr[:, -generate.TARGET:], wq[:, -generate.TARGET:])
         out[name] = metrics.mpjpe_cm(space.global_positions(r, q, offsets, parents), true).mean(axis=-1)
     return out, frames[:, generate.PAST - 1]
 
 
-def timings(model, result, batch=64):
+def timings(model, result, batch=64, length=None):
     """``[(label, ms one at a time, calls, ms per transition in a batch, calls)]``: QTG
     and the baselines on the context of ``result``, one transition per call and a batch
     of ``batch`` per call (ms divided by ``batch``), on one thread (several BLAS threads
@@ -106,7 +106,7 @@ def timings(model, result, batch=64):
     batched = tuple(np.repeat(c[None], batch, axis=0) for c in ctx)
     rows = []
     with timing.threads(True):
-        for name, fn in methods.transition_methods(model).items():
+        for name, fn in methods.transition_methods(model, length).items():
             one, n1 = time_method(fn, ctx)
             many, n2 = time_method(fn, batched, repeats=20)
             rows.append((LABELS.get(name, name), one, n1, many / batch, n2))
@@ -128,6 +128,7 @@ def add_demo_arguments(p):
     p.add_argument("--force", action="store_true", help="overwrite the demo's files in --out")
     p.add_argument("--no-gif", dest="gif", action="store_false", help="skip the animated GIF")
     p.add_argument("--model", metavar="MODEL.npz", help="NumPy model file (default: the shipped model)")
+    p.add_argument("--length", type=int, help="transition length in frames (default: the model's, 30)")
 
 
 def run_demo(a):
@@ -147,7 +148,7 @@ def run_demo(a):
         plan.append((name, what, a_path, a_frame, b_path, b_frame))
 
     model = qtg_runtime.load_model(a.model)
-    T = model.transition_length
+    T = model.transition_length if a.length is None else form.check_length(a.length, "--length")
     os.makedirs(out, exist_ok=True)
     from . import plot
 
@@ -157,13 +158,13 @@ def run_demo(a):
         within = b_path is None
         clip = None
         if within:
-            errors, last_past = clip_errors(model, a_path)
+            errors, last_past = clip_errors(model, a_path, T)
             k = int(np.argsort(errors["qtg"], kind="stable")[(len(last_past) - 1) // 2])
             scale = generate.load_clip(a_path, model.fps)[1]
             a_frame = int(round(last_past[k] / scale))
             clip = dict(errors=errors, windows=len(last_past), chosen=int(last_past[k]))
         r = generate.from_files(model, a_path, a_frame, b_path, b_frame, "align", "qtg", within,
-                                baselines=("interpolation", "inertialization"))
+                                baselines=("interpolation", "inertialization"), length=T)
         path = os.path.join(out, name + ".bvh")
         bvh.save(path, r["motion"])
         written = [path]
@@ -190,20 +191,20 @@ def run_demo(a):
         results.append(dict(name=name, what=what, a_path=a_path, b_path=b_path, a_file_frame=a_frame,
                             b_file_frame=b_frame, result=r, files=written, clip=clip))
 
-    speed = timings(model, results[0]["result"])
+    speed = timings(model, results[0]["result"], length=T)
     print(f"  speed, with {THREADS_NOTE}:")
     for name, one, n1, many, n2 in speed:
         print(f"  {'':17s} {name:16s} {one:6.3f} ms per transition one at a time, {many:6.3f} ms each in a batch of 64")
     report = os.path.join(out, "report.md")
-    atomic_write_bytes(report, render_report(model, folder, results, speed, time.perf_counter() - t_start).encode())
+    atomic_write_bytes(report, render_report(model, folder, results, speed, time.perf_counter() - t_start, T).encode())
     print(f"report: {_rel(report)}")
     print(f"done in {time.perf_counter() - t_start:.1f} s; open {_rel(os.path.join(out, results[0]['name'] + '.png'))} to see a transition")
     return 0
 
 
-def render_report(model, folder, results, speed, seconds):
+def render_report(model, folder, results, speed, seconds, length=None):
     """The Markdown text of ``report.md``."""
-    T = model.transition_length
+    T = length or model.transition_length
     lines = ["# QTG demo", "",
              f"Transitions of {T} frames at {model.fps:g} fps generated by the NumPy runtime between the sample clips in "
              f"`{_rel(folder)}` (Bandai Namco Research Motion Dataset, CC BY-NC 4.0; see ATTRIBUTION.md there).", "",
@@ -220,7 +221,7 @@ def render_report(model, folder, results, speed, seconds):
         lines.append(f"| {x['what']} | {a} | {b} | {files} |")
     lines += ["", "## Error against the ground truth", "",
               f"Mean per-joint position error (cm) over the {T} generated frames, {len(results[0]['result']['idx'])} joints, "
-              "against the true in-between frames, for every window of 2 + 30 + 2 frames inside the two clips "
+              f"against the true in-between frames, for every window of 2 + {T} + 2 frames inside the two clips "
               "(every first frame):", "",
               "| clip (split) | windows | QTG mean | QTG best / median / worst | interpolation mean | inertialization mean |",
               "| --- | ---: | ---: | ---: | ---: | ---: |"]
