@@ -287,7 +287,17 @@ _LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])[:, None]
 # The denominators: products of (lab, lcb, lac, lat0, lat), clamped away from 0.
 _DEN = np.array([[2, 0, 0, 0, 2], [0, 1, 4, 1, 3]])
 _FRAME = np.array([1, 0, 2, 2, 3])  # of (n_hip, m_hip, n_knee, m_knee): the five rotations' axes
-_AB_AT = np.array([0, 3])  # of the leg's vectors (ab, bc, ac, at)
+# The dot products and the cross products ac x ab (bend axis), ac x at (swing axis) of
+# the leg's vectors u = (ab, bc, ac, at) (flat (12, n)) as _PRODUCTS[2] @ ((_PRODUCTS[0] @ u)
+# * (_PRODUCTS[1] @ u)): rows (7 dots, then the axes (3, 2) components first).
+_TERMS = [(3 * p + i, 3 * q + i, row, 1.0) for row, (p, q) in enumerate(_DOTS.T) for i in range(3)] + [
+    (6 + i, 3 * v + j, 7 + 2 * (t % 3) + axis, 1.0 if t < 3 else -1.0) for axis, v in enumerate((0, 3))
+    for t, (i, j) in enumerate([(1, 2), (2, 0), (0, 1), (2, 1), (0, 2), (1, 0)])]
+_PRODUCTS = np.zeros((3, len(_TERMS), 13))
+for _t, (_i, _j, _row, _sign) in enumerate(_TERMS):
+    _PRODUCTS[0, _t, _i] = _PRODUCTS[1, _t, _j] = 1.0
+    _PRODUCTS[2, _t, _row] = _sign
+_PICK_A, _PICK_B, _SUM = _PRODUCTS[0, :, :12], _PRODUCTS[1, :, :12], _PRODUCTS[2].T.copy()
 _TWICE = np.array([[0, 3], [1, 4]])  # of the five rotations: (swing, -bend) times (bend, -swing)
 # The rotations' angles (swing, hip bend, knee bend, -(hip bend + knee bend), -swing)
 # from the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
@@ -312,7 +322,9 @@ def _two_bone(u, forward, eps=1e-4):
     hip->target vectors. Returns the rotations' angles ``(5, n)`` (swing, hip bend, knee
     bend, -(hip bend + knee bend), -swing) and the unit bend and swing axes ``(3, 2, n)``
     (see :func:`two_bone_ik`); ``forward () -> (3, n)`` is called where a leg is straight."""
-    dots = (u[_DOTS[0]] * u[_DOTS[1]]).sum(axis=1)  # (7, n)
+    flat = u.reshape(12, -1)
+    products = _SUM @ ((_PICK_A @ flat) * (_PICK_B @ flat))
+    dots, axes = products[:7], products[7:].reshape(3, 2, -1)  # axes: ac x ab (bend), ac x at (swing)
     lengths = np.sqrt(dots[:4])  # lab, lcb, lac, lat0
     lab, lcb, lat0 = lengths[0], lengths[1], lengths[3]
     lo = np.abs(lab - lcb) + eps
@@ -321,7 +333,6 @@ def _two_bone(u, forward, eps=1e-4):
     cos = (_COS @ dots + _LAT2 * (lat * lat)) / (den[_DEN[0]] * den[_DEN[1]])
     angles = np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
     angles[4] *= lat0 > eps
-    axes = _cross(u[2][:, None], np.swapaxes(u[_AB_AT], 0, 1))  # (3, 2, n): ac x ab (bend), ac x at (swing)
     norms = _norm(axes)
     if (norms[0] <= 1e-4 * lengths[2] * lab).any():
         axes[:, 0] = _bend_axis(u[2], u[0], axes[:, 0], forward())
