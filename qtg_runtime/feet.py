@@ -25,8 +25,8 @@ A caller that plants many transitions of one rig computes the rig's constants on
 labels the contacts of both feet in one pass, finds the contact runs with running
 maxima and minima of frame indices, and solves the IK of every leg and frame that
 moves in one set of array operations; with no foot planted it stops after the
-contacts. tests/feet_reference.py keeps the previous implementation, which gave
-the same frames about twice as slowly.
+contacts. tests/feet_reference.py keeps the previous implementation, which gives
+the same frames two to three times as slowly (benchmarks/feet_plant.py --reference).
 
 Frames are ``root (..., F, 3)`` root positions (cm, Y up) and ``rot (..., F, J, 4)``
 quaternions (w, x, y, z), the root's global and the others local to their parent,
@@ -372,7 +372,7 @@ def _soa(x, tail):
 
 def _leg_vectors(a, b, c, target):
     """``(4, 3, n)``: hip->knee, knee->ankle, hip->ankle, hip->target of ``(3, n)`` points."""
-    u = np.empty((4,) + np.broadcast_shapes(a.shape, b.shape, c.shape, target.shape))
+    u = np.empty((4,) + a.shape)
     np.subtract(b, a, out=u[0])
     np.subtract(c, b, out=u[1])
     np.subtract(c, a, out=u[2])
@@ -667,8 +667,8 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
 
     root ``(..., T, 3)``, rot ``(..., T, J, 4)``: world-space frames (root global,
     others local); offsets ``(J, 3)``, parents ``(J,)``: the skeleton; feet: the legs,
-    from :func:`find_feet`, or their :class:`FootRig` from :func:`prepare` (cache it:
-    it saves the set-up; None: nothing to do). context: ``(past_root (..., P, 3),
+    from :func:`find_feet`, or their :class:`FootRig` from :func:`prepare` of the same
+    offsets and parents (cache it: it saves the set-up; None: nothing to do). context: ``(past_root (..., P, 3),
     past_rot (..., P, J, 4), target_root (..., K, 3), target_rot (..., K, J, 4))``, the
     frames before and after (as :func:`qtg_runtime.generate_transition` takes them):
     contacts are labelled on the whole window, and a contact that reaches the last
