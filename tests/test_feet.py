@@ -438,8 +438,11 @@ def test_plant_equals_the_previous_version(sample_clips, model, legs, reference,
     past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
     root, rot = _drift(*past, *target, R=R, Q=Q) if method == "drift" else model.generate_transition(*past, *target)
     rig = feet.prepare(model.offsets, model.parents, legs)
+    # Per-sequence floors (B, legs, (ankle, toe)): each window's lowest heights, 1 cm up.
+    g = space.global_positions(R, Q, model.offsets, model.parents)
+    floor = g[..., [[legs.left.ankle, legs.left.toe], [legs.right.ankle, legs.right.toe]], 1].min(axis=1) + 1.0
     for context in (past + target, None):
-        for kw in ({}, {"pin": "start"}, {"blend": 0}, {"blend": 5, "speed_cm": 4.0}):
+        for kw in ({}, {"pin": "start"}, {"blend": 0}, {"blend": 5, "speed_cm": 4.0}, {"floor": floor}):
             want_root, want = reference.plant(root, rot, model.offsets, model.parents, legs, context=context, **kw)
             got_root, got = feet.plant(root, rot, model.offsets, model.parents, rig, context=context, **kw)
             assert np.abs(want - rot).max() > 0.05  # the clean-up did something
