@@ -441,15 +441,20 @@ def _row_base(shape, N):
     return base
 
 
-def _runs(start, end):
-    """Of run start and end flags ``(..., N)``: per frame, the start of the run it is in
-    or the last before (-1: none), the end of the run it is in or the next (N: none), the
-    end of the last run before (-1) and the start of the next (N)."""
-    N = start.shape[-1]
+def _runs(pad):
+    """Of contact frames ``pad (..., N + 2)`` (padded with a frame out of contact at both
+    ends), per frame: the start of the run it is in or of the last before (-1: none), the
+    end of the last run before (-1), the start of the next run (N: none) and the end of
+    the run it is in or of the next (N)."""
+    N = pad.shape[-1] - 2
     k, _ = _frame_index(N)
-    last, next_ = np.maximum.accumulate, np.minimum.accumulate
-    return (last(np.where(start, k, -1), axis=-1), next_(np.where(end, k, N)[..., ::-1], axis=-1)[..., ::-1],
-            last(np.where(end, k, -1), axis=-1), next_(np.where(start, k, N)[..., ::-1], axis=-1)[..., ::-1])
+    c = pad[..., 1:-1]
+    flags = np.empty((2,) + c.shape, bool)  # run starts, run ends
+    np.greater(c, pad[..., :-2], out=flags[0])
+    np.greater(c, pad[..., 2:], out=flags[1])
+    start, prev_end = np.maximum.accumulate(np.where(flags, k, -1), axis=-1)
+    next_start, end = np.minimum.accumulate(np.where(flags, k, N)[..., ::-1], axis=-1)[..., ::-1]
+    return start, prev_end, next_start, end
 
 
 def _pins(foot, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes, pin):
@@ -475,7 +480,7 @@ def _pins(foot, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes,
     pad[..., 1:N] = contact
     pad[..., 2:N + 1] |= contact
     c = pad[..., 1:-1]
-    start, end, prev_end, next_start = _runs(c > pad[..., :-2], c > pad[..., 2:])
+    start, prev_end, next_start, end = _runs(pad)
     # Per-frame values gathered from rows (3, S, B, N + 2) padded with zeros.
     rows = np.zeros(total.shape[:-1] + (N + 2,))
     flat = rows.reshape(3, -1)
