@@ -520,3 +520,18 @@ def test_plant_on_an_uneven_rig_equals_the_previous_version(reference):
     np.testing.assert_allclose(feet.plant(*args, legs)[1], reference.plant(*args, legs)[1], atol=1e-7)
     with pytest.raises(ValueError, match="FootRig is of 11 joints"):
         feet.plant(root[:, :, :5], rot[:, :, :5], offsets[:5], parents[:5], rig)
+
+
+def test_prepare(model, legs):
+    rig = feet.prepare(model.offsets, model.parents, legs)
+    assert rig.feet == legs and rig.num_joints == model.num_joints and rig.pad is None
+    assert rig.joints.tolist() == [0, 13, 17, 14, 18, 15, 19]  # the root, then (hips, knees, ankles)
+    np.testing.assert_array_equal(rig.leg_offsets[-1, :, :, 0, 0].T, model.offsets[[16, 20]])  # the toes
+    assert feet.prepare(model.offsets, model.parents, rig) is rig and feet.prepare(model.offsets, model.parents,
+                                                                                     None) is None
+    with pytest.raises(ValueError, match=r"offsets \(21, 3\)"):
+        feet.prepare(model.offsets[:5], model.parents, legs)
+    with pytest.raises(ValueError, match="not a hip -> knee -> ankle chain"):
+        feet.prepare(model.offsets, model.parents, feet.Feet(feet.Leg(13, 15, 14, 16), legs.right))
+    with pytest.raises(ValueError, match="outside 0..20"):
+        feet.prepare(model.offsets, model.parents, feet.Feet(feet.Leg(13, 14, 15, 99), legs.right))
