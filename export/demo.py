@@ -27,7 +27,7 @@ import qtg_runtime
 from qtg_runtime import bvh, form
 from qtg_runtime.files import atomic_write_bytes
 
-from . import exporter, generate, methods, timing
+from . import exporter, generate, methods, report, timing
 
 # name, what it shows, (clip A, last past frame), (clip B, first target frame) or None for
 # a transition inside clip A (ground truth) at the window of median QTG error.
@@ -39,7 +39,6 @@ TRANSITIONS = [
     ("run-truth", "inside a run clip, with the ground truth", ("dataset-2_run_normal_001", None), None),
 ]
 GIF = "turn-right-truth"
-LABELS = {"qtg": "QTG"}  # method name -> how the report writes it (default: the name)
 SPLITS = {"dataset-2_walk-turn-right_normal_001": "holdout: walk-turn-right, never trained on",
           "dataset-2_run_normal_001": "val: model selection only, not trained on"}
 
@@ -109,7 +108,7 @@ def timings(model, result, batch=64, length=None):
         for name, fn in methods.transition_methods(model, length).items():
             one, n1 = time_method(fn, ctx)
             many, n2 = time_method(fn, batched, repeats=20)
-            rows.append((LABELS.get(name, name), one, n1, many / batch, n2))
+            rows.append((report.LABELS.get(name, name), one, n1, many / batch, n2))
     return rows
 
 
@@ -195,9 +194,9 @@ def run_demo(a):
     print(f"  speed, with {THREADS_NOTE}:")
     for name, one, n1, many, n2 in speed:
         print(f"  {'':17s} {name:16s} {one:6.3f} ms per transition one at a time, {many:6.3f} ms each in a batch of 64")
-    report = os.path.join(out, "report.md")
-    atomic_write_bytes(report, render_report(model, folder, results, speed, time.perf_counter() - t_start, T).encode())
-    print(f"report: {_rel(report)}")
+    report_path = os.path.join(out, "report.md")
+    atomic_write_bytes(report_path, render_report(model, folder, results, speed, time.perf_counter() - t_start, T).encode())
+    print(f"report: {_rel(report_path)}")
     print(f"done in {time.perf_counter() - t_start:.1f} s; open {_rel(os.path.join(out, results[0]['name'] + '.png'))} to see a transition")
     return 0
 

@@ -257,19 +257,14 @@ class Method:
     length: Optional[int] = None
 
 
-def baseline(fn, **options):
+def baseline(fn):
     """A :class:`Method` of a :mod:`qtg_runtime.baselines` function."""
     def run(past_root, past_rot, target_root, target_rot, length):
-        return fn(past_root, past_rot, target_root, target_rot, length=length, **options) + (None,)
+        return fn(past_root, past_rot, target_root, target_rot, length=length) + (None,)
     return Method(run)
 
 
-BASELINES = {
-    "interpolation": baseline(baselines.interpolation),
-    "inertialization": baseline(baselines.inertialization),
-    "inertialization_spring": baseline(baselines.inertialization, method="spring"),
-    "zero_velocity": baseline(baselines.zero_velocity),
-}
+BASELINES = {name: baseline(fn) for name, fn in baselines.METHODS.items()}
 METHODS = ("qtg",) + tuple(BASELINES)
 
 

@@ -10,10 +10,8 @@ import functools
 
 from qtg_runtime import baselines
 
-BASELINES = {
-    "interpolation": baselines.interpolation,
-    "inertialization": baselines.inertialization,
-}
+# The baselines demo and bench compare (from the runtime's one table).
+BASELINES = {name: baselines.METHODS[name] for name in ("interpolation", "inertialization")}
 
 
 def with_length(fn, length, default):

@@ -198,3 +198,18 @@ def _check(past_root, past_rot, target_root, target_rot, length):
     lead = validate.check_context(past_root, past_rot, target_root, target_rot)
     pr, pq, tr, tq = (np.asarray(a, dtype=np.float64) for a in (past_root, past_rot, target_root, target_rot))
     return pr, quat.normalize(pq), tr, quat.normalize(tq), lead, length
+
+
+def inertialization_spring(past_root, past_rot, target_root, target_rot, length=LENGTH, halflife=6.0):
+    """:func:`inertialization` with the damped-spring offset (``method="spring"``)."""
+    return inertialization(past_root, past_rot, target_root, target_rot, length, method="spring", halflife=halflife)
+
+
+# The classical transitions by name: the one table every tool (evaluate, generate, demo,
+# bench) takes its baselines from. Each takes the context of generate_transition and length=.
+METHODS = {
+    "interpolation": interpolation,
+    "inertialization": inertialization,
+    "inertialization_spring": inertialization_spring,
+    "zero_velocity": zero_velocity,
+}

@@ -32,7 +32,7 @@ import numpy as np
 from . import bvh, quat, skeleton
 from .space import PAST, TARGET
 
-METHODS = ("qtg", "interpolation", "inertialization")
+METHODS = ("qtg", "interpolation", "inertialization")  # the model, and baselines.METHODS that qtg generate offers
 # File units -> centimetres (the shipped model's unit).
 UNITS = {"cm": 1.0, "mm": 0.1, "m": 100.0, "inch": 2.54, "ft": 30.48}
 # The rest-pose check refuses a model joint whose bone points more than this far from the model's.
@@ -391,7 +391,7 @@ def generator(model, method="qtg", length=None):
         return (lambda pr, pq, tr, tq: model.generate_transition(pr, pq, tr, tq, length=T)), T
     from . import baselines
 
-    fn = getattr(baselines, method)
+    fn = baselines.METHODS[method]
     return (lambda pr, pq, tr, tq: fn(pr, pq, tr, tq, length=T)), T
 
 

@@ -51,8 +51,8 @@ def fixed_motion():
 
 METHODS = {
     "interpolation": baselines.interpolation,
-    "quintic": lambda *a: baselines.inertialization(*a, method="quintic"),
-    "spring": lambda *a: baselines.inertialization(*a, method="spring"),
+    "quintic": baselines.METHODS["inertialization"],
+    "spring": baselines.METHODS["inertialization_spring"],
 }
 
 

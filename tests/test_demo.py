@@ -71,8 +71,8 @@ def test_demo_writes_everything_and_refuses_to_overwrite(model, sample_dir, tmp_
         assert abs(float(row[3]) - median) < 0.006
         assert abs(float(row[4]) - interpolation_error(path, first + 1, model.joint_names)) < 0.006
         assert f"--at {first + 1} --out {name}.bvh" in report
-    ms = re.findall(r"^\| (QTG|interpolation|inertialization) \| ([0-9.]+) \|", report, re.M)
-    assert [m for m, _ in ms] == ["QTG", "interpolation", "inertialization"] and all(float(v) > 0 for _, v in ms)
+    ms = re.findall(r"^\| (QTG|Interpolation|Inertialization \(quintic\)) \| ([0-9.]+) \|", report, re.M)
+    assert [m for m, _ in ms] == ["QTG", "Interpolation", "Inertialization (quintic)"] and all(float(v) > 0 for _, v in ms)
 
     # Again: refused without --force (nothing changed), done with it.
     before = (out / "report.md").read_bytes()
