@@ -257,10 +257,10 @@ def _apply(m, v):
     return (m * v[None]).sum(axis=1)
 
 
-def _qmul(a, b):
+def _qmul(a, b, out=None):
     """Hamilton products ``(4, ...)`` of quaternions ``(4, ...)`` (same shapes)."""
     signed = (_QMUL @ b.reshape(4, -1)).reshape((4, 4) + b.shape[1:])
-    return (a[:, None] * signed).sum(axis=0)
+    return (a[:, None] * signed).sum(axis=0, out=out)
 
 
 _NEXT, _LAST = np.array([1, 2, 0]), np.array([2, 0, 1])  # (index arrays: faster than lists)
@@ -286,7 +286,7 @@ _COS = np.array([[0, 0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, -1, 0], [0.5, -0.5, 0, 0
 _LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])[:, None]
 # The denominators: products of (lab, lcb, lac, lat0, lat), clamped away from 0.
 _DEN = np.array([[2, 0, 0, 0, 2], [0, 1, 4, 1, 3]])
-_FRAME = np.array([1, 0, 2, 2, 3])  # of (n_hip, m_hip, n_knee, m_knee): the five rotations' axes
+_FRAME = np.array([2, 1, 3, 0, 2])  # of (n_hip, m_hip, n_knee, m_knee): the five rotations' axes
 # The dot products and the cross products ac x ab (bend axis), ac x at (swing axis) of
 # the leg's vectors u = (ab, bc, ac, at) (flat (12, n)) as _PRODUCTS[2] @ ((_PRODUCTS[0] @ u)
 # * (_PRODUCTS[1] @ u)): rows (7 dots, then the axes (3, 2) components first).
@@ -298,10 +298,9 @@ for _t, (_i, _j, _row, _sign) in enumerate(_TERMS):
     _PRODUCTS[0, _t, _i] = _PRODUCTS[1, _t, _j] = 1.0
     _PRODUCTS[2, _t, _row] = _sign
 _PICK_A, _PICK_B, _SUM = _PRODUCTS[0, :, :12], _PRODUCTS[1, :, :12], _PRODUCTS[2].T.copy()
-_TWICE = np.array([[0, 3], [1, 4]])  # of the five rotations: (swing, -bend) times (bend, -swing)
-# The rotations' angles (swing, hip bend, knee bend, -(hip bend + knee bend), -swing)
-# from the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
-_ANGLES = np.array([[0, 0, 0, 0, 1], [-1, 0, 1, 0, 0], [0, -1, 0, 1, 0], [1, 1, -1, -1, 0], [0, 0, 0, 0, -1]], float)
+# The rotations' angles (-(hip bend + knee bend), swing, -swing, hip bend, knee bend) from
+# the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
+_ANGLES = np.array([[1, 1, -1, -1, 0], [0, 0, 0, 0, 1], [0, 0, 0, 0, -1], [-1, 0, 1, 0, 0], [0, -1, 0, 1, 0]], float)
 
 
 def _bend_axis(ac, ab, n, forward):
@@ -319,8 +318,8 @@ def _bend_axis(ac, ab, n, forward):
 
 def _two_bone(u, forward, eps=1e-4):
     """The two-bone IK of the legs ``u (4, 3, n)``: hip->knee, knee->ankle, hip->ankle and
-    hip->target vectors. Returns the rotations' angles ``(5, n)`` (swing, hip bend, knee
-    bend, -(hip bend + knee bend), -swing) and the unit bend and swing axes ``(3, 2, n)``
+    hip->target vectors. Returns the rotations' angles ``(5, n)`` (-(hip bend + knee bend),
+    swing, -swing, hip bend, knee bend) and the unit bend and swing axes ``(3, 2, n)``
     (see :func:`two_bone_ik`); ``forward () -> (3, n)`` is called where a leg is straight."""
     flat = u.reshape(12, -1)
     products = _SUM @ ((_PICK_A @ flat) * (_PICK_B @ flat))
@@ -348,18 +347,21 @@ def _leg_ik(local, globals_, u, forward):
     """:func:`leg_ik` of ``n`` legs: local ``(4, 3, n)`` unit quaternions, globals_
     ``(2, 3, 3, n)``, u ``(4, 3, n)`` (as :func:`_two_bone`): ``(4, 3, n)``."""
     angles, axes = _two_bone(u, forward)
-    # The axes in the hip's and the knee's frames: (m_hip, n_hip, n_knee, n_knee, m_knee).
+    # The axes in the hip's and the knee's frames: (n_knee, m_hip, m_knee, n_hip, n_knee).
     frame = (globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None]).sum(axis=2)  # (joint, axis, 3, n)
     frame = frame.reshape(4, 3, -1)[_FRAME]
     half = 0.5 * angles
     r = np.empty((4,) + half.shape)
     np.cos(half, out=r[0])
     np.multiply(np.sin(half), np.swapaxes(frame, 0, 1), out=r[1:])
-    # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change.
-    twice = _qmul(r[:, _TWICE[0]], r[:, _TWICE[1]])  # swing * bend, -bend * -swing
-    left = np.concatenate([local[:, :2], twice[:, 1:]], axis=1)
-    right = np.concatenate([twice[:, :1], r[:, 2:3], local[:, 2:]], axis=1)
-    new = _qmul(left, right)
+    # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change:
+    # (hip, knee, -(bend + bend) * -swing) times (swing * bend, knee bend, ankle).
+    z = np.empty((4, 6) + half.shape[1:])
+    z[:, :2] = local[:, :2]
+    _qmul(r[:, 0:2], r[:, 2:4], out=z[:, 2:4])
+    z[:, 4] = r[:, 4]
+    z[:, 5] = local[:, 2]
+    new = _qmul(z[:, :3], z[:, 3:])
     return new * np.copysign(1.0, (new * local).sum(axis=0))
 
 
@@ -397,7 +399,7 @@ def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
     a, b, c, target, forward = (_soa(np.broadcast_to(x, shape + (3,)), (3,)) for x in (a, b, c, target, forward))
     angles, axes = _two_bone(_leg_vectors(a, b, c, target), lambda: forward, eps)
     angles, axes = np.moveaxis(angles, 0, -1).reshape(shape + (5,)), axes.transpose(2, 1, 0).reshape(shape + (2, 3))
-    return angles[..., 1], angles[..., 2], angles[..., 0], axes[..., 0, :], axes[..., 1, :]
+    return angles[..., 3], angles[..., 4], angles[..., 1], axes[..., 0, :], axes[..., 1, :]
 
 
 def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
