@@ -34,11 +34,13 @@ def default_model():
     return model
 
 
-def generate_transition(past_root, past_rot, target_root, target_rot, model=None):
-    """The ``T`` frames between two world-space context clips, with ``model`` (default:
+def generate_transition(past_root, past_rot, target_root, target_rot, model=None, **options):
+    """The ``N`` frames between two world-space context clips, with ``model`` (default:
     the shipped model). See :meth:`qtg_runtime.model.Model.generate_transition` for the
-    shapes: ``past_root (..., 2, 3)``, ``past_rot (..., 2, J, 4)``, the same for the
-    target, giving ``(root (..., T, 3), rot (..., T, J, 4))``."""
+    shapes, ``past_root (..., 2, 3)``, ``past_rot (..., 2, J, 4)``, the same for the
+    target, giving ``(root (..., N, 3), rot (..., N, J, 4))``, and the options:
+    ``length=N`` (default 30), ``return_confidence=True`` (also the safety gate's
+    weight ``(...,)``), ``plant_feet``."""
     if model is None:
         model = default_model()
-    return model.generate_transition(past_root, past_rot, target_root, target_rot)
+    return model.generate_transition(past_root, past_rot, target_root, target_rot, **options)

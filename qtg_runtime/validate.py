@@ -14,8 +14,7 @@ import math
 
 import numpy as np
 
-PAST = 2
-TARGET = 2
+from .space import PAST, TARGET
 # Squared norms under this are zero-norm quaternions: no rotation can be read from them.
 MIN_NORM2 = 1e-12
 # Longest transition the baselines generate, in frames (5.5 minutes at 30 fps).
