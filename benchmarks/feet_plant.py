@@ -14,6 +14,7 @@ previous implementation (tests/feet_reference.py).
 
 import argparse
 import importlib.util
+import inspect
 import sys
 import time
 import timeit
@@ -66,7 +67,9 @@ def main(argv=None):
     T = model.transition_length
     R, Q = windows(paths, model.joint_names, T, args.stride)
     past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
-    root, rot = model.generate_transition(*past, *target)
+    # The model's own transitions: without the clean-up where generate_transition has it.
+    off = {"plant_feet": False} if "plant_feet" in inspect.signature(model.generate_transition).parameters else {}
+    root, rot = model.generate_transition(*past, *target, **off)
     new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target,
                                    pin=args.pin)
 

@@ -1,5 +1,7 @@
 """Planted feet: finding the legs, foot contacts, the two-bone IK and the clean-up."""
 
+import inspect
+
 import numpy as np
 import pytest
 
@@ -361,6 +363,12 @@ def test_plant_checks_shapes(model, legs):
                    context=(np.zeros((2, 3)), rot[:2, :5], np.zeros((2, 3)), rot[:2]))
 
 
+def _unplanted(model, *context):
+    """The model's transitions without the foot clean-up, which generate_transition may apply."""
+    off = {"plant_feet": False} if "plant_feet" in inspect.signature(model.generate_transition).parameters else {}
+    return model.generate_transition(*context, **off)
+
+
 def _windows(sample_clips, model, T=30, stride=20):
     R, Q = [], []
     for path in sample_clips:
@@ -388,7 +396,7 @@ def test_plant_on_real_windows(sample_clips, model, legs, method):
     if method == "drift":
         root, rot = _drift(*past, *target, R=R, Q=Q)
     else:
-        root, rot = model.generate_transition(*past, *target)
+        root, rot = _unplanted(model, *past, *target)
     new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target)
     assert np.isfinite(new_rot).all()
 
@@ -436,7 +444,7 @@ def test_plant_equals_the_previous_version(sample_clips, model, legs, reference,
     the FootRig and the plain legs: the same frames as the previous implementation."""
     R, Q = _windows(sample_clips, model)
     past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
-    root, rot = _drift(*past, *target, R=R, Q=Q) if method == "drift" else model.generate_transition(*past, *target)
+    root, rot = _drift(*past, *target, R=R, Q=Q) if method == "drift" else _unplanted(model, *past, *target)
     rig = feet.prepare(model.offsets, model.parents, legs)
     # Per-sequence floors (B, legs, (ankle, toe)): each window's lowest heights, 1 cm up.
     g = space.global_positions(R, Q, model.offsets, model.parents)
