@@ -673,7 +673,7 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     the input shapes and dtype.
 
     root ``(..., T, 3)``, rot ``(..., T, J, 4)``: world-space frames (root global,
-    others local); offsets ``(J, 3)``, parents ``(J,)``: the skeleton; feet: the legs,
+    others local; nonzero quaternions of any scale); offsets ``(J, 3)``, parents ``(J,)``: the skeleton; feet: the legs,
     from :func:`find_feet`, or their :class:`FootRig` from :func:`prepare` of the same
     offsets and parents (cache it: it saves the set-up; None: nothing to do). context: ``(past_root (..., P, 3),
     past_rot (..., P, J, 4), target_root (..., K, 3), target_rot (..., K, J, 4))``, the
@@ -707,6 +707,8 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
         raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
     R, q, P, K = _window(root, rot, context, rig.joints, J)
+    if not np.abs(q).max() < 1e150:  # quaternions of any scale: keep their squares finite
+        q /= np.abs(q).max(axis=0)
     B, F = q.shape[2:]
     globals_, positions, root_matrix, norm2 = _leg_fk(rig, R, q)
     S = positions.shape[2]

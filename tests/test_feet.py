@@ -348,10 +348,15 @@ def test_plant_finite_on_degenerate_input(model, legs):
     root[:, 0] = 2.0 * np.arange(T)
     _, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, speed_cm=5.0)
     assert np.isfinite(new_rot).all()
-    # Zero-length context and non-unit quaternions.
+    # Zero-length context and non-unit quaternions, of tiny and huge scales.
     ctx = (root[:2] - [4.0, 0, 0], 3.0 * rot[:2], root[-2:] + [4.0, 0, 0], -rot[:2])
     _, new_rot = feet.plant(root, rot * 2.0, model.offsets, model.parents, legs, context=ctx)
     assert np.isfinite(new_rot).all()
+    for scale in (1e-150, 1e200):
+        with np.errstate(over="raise", invalid="raise"):
+            _, scaled = feet.plant(root, rot * scale, model.offsets, model.parents, legs, context=ctx)
+        scaled = scaled / np.abs(scaled).max(axis=-1, keepdims=True)  # the untouched joints keep their scale
+        np.testing.assert_allclose(quat.normalize(scaled), quat.normalize(new_rot), atol=1e-9)
 
 
 def test_plant_checks_shapes(model, legs):
