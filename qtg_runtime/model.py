@@ -11,17 +11,10 @@ The forward pass exists twice:
 
 * :meth:`Model.run_reference`: a plain transcription of ``QTG.forward`` in float64,
   step by step, as the torch code reads. It is there to be obviously right.
-* :meth:`Model.run`: the fast path, float32. With latent feedback the GRU input of
-  a step, ``[z - z_prev, z_target - z, target_vel, tau]``, is affine in the state
-  ``(h, o)`` (``o = z_target - z``, the latent offset to the target): the latent
-  velocity is ``v = W_o h + b_o`` and the offset changes by ``-v`` each step. So one
-  matrix product per step, ``[h, o] @ M``, gives every gate pre-activation of the
-  next step *and* the next offset; the encoder, the output layer and the
-  normalisation fold into constant matrices and per-call biases, and all ``T``
-  frames are decoded with one product after the loop. A step is that product and
-  8 ufunc calls at batch 1 (9 above), on preallocated per-thread buffers; every
-  matrix and buffer starts on a 64-byte boundary (:func:`_aligned`); see
-  :func:`_fold`, :func:`_workspace` and :func:`_recurrence`.
+* :meth:`Model.run`: the fast path, float32. With latent feedback the GRU input is
+  affine in the state, so the weights fold into a few constant matrices (:class:`Fold`)
+  and a step is one matrix product and 8 ufunc calls on preallocated, 64-byte aligned
+  buffers (:class:`Workspace`). The algebra is written out in ``docs/fold.md``.
 
 Threads: a :class:`Model` is immutable and safe to call from many threads at once
 (each thread works in its own buffers). For the lowest latency at batch 1, and on
@@ -44,7 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import files, form, quat, skeleton, space, validate
+from . import feet, files, form, quat, skeleton, space, validate
 
 FORMAT = "qtg-weights"
 FORMAT_VERSION = 2
@@ -59,8 +52,7 @@ META_KEY = "meta"
 _CHUNK = 64
 _CACHED_SIZES = 4
 # Every array of the fast path starts on a 64-byte boundary (a cache line, and the
-# width of the widest SIMD loads): a batch-1 call took ~8% longer when the step
-# matrix started 16 bytes past one, as plain (16-byte aligned) allocations may.
+# width of the widest SIMD loads): docs/fold.md, "Alignment".
 _ALIGN = 64
 # Context frames farther apart than this (cm, 10 km) are refused: float32 model space
 # would lose the motion (and overflow towards 1e38).
@@ -288,6 +280,8 @@ class Model:
         self.training = dict(meta.get("training") or {})
         self.sha256 = meta["weights_sha256"]
         self.has_gate = bool(cfg["gate"])
+        # The legs for the foot clean-up (qtg_runtime.feet), found by name; None: no feet found.
+        self.feet = feet.prepare(self.offsets, self.parents, feet.find_feet(self.joint_names, self.parents))
         self._base = _fold(weights, cfg)
         self._folds = {}  # length -> fold of that length (_fold_length), filled on first use
         self._folds_lock = threading.Lock()
@@ -386,7 +380,8 @@ class Model:
 
     # --- world space ---------------------------------------------------------
 
-    def generate_transition(self, past_root, past_rot, target_root, target_rot, length=None, return_confidence=False):
+    def generate_transition(self, past_root, past_rot, target_root, target_rot, length=None, return_confidence=False,
+                            plant_feet=True):
         """The transition between two world-space context clips.
 
         past_root ``(..., 2, 3)``: root positions (cm) of the 2 frames before the gap;
@@ -400,8 +395,12 @@ class Model:
         the inputs are relativised to the first past frame (position on the ground
         and heading), the model is run, and the result is put back. float64 inputs
         give float64 results, otherwise float32. With ``return_confidence``, also the
-        safety gate's weight ``(...,)`` in ``[0, 1]`` on the learned correction (0: the
-        classical blend; ones for a model without a gate).
+        safety gate's weight ``(...,)`` in ``[0, 1]`` on what the model adds to
+        interpolation (0: the transition is :func:`qtg_runtime.baselines.interpolation`;
+        ones for a model without a gate). ``plant_feet`` (default on): the NumPy foot
+        clean-up :func:`qtg_runtime.feet.plant` keeps the feet where they are planted (a
+        two-bone IK of each leg, faded in and out); it is the runtime's post-process, not
+        part of the network (``run`` and the ONNX graph do not have it).
         """
         J, D = self.num_joints, self.pose_size
         T = self._length(length)
@@ -436,12 +435,19 @@ class Model:
         if norm2.min() < validate.MIN_NORM2:
             validate.check_nonzero_quaternions(qp, "past_rot", self.joint_names, lead)
             validate.check_nonzero_quaternions(qt, "target_rot", self.joint_names, lead)
+        planting = plant_feet and self.feet is not None
+        if planting:  # the world-space context, unit quaternions, for the foot clean-up
+            unit = rot / np.sqrt(norm2)[..., None]
+            feet_context = (root[:, :2, :3].reshape(lead + (2, 3)), unit[:, :2].reshape(lead + (2, J, 4)),
+                            root[:, 2:, :3].reshape(lead + (2, 3)), unit[:, 2:].reshape(lead + (2, J, 4)))
         context, frame = _to_model_space(root, rot, norm2)
         if np.abs(context[..., :3]).max() > MAX_DISTANCE_CM:
             _too_far(context, lead)
         out, gate = self._forward(context, T)
         out = _to_world(out, frame, dtype)
         result = out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))
+        if planting:
+            result = feet.plant(*result, self.offsets, self.parents, self.feet, context=feet_context)
         return result + (gate.reshape(lead),) if return_confidence else result
 
 
@@ -872,7 +878,8 @@ def _workspace(fold, B):
     def zeros(*shape):
         return _aligned(np.zeros(shape, np.float32))
 
-    centred, e, x0, z, y, norm = zeros(B * 4, D + 1), zeros(B * 4, L), zeros(B, 3 * L + 1), zeros(B, T, L + 1), zeros(B * T, DP), zeros(B * T, DP)
+    centred, e, x0 = zeros(B * 4, D + 1), zeros(B * 4, L), zeros(B, 3 * L + 1)
+    z, y, norm = zeros(B, T, L + 1), zeros(B * T, DP), zeros(B * T, DP)
     ext, blend = zeros(B, 7, DP), zeros(B, T, DP)
     centred[:, D] = 1.0
     x0[:, 3 * L] = 1.0

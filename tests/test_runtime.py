@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import qtg_runtime
 from qtg_runtime import model as rm
-from qtg_runtime import form, quat, space
+from qtg_runtime import feet, form, quat, space
 
 FAST_TOL = 1e-5  # fast path vs float64 reference, model units
 
@@ -257,7 +257,7 @@ def via_space(model, pr, qp, tr, qt):
 def test_generate_matches_space_pipeline(model, sample):
     _, root, rot = sample
     args = world_context(root, rot)
-    r, q = model.generate_transition(*args)
+    r, q = model.generate_transition(*args, plant_feet=False)  # the network's path (the clean-up: tests/test_feet.py)
     er, eq = via_space(model, *args)
     assert r.shape == er.shape and q.shape == eq.shape and r.dtype == np.float64
     np.testing.assert_allclose(r, er, atol=1e-9)
@@ -680,3 +680,101 @@ def test_root_facing_straight_down_is_stable(model):
         q2[0, 0] = quat.mul(quat.from_angle_axis(1e-12, axis), down)
         b, _ = model.generate_transition(pr, q2, tr, q)
         assert np.abs(a - b).max() < 1e-3
+
+
+# ----------------------------------------------------------------------------- the fold's algebra (docs/fold.md)
+
+def _gru_step_preactivations(w, x, h):
+    """torch.nn.GRUCell's pre-activations in float64: ``(a_r, a_u, i_n, g_n)``."""
+    G = w["gru.weight_hh"].shape[1]
+    gi = x @ w["gru.weight_ih"].T + w["gru.bias_ih"]
+    gh = h @ w["gru.weight_hh"].T + w["gru.bias_hh"]
+    return gi[:G] + gh[:G], gi[G:2 * G] + gh[G:2 * G], gi[2 * G:], gh[2 * G:]
+
+
+def test_step_matrix_is_one_gru_step(model):
+    """``s @ M`` with ``s = [h_t, o_{t-1}, tau_t, 1]``, plus ``target_vel @ V``, is
+    ``[-a_r, -a_u, i_n, g_n, o_t, tau_{t+1}, 1]`` of the GRU step whose input is
+    ``[z_t - z_{t-1}, z_target - z_t, target_vel, tau_t]`` with ``z_t = z_{t-1} + W_o h_t + b_o``;
+    ``[target_vel, 1] @ V1`` is the constant row's gate part with that term in it."""
+    w = {k: np.asarray(v, np.float64) for k, v in model.weights.items()}
+    f = model._fold_of(30)
+    D, L, H, G, _ = f.sizes
+    S = model.config["time_scale"]
+    rng = np.random.default_rng(4)
+    h, z_prev, z_target, target_vel = rng.standard_normal(G) * 0.5, rng.standard_normal(L), rng.standard_normal(L), rng.standard_normal(L) * 0.1
+    tau = 17 / S
+    z = z_prev + h @ w["out.weight"].T + w["out.bias"]
+    a_r, a_u, i_n, g_n = _gru_step_preactivations(w, np.concatenate([z - z_prev, z_target - z, target_vel, [tau]]), h)
+    s = np.concatenate([h, z_target - z_prev, [tau, 1.0]])
+    q = s @ f.M.astype(np.float64)
+    q[:3 * G] += target_vel @ f.V.astype(np.float64)
+    want = np.concatenate([-a_r, -a_u, i_n, g_n, z_target - z, [tau - 1 / S, 1.0]])
+    np.testing.assert_allclose(q[:4 * G + L + 2], want, rtol=0, atol=2e-5 * np.abs(want).max())
+    assert not q[4 * G + L + 2:].any()  # the padding stays 0
+    np.testing.assert_allclose(np.concatenate([target_vel, [1.0]]) @ f.V1.astype(np.float64),
+                               f.M[-1, :3 * G] + target_vel @ f.V, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(s @ f.M_o.astype(np.float64), z_target - z, rtol=0, atol=1e-5 * np.abs(z).max())
+
+
+@pytest.mark.parametrize("n", [1, 30, 61])
+def test_step_zero_matrix_starts_the_time_count_at_n(model, n):
+    """``[z1 - z0, z_target - z1, target_vel, 1] @ N0`` is step 0's q (``h_0 = 0``, time
+    input ``n / S``, the next one ``(n - 1) / S``); only N0 differs between lengths."""
+    w = {k: np.asarray(v, np.float64) for k, v in model.weights.items()}
+    f = model._fold_of(n)
+    D, L, H, G, _ = f.sizes
+    S = model.config["time_scale"]
+    rng = np.random.default_rng(n)
+    z0, z1, zt, vt = (rng.standard_normal(L) for _ in range(4))
+    a_r, a_u, i_n, g_n = _gru_step_preactivations(w, np.concatenate([z1 - z0, zt - z1, vt, [n / S]]), np.zeros(G))
+    q = np.concatenate([z1 - z0, zt - z1, vt, [1.0]]) @ f.N0.astype(np.float64)
+    want = np.concatenate([-a_r, -a_u, i_n, g_n, zt - z1, [(n - 1) / S, 1.0]])
+    np.testing.assert_allclose(q[:4 * G + L + 2], want, rtol=0, atol=2e-5 * np.abs(want).max())
+    other = model._fold_of(n + 5)
+    assert other.M is f.M and other.dec2 is f.dec2 and not np.array_equal(other.N0, f.N0)
+    np.testing.assert_array_equal(np.delete(other.N0, 3 * L, axis=0), np.delete(f.N0, 3 * L, axis=0))
+
+
+def test_frame_matrix_turns_positions_and_divides_by_the_heading():
+    """``[p, q] @ _frame_matrix(trig)`` is ``[rotate(inv(heading), p), inv(heading) * q]``,
+    ``heading`` the rotation by ``a`` about +Y; ``trig @ _FRAME`` is the same matrix."""
+    rng = np.random.default_rng(7)
+    for a in (0.0, 0.3, -2.0, np.pi, 3.0):
+        trig = np.array([np.cos(a), np.cos(a / 2), np.sin(a), np.sin(a / 2), 1.0])
+        T = rm._frame_matrix(*trig)
+        np.testing.assert_array_equal((trig @ rm._FRAME).reshape(7, 7), T)
+        heading = quat.from_angle_axis(np.array(a), np.array([0.0, 1.0, 0.0]))
+        p, q = rng.standard_normal(3), quat.normalize(rng.standard_normal(4))
+        local = np.concatenate([p, q]) @ T
+        np.testing.assert_allclose(local[:3], quat.rotate(quat.inv(heading), p), atol=1e-12)
+        np.testing.assert_allclose(local[3:], quat.mul(quat.inv(heading), q), atol=1e-12)
+
+
+def test_fold_fields_of_a_length():
+    """The base fold leaves the per-length fields empty; _fold_length fills every one."""
+    cfg = dict(pose_size=3 + 4 * 3, latent=8, hidden=16, gru=8, transition=10, time_scale=10, base="hermite",
+               window="sine", gate=True)
+    w = random_weights(cfg, np.random.default_rng(0))
+    base = rm._fold(w, cfg)
+    per_length = ("N0", "N0t", "P", "window", "line_s", "line_1s")
+    assert base.sizes == (15, 8, 16, 8, None) and all(getattr(base, k) is None for k in per_length)
+    f = rm._fold_length(base, 12)
+    assert f.sizes == (15, 8, 16, 8, 12) and all(getattr(f, k) is not None for k in per_length)
+    assert f.P.shape == (12, 7) and f.window.shape == (12, 1) and f.N0.shape == base.N0_base.shape
+    assert all(not a.flags.writeable for a in f if isinstance(a, np.ndarray) and a is not f.N0_base)
+
+
+def test_feet_are_planted_by_default_and_only_the_legs_move(model, sample):
+    """generate_transition applies the foot clean-up unless plant_feet=False: it changes
+    only the leg joints' rotations (hips, knees, ankles), never the root or the rest."""
+    _, root, rot = sample
+    args = world_context(root, rot)
+    r0, q0 = model.generate_transition(*args, plant_feet=False)
+    r1, q1 = model.generate_transition(*args)
+    assert model.feet is not None
+    np.testing.assert_array_equal(r0, r1)
+    legs = sorted({j for leg in feet.find_feet(model.joint_names, model.parents) for j in (leg.hip, leg.knee, leg.ankle)})
+    others = [j for j in range(model.num_joints) if j not in legs]
+    np.testing.assert_array_equal(q0[..., others, :], q1[..., others, :])
+    assert np.abs(q0[..., legs, :] - q1[..., legs, :]).max() > 1e-4  # some foot was planted in these windows
