@@ -90,8 +90,9 @@ def test_engines_at_several_lengths():
     feed = bench.load_inputs(2, "sample").batch(2)
     for n in (10, T):
         engines = bench.numpy_engines(model, 1, n) + bench.baseline_engines(n)
-        assert [e.length for e in engines] == [n] * 6
-        run, _, generate, _, interpolation, inertialization = (e.setup(feed)() for e in engines)
+        assert [e.length for e in engines] == [n] * 8
+        run, _, generate, _, no_feet, _, interpolation, inertialization = (e.setup(feed)() for e in engines)
+        assert no_feet[1].shape == generate[1].shape
         assert run.shape == (2, n, model.pose_size)
         assert generate[1].shape == interpolation[1].shape == inertialization[1].shape == (2, n, model.num_joints, 4)
     # at the model's own length the runtime's methods are called as they are

@@ -179,8 +179,13 @@ def numpy_engines(model, macs, length):
         args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
         return lambda: generate(*args)
 
+    def setup_generate_no_feet(b):  # without the foot clean-up (qtg_runtime.feet), which is on by default
+        args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
+        return lambda: generate(*args, plant_feet=False)
+
     return [Engine("numpy run", s, setup_run, macs, length=length) for s in (True, False)] + \
-           [Engine("numpy generate", s, setup_generate, macs, length=length) for s in (True, False)]
+           [Engine("numpy generate", s, setup_generate, macs, length=length) for s in (True, False)] + \
+           [Engine("numpy generate, no feet", s, setup_generate_no_feet, macs, length=length) for s in (True, False)]
 
 
 def ort_session(path, single):
