@@ -244,12 +244,13 @@ def default_path():
     return os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "qtg.npz")
 
 
-def load_model(path=None):
-    """Load a QTG weight file (default: the shipped model) as a :class:`Model`."""
+def load_model(path=None, gate=True):
+    """Load a QTG weight file (default: the shipped model) as a :class:`Model`.
+    ``gate=False`` turns the safety gate off (the full learned correction, always)."""
     if path is None:
         path = default_path()
     weights, meta = read(path)
-    return Model(weights, meta, path=os.fspath(path))
+    return Model(weights, meta, path=os.fspath(path), gate=gate)
 
 
 # ----------------------------------------------------------------------------- the model
@@ -258,11 +259,11 @@ class Model:
     """A loaded QTG model: :meth:`run` (model space) and :meth:`generate_transition`
     (world space). Immutable after construction and safe to share between threads."""
 
-    def __init__(self, weights, meta, path=None):
+    def __init__(self, weights, meta, path=None, gate=True):
         self.meta = meta
         self.path = path
         self.weights = weights
-        cfg = meta["model_config"]
+        cfg = meta["model_config"] if gate else dict(meta["model_config"], gate=False)
         self.config = dict(cfg)
         self.pose_size = cfg["pose_size"]
         self.transition_length = cfg["transition"]

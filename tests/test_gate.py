@@ -155,3 +155,26 @@ def test_calibration_end_to_end(sample_cache, tmp_path):
         with torch.no_grad():
             _, ref = checkpoint.build_model(ckpt)(torch.from_numpy(past), torch.from_numpy(target), return_confidence=True)
         np.testing.assert_allclose(conf, ref.numpy(), atol=1e-5)
+
+
+def test_the_gate_can_be_turned_off_at_load(tmp_path):
+    """load_model(path, gate=False): the full correction, as the model without a gate."""
+    model = gated_torch_model()
+    path = npz_of(model, tmp_path)
+    past, target = exporter.random_windows(5, 87, seed=8)
+    off = rm.load_model(path, gate=False)
+    out, conf = off.run(past, target, return_confidence=True)
+    model.use_gate = False
+    with torch.no_grad():
+        ref = model(torch.from_numpy(past), torch.from_numpy(target)).numpy()
+    np.testing.assert_array_equal(conf, np.ones(5, np.float32))
+    np.testing.assert_allclose(out, ref, atol=2e-4, rtol=1e-5)
+    on = rm.load_model(path).run(past, target)
+    assert np.abs(on - out).max() > 1e-3  # the gate did something when on
+
+
+def test_top_level_generate_transition_passes_its_options():
+    pr, tr = np.zeros((2, 3)), np.array([[0.0, 0.0, 50.0], [0.0, 0.0, 52.0]])
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 21, 1))
+    root, rot, conf = qtg_runtime.generate_transition(pr, q, tr, q, length=7, return_confidence=True, plant_feet=False)
+    assert root.shape == (7, 3) and rot.shape == (7, 21, 4) and conf.shape == ()
