@@ -78,6 +78,27 @@ def unit_interval_open(text):
     return _number(text, float, lambda v: 0 <= v < 1, "a number from 0 up to 1 (not 1)")
 
 
+def add_units_arguments(p, what="the clips"):
+    """``--units NAME`` | ``--scale FACTOR``: the length unit of ``what`` (the model works
+    in cm); read back with :func:`units_scale`."""
+    from qtg_runtime.rig import UNITS
+
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--units", choices=sorted(UNITS, key=UNITS.get),
+                   help=f"the length unit of {what}' positions and offsets (default cm); they are converted to cm")
+    g.add_argument("--scale", type=positive_float, metavar="FACTOR",
+                   help=f"multiply the lengths of {what} by FACTOR to get cm (instead of --units)")
+
+
+def units_scale(a):
+    """The factor to cm of ``--units`` / ``--scale`` (1.0 when neither is given)."""
+    from qtg_runtime.rig import UNITS
+
+    if getattr(a, "scale", None) is not None:
+        return float(a.scale)
+    return UNITS[getattr(a, "units", None) or "cm"]
+
+
 class Parser(argparse.ArgumentParser):
     """argparse whose errors are one line on stderr (exit code 2) that names the option
     and points to ``--help``, instead of the usage block and the error."""
@@ -90,7 +111,7 @@ def cmd_prepare(a):
     from . import dataset
 
     config = dataset.Config(transition=a.transition, kind_pattern=a.kind_pattern,
-                            holdout_kinds=tuple(k for k in a.holdout_kinds.split(",") if k))
+                            holdout_kinds=tuple(k for k in a.holdout_kinds.split(",") if k), scale=units_scale(a))
     if a.joints:
         config.joints = a.joints.split(",")
     summary = dataset.prepare(a.data, a.out, config, progress=not a.quiet, license=a.license, attribution=a.attribution)
@@ -107,6 +128,12 @@ def cmd_prepare(a):
     print(f"{summary['joints']} model joints; clips loaded in {summary['load_seconds']:.1f} s, "
           f"{summary['seconds']:.1f} s in all")
     print(f"licence: {summary['license'].splitlines()[0]}")
+    unit = f" ({a.units})" if a.units else ""
+    print(f"lengths x {summary['scale']:g}{unit} to cm: median bone {summary['bone_cm']:.3g} cm")
+    if summary["bone_cm"] and not 1.0 <= summary["bone_cm"] <= 100.0:
+        hint = "metres or inches (--units m, --units inch)" if summary["bone_cm"] < 1.0 else "millimetres (--units mm)"
+        print(f"warning: the median bone is {summary['bone_cm']:.3g} cm long after scaling by {summary['scale']:g}: "
+              f"are the clips in {hint}?", file=sys.stderr)
     for split in summary["empty_splits"]:
         print(f"warning: split {split!r} has no windows", file=sys.stderr)
     for kind in summary["holdout_kinds_missing"]:
@@ -203,6 +230,7 @@ def build_parser():
                                      "(default: a LICENSE file beside the data, else 'unspecified')")
     s.add_argument("--attribution", help="the data's attribution (default: an ATTRIBUTION file beside the data, else 'unspecified')")
     s.add_argument("--joints", help="comma-separated model joints (default: every joint that moves, and the joints linking them)")
+    add_units_arguments(s)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_prepare)
 

@@ -40,7 +40,7 @@ from numpy.lib import format as npy_format
 from qtg_runtime import bvh, files, quat, skeleton, space
 # The clip <-> model conversion lives in the runtime; ``moving_joints`` here is the
 # default joint choice (every joint that moves and the static joints connecting them).
-from qtg_runtime.rig import clip_arrays, model_skeleton, nominal_fps, resample  # noqa: F401
+from qtg_runtime.rig import UNITS, clip_arrays, model_skeleton, nominal_fps, resample, scale_motion  # noqa: F401
 from qtg_runtime.rig import default_joints as moving_joints  # noqa: F401
 
 CACHE_VERSION = 2
@@ -75,9 +75,13 @@ class Config:
     test_fraction: float = 0.1
     val_fraction: float = 0.1
     kind_pattern: str = KIND_PATTERN
+    scale: float = 1.0  # the clips' lengths (positions, offsets) times this are cm: qtg_runtime.rig.UNITS
 
     def to_json(self):
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+        config = dataclasses.asdict(self)
+        if config["scale"] == 1.0:  # (left out at its default: caches of cm clips keep their names)
+            del config["scale"]
+        return json.dumps(config, sort_keys=True)
 
 
 def clip_kind(name, pattern=KIND_PATTERN, fallback="unknown"):
@@ -228,9 +232,16 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
 
     ``license`` / ``attribution``: the data's, carried into the cache and every model
     trained on it; by default the text of a ``LICENSE`` / ``ATTRIBUTION`` file beside the
-    first source, else "unspecified". Returns a summary dict (clips, frames and windows
-    per split and per kind, clips too short for a window, seconds)."""
+    first source, else "unspecified". ``config.scale``: the factor that makes the clips'
+    lengths cm (100 for clips in metres, :data:`qtg_runtime.rig.UNITS`), applied to every
+    position and offset and recorded in the cache (its ``config``).
+
+    Returns a summary dict (clips, frames and windows per split and per kind, clips too
+    short for a window, the median bone length in cm, seconds)."""
     config = config or Config()
+    scale = float(config.scale)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale: expected a finite factor > 0, got {config.scale!r}")
     t0 = time.perf_counter()
     paths = expand_sources(sources)
     clips = [(source_name(src), name, loader) for src in paths for name, loader in iter_sources(src)]
@@ -247,7 +258,7 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
     skel = None
     n = 0
     for src, name, loader in bar:
-        motion = loader()
+        motion = scale_motion(loader(), scale)
         if skel is None:
             joints = list(config.joints or moving_joints(motion))
             try:
@@ -290,8 +301,16 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
     _atomic_savez(out, data)
     summary = ds.summary(stride=10)
     summary.update(seconds=round(time.perf_counter() - t0, 2), load_seconds=round(load_seconds, 2), out=os.fspath(out),
-                   license=license, attribution=attribution)
+                   license=license, attribution=attribution, scale=scale, bone_cm=median_bone_cm(clip_offsets))
     return summary
+
+
+def median_bone_cm(clip_offsets):
+    """The median length of the bones that have one (offsets ``(C, J, 3)`` in cm, root
+    left out): about 10 to 40 cm on a human rig, so far below 1 hints at clips in metres."""
+    lengths = np.linalg.norm(np.asarray(clip_offsets, np.float64)[:, 1:], axis=-1).ravel()
+    lengths = lengths[lengths > 1e-9]
+    return float(np.median(lengths)) if len(lengths) else 0.0
 
 
 def root_stats(windows):
@@ -414,6 +433,7 @@ class Dataset:
         self.config = json.loads(str(data["config"]))
         self.transition = int(self.config["transition"])
         self.holdout_kinds = tuple(self.config["holdout_kinds"])
+        self.scale = float(self.config.get("scale", 1.0))  # what prepare multiplied the clips' lengths by
         self.license = str(data["license"])
         self.attribution = str(data["attribution"])
         self.root_mean = np.asarray(data["root_mean"], np.float32) if "root_mean" in data else np.zeros(3, np.float32)
