@@ -3,7 +3,8 @@
     qtg evaluate --data CACHE | --data BVH_SOURCE [--data BVH_SOURCE ...] --out OUTDIR
                  [--model MODEL.npz] [--lengths 10,20,30,45,60] [--stride 10]
                  [--methods qtg,interpolation,inertialization,zero_velocity] [--split test]
-                 [--checkpoint NAME=PATH] [--no-plot] [--quiet]
+                 [--checkpoint NAME=PATH] [--feet LEFT,RIGHT] [--units m | --scale F]
+                 [--no-plot] [--quiet]
 
 This module is the protocol: which windows, which methods, which metrics, and the
 summaries per kind, per source and per length. :mod:`qtg_export.report` writes them
@@ -12,9 +13,10 @@ summaries per kind, per source and per length. :mod:`qtg_export.report` writes t
 Data: a cache from ``qtg prepare`` (``.npz``) is evaluated on its ``test`` split
 (``--split`` picks test, val, holdout, train or all); one or several folders or
 archives of BVH clips (or ``.bvh`` files) are prepared on the fly
-(:func:`qtg_export.dataset.prepare`: 30 fps, the model joints) and every clip is
-test data (``--split all`` unless given). Each clip's motion kind and source come
-from the cache (``Dataset.kinds``, ``Dataset.sources``).
+(:func:`qtg_export.dataset.prepare`: 30 fps, the model joints, lengths times
+``--units`` / ``--scale`` to cm) and every clip is test data (``--split all`` unless
+given). Each clip's motion kind and source come from the cache (``Dataset.kinds``,
+``Dataset.sources``).
 
 Windows: for every transition length ``N`` of ``--lengths`` (default: the data's),
 every clip is cut into windows of ``2 + N + 2`` frames (2 past, N in between, 2
@@ -40,7 +42,9 @@ windows (context plus generated frames) are relativised to their first frame
   than 1 cm per frame; ``foot_contact_share``: the share of foot steps planted (low
   and slower than 3 cm per frame, the contacts :mod:`qtg_runtime.feet` pins);
   ``foot_contact_accuracy``: the share of foot steps whose planted label agrees with
-  the truth's. The foot joints: :func:`qtg_runtime.feet.find_feet`;
+  the truth's. The foot joints: :func:`qtg_runtime.feet.find_feet` by name, or the
+  ankles named by ``--feet LEFT,RIGHT``; without them the foot figures are null and
+  ``settings.foot_metrics_unavailable`` (and results.md, and a warning) says why;
 - ``seam_*``: velocity and acceleration jumps (:func:`qtg_runtime.metrics.seam_jumps`)
   at the start and end seams, averaged over joints.
 
@@ -61,6 +65,7 @@ import dataclasses
 import inspect
 import math
 import os
+import sys
 import tempfile
 import time
 from typing import Callable, Optional
@@ -73,7 +78,9 @@ from qtg_runtime import baselines, feet, metrics, quat, skeleton, space
 from . import dataset
 
 RESULTS_VERSION = 2
-DEFAULT_METHODS = ("qtg", "interpolation", "inertialization", "zero_velocity")
+DEFAULT_METHODS = ("qtg", "qtg_no_feet", "interpolation", "inertialization", "zero_velocity")
+# The model's own methods: as generate_transition runs by default (feet planted), and without the foot clean-up.
+MODEL_METHODS = {"qtg": {}, "qtg_no_feet": {"plant_feet": False}}
 SPLITS = ("test", "val", "holdout", "train", "all")
 KIND_ORDER = ("walk", "walk-turn-left", "walk-turn-right", "run")
 FIRST_FRAMES = 3
@@ -164,6 +171,10 @@ RESULTS_SCHEMA = {
         }),
     }),
 }
+# Optional (results written before it lack it): why there are no foot figures, null when there are.
+RESULTS_SCHEMA["properties"]["settings"]["properties"]["foot_metrics_unavailable"] = {"type": ["string", "null"]}
+NO_FEET = ("no foot joints: none of the model joints is named like a foot or ankle with a side (LeftFoot, Foot_L, "
+           "l_ankle, ...); name the two ankles with --feet LEFT,RIGHT")
 
 
 # ----------------------------------------------------------------------------- data
@@ -172,10 +183,12 @@ def is_cache(path):
     return os.fspath(path).endswith(".npz")
 
 
-def load_data(paths, joints=None, progress=True):
+def load_data(paths, joints=None, progress=True, scale=None):
     """``(Dataset, 'cache' | 'bvh')`` of one ``.npz`` cache, or of one or several
     folders / archives / BVH files prepared on the fly into one dataset (``joints``: the
-    model joints, default the moving ones)."""
+    model joints, default the moving ones; ``scale``: the clips' lengths to cm, default 1,
+    see :data:`qtg_runtime.rig.UNITS`). A cache's lengths are cm already (it records the
+    scale ``qtg prepare`` applied): another ``scale`` with a cache is a ValueError."""
     paths = [os.fspath(p) for p in paths]
     for p in paths:
         if not os.path.exists(p):
@@ -185,10 +198,15 @@ def load_data(paths, joints=None, progress=True):
         if len(paths) > 1:
             raise ValueError(f"--data {caches[0]}: a cache is evaluated on its own; give several BVH sources, or one cache "
                              "prepared from them (`qtg prepare --data A --data B`)")
-        return dataset.load(caches[0]), "cache"
+        ds = dataset.load(caches[0])
+        if scale is not None and abs(scale - ds.scale) > 1e-9 * ds.scale:
+            raise ValueError(f"--data {caches[0]}: a cache is in cm already (`qtg prepare` scaled its clips by "
+                             f"{ds.scale:g}); --units / --scale apply to BVH sources, leave them out")
+        return ds, "cache"
+    config = dataset.Config(joints=list(joints) if joints else None, scale=1.0 if scale is None else float(scale))
     with tempfile.TemporaryDirectory(prefix="qtg-evaluate-") as tmp:
         out = os.path.join(tmp, "data.npz")
-        dataset.prepare(paths, out, dataset.Config(joints=list(joints) if joints else None), progress=progress)
+        dataset.prepare(paths, out, config, progress=progress)
         return dataset.load(out), "bvh"
 
 
@@ -265,7 +283,7 @@ def baseline(fn):
 
 
 BASELINES = {name: baseline(fn) for name, fn in baselines.METHODS.items()}
-METHODS = ("qtg",) + tuple(BASELINES)
+METHODS = tuple(MODEL_METHODS) + tuple(BASELINES)
 
 
 def method_names(methods):
@@ -278,17 +296,17 @@ def _parameters(fn):
     return inspect.signature(fn).parameters
 
 
-def qtg_method(model):
-    """A :class:`Method` of a runtime model's ``generate_transition``: ``length`` is passed
-    only when it differs from the model's ``transition_length`` (a model without a
-    ``length`` argument generates that length only); the confidence is asked for when
-    the model takes ``return_confidence``."""
+def qtg_method(model, **options):
+    """A :class:`Method` of a runtime model's ``generate_transition`` (with ``options``,
+    e.g. ``plant_feet=False``): ``length`` is passed only when it differs from the model's
+    ``transition_length`` (a model without a ``length`` argument generates that length
+    only); the confidence is asked for when the model takes ``return_confidence``."""
     params = _parameters(model.generate_transition)
     confident = "return_confidence" in params
     T = int(model.transition_length)
 
     def run(past_root, past_rot, target_root, target_rot, length):
-        kw = {"length": length} if length != T else {}
+        kw = dict(options, **({"length": length} if length != T else {}))
         if confident:
             return model.generate_transition(past_root, past_rot, target_root, target_rot, return_confidence=True, **kw)
         return tuple(model.generate_transition(past_root, past_rot, target_root, target_rot, **kw)) + (None,)
@@ -531,23 +549,43 @@ def _progress_bar(total, enabled):
 
 # ----------------------------------------------------------------------------- the protocol
 
-def evaluation_settings(ds, split, stats=None, root_stats=None, stride=10):
+def parse_feet(text):
+    """``"LEFT,RIGHT"`` (``--feet``: the two ankles' joint names) -> ``("LEFT", "RIGHT")``."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 2 or not all(parts):
+        raise ValueError(f"--feet {text!r}: expected LEFT,RIGHT, the left and the right ankle's joint names")
+    return tuple(parts)
+
+
+def find_legs(ds, feet_override=None):
+    """The legs (:class:`qtg_runtime.feet.Feet`) of the data's model joints, found by name
+    or from ``feet_override`` ``(left ankle, right ankle)`` (``--feet``), or None."""
+    if feet_override is None:
+        return feet.find_feet(ds.joint_names, ds.parents)
+    try:
+        return feet.find_feet(ds.joint_names, ds.parents, override=feet_override)
+    except ValueError as e:
+        raise ValueError(f"--feet {','.join(feet_override)}: {e} (the model joints: {', '.join(ds.joint_names)})") from None
+
+
+def evaluation_settings(ds, split, stats=None, root_stats=None, stride=10, feet_override=None):
     """What every length shares: L2P's position statistics (over the windows of the split
     ``stats``, default ``split``, at the data's transition length, every ``stride``
     frames), the MAE's root statistics (default from the same windows), the foot joints
-    and their floor heights over every frame of ``split``."""
+    (:func:`find_legs`; ``feet_override``: the two ankles' names) and their floor heights
+    over every frame of ``split``; ``feet_unavailable``: why there are none (else None)."""
     index = window_index(ds, stats or split, ds.transition, stride)
     stats = model_space(*ds.world_windows(index), window_offsets(ds, index), ds.parents)
     pos_mean, pos_std = metrics.position_stats(stats.gpos)
     if root_stats is None:
         root_stats = dataset.root_stats(space.pack(stats.root, stats.rot))
-    legs = feet.find_feet(ds.joint_names, ds.parents)
+    legs = find_legs(ds, feet_override)
     joints = legs.foot_joints() if legs is not None else []
     return dict(root_mean=np.asarray(root_stats[0], np.float64), root_std=np.asarray(root_stats[1], np.float64),
                 pos_mean=pos_mean, pos_std=pos_std, feet=joints,
                 floor=metrics.floor_heights(clip_positions(ds, ds.clips(None if split == "all" else split)), joints) if joints else np.zeros(0),
                 contact_height_cm=metrics.CONTACT_HEIGHT_CM, skate_speed_cm=metrics.SKATE_SPEED_CM,
-                planted_speed_cm=feet.SPEED_CM)
+                planted_speed_cm=feet.SPEED_CM, feet_unavailable=None if joints else NO_FEET)
 
 
 def evaluate_length(ds, index, length, methods, settings, clips, bar=None):
@@ -614,6 +652,7 @@ def evaluate(ds, split, lengths, methods, stride=10, settings=None, stats_label=
             "skate_speed_cm": settings["skate_speed_cm"],
             "planted_speed_cm": settings["planted_speed_cm"],
             "first_frames": FIRST_FRAMES,
+            "foot_metrics_unavailable": settings.get("feet_unavailable"),
         },
     }
 
@@ -670,6 +709,11 @@ def add_evaluate_arguments(p):
     p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                    help="also evaluate a torch checkpoint of `qtg train` (QTG or RTN) under the name NAME (repeatable; "
                         "needs torch)")
+    p.add_argument("--feet", metavar="LEFT,RIGHT", help="the left and right ankle joints, for the foot metrics "
+                                                       "(default: found by name: foot/ankle with a side)")
+    from .cli import add_units_arguments
+
+    add_units_arguments(p, "the BVH clips of --data")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="do not draw error_per_frame.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -682,27 +726,38 @@ def command_line(a, split, lengths):
         parts.append(f"--model {a.model}")
     if a.methods:
         parts.append(f"--methods {a.methods}")
+    if getattr(a, "feet", None):
+        parts.append(f"--feet {a.feet}")
+    if getattr(a, "units", None):
+        parts.append(f"--units {a.units}")
+    elif getattr(a, "scale", None) is not None:
+        parts.append(f"--scale {a.scale:g}")
     return " ".join(parts + [f"--checkpoint {c}" for c in a.checkpoint])
 
 
 def run_evaluate(a):
     from . import report
+    from .cli import units_scale
 
     t0 = time.perf_counter()
     if a.stride < 1:
         raise ValueError(f"--stride must be at least 1, not {a.stride}")
     wanted = parse_methods(a.methods)
-    qtg_required = "qtg" in wanted and (a.model is not None or a.methods is not None)
-    model, why = load_qtg(a.model) if "qtg" in wanted else (None, None)
+    feet_override = parse_feet(a.feet) if getattr(a, "feet", None) else None
+    given = getattr(a, "units", None) is not None or getattr(a, "scale", None) is not None
+    scale = units_scale(a) if given else None
+    uses_model = any(m in MODEL_METHODS for m in wanted)
+    qtg_required = uses_model and (a.model is not None or a.methods is not None)
+    model, why = load_qtg(a.model) if uses_model else (None, None)
     joints = list(model.joint_names) if model is not None and not any(map(is_cache, a.data)) else None
     try:
-        ds, kind = load_data(a.data, joints, progress=not a.quiet)
+        ds, kind = load_data(a.data, joints, progress=not a.quiet, scale=scale)
     except (KeyError, ValueError):
         if not joints or qtg_required:
             raise
         # The clips lack the model's joints: evaluate the baselines on their own joints
         # (qtg is then reported unavailable, its skeleton not being the data's).
-        ds, kind = load_data(a.data, None, progress=not a.quiet)
+        ds, kind = load_data(a.data, None, progress=not a.quiet, scale=scale)
     lengths = parse_lengths(a.lengths) if a.lengths else [ds.transition]
     split = a.split or ("test" if kind == "cache" else "all")
     clips = ds.clips(None if split == "all" else split)
@@ -711,16 +766,18 @@ def run_evaluate(a):
 
     methods, unavailable = {}, {}
     for name in wanted:
-        if name != "qtg":
+        if name not in MODEL_METHODS:
             methods[name] = BASELINES[name]
             continue
         why = why or qtg_misfit(model, ds)
-        if why:
+        if name == "qtg_no_feet" and not why and "plant_feet" not in _parameters(model.generate_transition):
+            unavailable[name] = "this runtime has no foot clean-up to leave out"
+        elif why:
             if qtg_required:
                 raise ValueError(f"qtg: {why}")
-            unavailable["qtg"] = why
+            unavailable[name] = why
         else:
-            methods["qtg"] = qtg_method(model)
+            methods[name] = qtg_method(model, **MODEL_METHODS[name])
     methods.update(checkpoint_methods(a.checkpoint))
 
     stats, stats_label, root_stats = None, "windows of the evaluated clips", None
@@ -728,7 +785,9 @@ def run_evaluate(a):
         root_stats = (ds.root_mean, ds.root_std)  # the cache's (its train split's): what a model trains with
         if split != "train" and len(window_index(ds, "train", ds.transition, a.stride)):
             stats, stats_label = "train", "train split of the cache"
-    settings = evaluation_settings(ds, split, stats, root_stats, a.stride)
+    settings = evaluation_settings(ds, split, stats, root_stats, a.stride, feet_override)
+    if settings["feet_unavailable"]:
+        print(f"warning: foot metrics unavailable: {settings['feet_unavailable']}", file=sys.stderr)
     body = evaluate(ds, split, lengths, methods, a.stride, settings, stats_label, progress=not a.quiet)
     results = {"version": RESULTS_VERSION, "data": [os.fspath(d) for d in a.data], "split": split, "clips": len(clips),
                "stride": int(a.stride), "fps": float(ds.fps), "joints": list(ds.joint_names), **body,

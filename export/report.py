@@ -16,7 +16,7 @@ from qtg_runtime.files import atomic_write_bytes
 
 from .evaluate import ERROR_KEYS, FOOT_KEYS, SEAM_KEYS, method_names
 
-LABELS = {"qtg": "QTG", "interpolation": "Interpolation", "inertialization": "Inertialization (quintic)",
+LABELS = {"qtg": "QTG", "qtg_no_feet": "QTG without the foot clean-up", "interpolation": "Interpolation", "inertialization": "Inertialization (quintic)",
           "inertialization_spring": "Inertialization (spring)", "zero_velocity": "Zero velocity",
           "ground_truth": "Ground truth"}
 CSV_COLUMNS = (("length", "method", "group", "name", "windows") + ERROR_KEYS + FOOT_KEYS + SEAM_KEYS
@@ -206,6 +206,8 @@ def markdown(results, command):
     for n in results["lengths"]:
         lines += length_section(results["by_length"][str(n)])
     lines += [f"Not evaluated: {label(m)}: {why}." for m, why in results["unavailable"].items()]
+    if results["settings"].get("foot_metrics_unavailable"):
+        lines += [f"Not evaluated: foot metrics (skate, contact share and accuracy): {results['settings']['foot_metrics_unavailable']}."]
     lines += glossary(results)
     text = "\n".join(lines)
     while "\n\n\n" in text:

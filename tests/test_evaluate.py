@@ -312,7 +312,8 @@ def test_qtg_rows_go_through_the_runtime_api(steady_folder, tmp_path, monkeypatc
         assert set(part["methods"]) == {"qtg", "interpolation", "inertialization", "zero_velocity", "ground_truth"}
         assert part["methods"]["qtg"] == part["methods"]["interpolation"]
         assert part["confidence"] == {} and part["unavailable"] == {}
-    assert r["unavailable"] == {}
+    assert set(r["unavailable"]) == {"qtg_no_feet"}  # the fake model has no foot clean-up: said, not faked
+    assert "no foot clean-up" in r["unavailable"]["qtg_no_feet"]
 
 
 def no_model(path=None):
@@ -391,10 +392,10 @@ def test_a_torch_checkpoint_evaluates_like_its_numpy_export(sample_cache, tmp_pa
     exporter.export_npz(exporter.load_checkpoint(ckpt), npz)
     out = tmp_path / "eval"
     assert cli.main(["evaluate", "--data", str(sample_cache), "--out", str(out), "--split", "all", "--quiet",
-                     "--no-plot", "--model", str(npz), "--methods", "qtg,interpolation",
+                     "--no-plot", "--model", str(npz), "--methods", "qtg,qtg_no_feet,interpolation",
                      "--checkpoint", f"torch_qtg={ckpt}"]) == 0
     part = json.loads((out / "results.json").read_text())["by_length"]["30"]
-    a, b = part["methods"]["qtg"], part["methods"]["torch_qtg"]
+    a, b = part["methods"]["qtg_no_feet"], part["methods"]["torch_qtg"]  # torch has no foot clean-up
     assert a["mpjpe_cm"] > 0
     assert b["mpjpe_cm"] == pytest.approx(a["mpjpe_cm"], abs=1e-3)
     assert "torch_qtg" in part["vs_interpolation"]
