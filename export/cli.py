@@ -131,7 +131,7 @@ def cmd_prepare(a):
     unit = f" ({a.units})" if a.units else ""
     print(f"lengths x {summary['scale']:g}{unit} to cm: median bone {summary['bone_cm']:.3g} cm")
     if summary["bone_cm"] and not 1.0 <= summary["bone_cm"] <= 100.0:
-        hint = "metres or inches (--units m, --units inch)" if summary["bone_cm"] < 1.0 else "millimetres (--units mm)"
+        hint = "metres (--units m)" if summary["bone_cm"] < 1.0 else "millimetres (--units mm)"
         print(f"warning: the median bone is {summary['bone_cm']:.3g} cm long after scaling by {summary['scale']:g}: "
               f"are the clips in {hint}?", file=sys.stderr)
     for split in summary["empty_splits"]:
