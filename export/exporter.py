@@ -315,13 +315,15 @@ def sample_windows(n=64, seed=0, data=None, joints=None):
     return np.ascontiguousarray(w[:, :space.PAST]), np.ascontiguousarray(w[:, -space.TARGET:])
 
 
-def random_windows(n, D, seed=0):
-    """Random model-space context: root translation of tens of cm, unit quaternions
-    near the identity, so the inputs look like poses but are not any real one."""
+def random_windows(n, D, seed=0, root_mean=(0.0, 90.0, 0.0), root_std=(20.0, 5.0, 40.0)):
+    """Random model-space context: root translations drawn around ``root_mean`` with
+    ``root_std`` (default: a human-sized rig in cm; pass a model's normalisation to match
+    its units), unit quaternions near the identity, so the inputs look like poses but
+    are not any real one."""
     rng = np.random.default_rng(seed)
     J = (D - 3) // 4
     ctx = np.empty((n, 4, D), np.float32)
-    ctx[..., :3] = rng.normal([0.0, 90.0, 0.0], [20.0, 5.0, 40.0], size=(n, 4, 3))
+    ctx[..., :3] = rng.normal(root_mean, root_std, size=(n, 4, 3))
     q = rng.normal(size=(n, 4, J, 4)) * 0.3
     q[..., 0] += 1.0
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
@@ -370,6 +372,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
     ``engines``, ``skipped`` (what could not run, and why), ``ok``."""
     model = runtime_model.load_model(npz)
     D = model.pose_size
+    norm = {k: model.meta["normalisation"][k] for k in ("root_mean", "root_std")}  # random roots in the model's units
     engines = {"numpy": lambda p, t: model.run(p, t, return_confidence=True)}
     skipped = {}
     try:
@@ -407,7 +410,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
         if kind == "real":
             past_all, target_all = sample_windows(max(batches), seed, data, model.joint_names)
         else:
-            past_all, target_all = random_windows(max(batches), D, seed)
+            past_all, target_all = random_windows(max(batches), D, seed, **norm)
         for B in batches:
             past, target = np.ascontiguousarray(past_all[:B]), np.ascontiguousarray(target_all[:B])
             results = {k: f(past, target) for k, f in engines.items()}
@@ -420,7 +423,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
             for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
                 rows.append((f"{kind} B={B}", pair) + diffs)
     if "torch" in engines:  # ONNX graphs have one length; the runtime and torch take any
-        past, target = random_windows(4, D, seed)
+        past, target = random_windows(4, D, seed, **norm)
         for n in CHECK_LENGTHS:
             with torch.inference_mode():
                 ref = tm(torch.from_numpy(past), torch.from_numpy(target), length=n).numpy()

@@ -195,10 +195,12 @@ def test_export_refuses_an_output_that_is_an_input_or_another_output(ds, tmp_pat
     assert path.read_bytes() == before and not (tmp_path / "x").exists()
 
 
-def test_export_creates_folders_and_checks_another_skeleton(tmp_path, capsys):
+@pytest.mark.parametrize("unit", [1.0, 0.01], ids=["cm", "metres"])
+def test_export_creates_folders_and_checks_another_skeleton(tmp_path, capsys, unit):
     """Issue 13.2: exporting a model of another rig checked it on windows of the bundled
-    sample (and failed); output folders had to exist."""
-    mean, std = [0.0, 90.0, 0.0], [20.0, 5.0, 40.0]  # like random_windows' roots
+    sample (and failed); output folders had to exist. A rig left in metres (root_std
+    ~0.05) failed the check on random windows drawn in cm."""
+    mean, std = [0.0, 90.0 * unit, 0.0], [20.0 * unit, 5.0 * unit, 40.0 * unit]
     model = QTG(3 + 4 * 5, latent=8, hidden=16, gru=8, window="sine", root_mean=np.array(mean), root_std=np.array(std))
     with torch.no_grad():
         torch.nn.init.normal_(model.decoder[-1].weight, std=0.02)
