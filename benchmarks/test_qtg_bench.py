@@ -90,8 +90,10 @@ def test_engines_at_several_lengths():
     feed = bench.load_inputs(2, "sample").batch(2)
     for n in (10, T):
         engines = bench.numpy_engines(model, 1, n) + bench.baseline_engines(n)
-        assert [e.length for e in engines] == [n] * 8
-        run, _, generate, _, no_feet, _, interpolation, inertialization = (e.setup(feed)() for e in engines)
+        assert [e.length for e in engines] == [n] * (10 if model.has_gate else 8)
+        outputs = [e.setup(feed)() for e in engines]
+        run, _, generate, _, no_feet, _ = outputs[:6]
+        interpolation, inertialization = outputs[-2:]
         assert no_feet[1].shape == generate[1].shape
         assert run.shape == (2, n, model.pose_size)
         assert generate[1].shape == interpolation[1].shape == inertialization[1].shape == (2, n, model.num_joints, 4)

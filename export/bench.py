@@ -183,9 +183,20 @@ def numpy_engines(model, macs, length):
         args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
         return lambda: generate(*args, plant_feet=False)
 
-    return [Engine("numpy run", s, setup_run, macs, length=length) for s in (True, False)] + \
-           [Engine("numpy generate", s, setup_generate, macs, length=length) for s in (True, False)] + \
-           [Engine("numpy generate, no feet", s, setup_generate_no_feet, macs, length=length) for s in (True, False)]
+    engines = [Engine("numpy run", s, setup_run, macs, length=length) for s in (True, False)] + \
+              [Engine("numpy generate", s, setup_generate, macs, length=length) for s in (True, False)] + \
+              [Engine("numpy generate, no feet", s, setup_generate_no_feet, macs, length=length) for s in (True, False)]
+    if model.has_gate:  # the safety gate's cost: the same model loaded with gate=False
+        ungated = qtg_runtime.load_model(model.path, gate=False)
+        plain = methods.with_length(ungated.generate_transition, length, T)
+
+        def setup_generate_no_gate(b):
+            args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
+            return lambda: plain(*args, plant_feet=False)
+
+        engines += [Engine("numpy generate, no feet, no gate", s, setup_generate_no_gate, macs, length=length)
+                    for s in (True, False)]
+    return engines
 
 
 def ort_session(path, single):
