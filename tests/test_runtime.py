@@ -154,7 +154,7 @@ def test_untrained_correction_gives_the_blend(model, sample):
     w["decoder.2.weight"] = np.zeros_like(w["decoder.2.weight"])
     w["decoder.2.bias"] = np.zeros_like(w["decoder.2.bias"])
     meta = dict(model.meta, weights_sha256=rm.weights_hash(w))
-    m0 = rm.Model(w, meta)
+    m0 = rm.Model(w, meta, gate=False)  # the gate would move it towards interpolation (tests/test_gate.py)
     ctx = context_of(sample[0])[:16].astype(np.float64)
     blend = form.blend_matrix(model.config["base"], 30)
     mean = np.asarray(w["norm.mean"], np.float64)
