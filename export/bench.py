@@ -265,7 +265,7 @@ def engines_agree(engines, feed, length):
     ``generate_transition`` (world space) is left out. Returns ``{"a - b": float}``."""
     outs = {}
     for e in engines:
-        if e.macs is None or e.name == "numpy generate" or e.name in outs or e.length != length:
+        if e.macs is None or e.name.startswith("numpy generate") or e.name in outs or e.length != length:
             continue
         with timing.threads(e.single, torch_too=e.torch):
             y = e.setup(feed)()

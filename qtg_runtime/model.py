@@ -681,6 +681,10 @@ class Fold(NamedTuple):
     time_scale: int
     line_s: np.ndarray      # (1, n, 1), per length: s = t / (n + 1)
     line_1s: np.ndarray     # (1, n, 1), per length: 1 - s
+    line_times: np.ndarray  # (2, n, 1), per length: [1 - s, s], the slerp's two weights' angles
+    gate_out: np.ndarray    # (DP, 2): summed squared correction -> its rotation and root features (x n)
+    gate_ctx: np.ndarray    # (3, D, 3): squared context differences -> the velocity and gap features
+    gate_code: np.ndarray   # (4 L,): squared centred codes -> the novelty feature
     # what _fold_length needs
     blend_kind: str         # form.blend_matrix kind
     window_kind: str
@@ -832,7 +836,24 @@ def _fold(weights, cfg):
         gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_weight=frozen(w["gate_weight"]),
         gate_bias=float(w["gate_bias"][0]), root_inv_std=frozen(1.0 / std[:3]),
         code_shift=frozen(w["code_mean"] - w["encoder.2.bias"]), code_inv_std=frozen(1.0 / w["code_std"]),
-        time_scale=scale, line_s=None, line_1s=None, blend_kind=cfg["base"], window_kind=cfg.get("window", "none"))
+        time_scale=scale, line_s=None, line_1s=None, line_times=None, blend_kind=cfg["base"],
+        window_kind=cfg.get("window", "none"), **_gate_weights(D, L, std, w["code_std"], dec2.shape[1], frozen))
+
+
+def _gate_weights(D, L, std, code_std, DP, frozen):
+    """The constant weights that turn sums of squares into the gate's mean squares
+    (:func:`qtg_runtime.form.gate_features`; the correction's are still to be divided by
+    the length)."""
+    J4 = D - 3
+    out = np.zeros((DP, 2))
+    out[3:D, 0] = 1.0 / J4                      # rotations of the correction
+    out[:3, 1] = 1.0 / (3.0 * std[:3] ** 2)     # root of the correction, in root-std units
+    ctx = np.zeros((3, D, 3))                   # rows: c1 - c0, c2 - c1, c3 - c2
+    ctx[[0, 2], 3:, 0] = 1.0 / (2 * J4)          # velocity of the rotations at both seams
+    ctx[[0, 2], :3, 1] = 1.0 / (6.0 * std[:3] ** 2)  # velocity of the root
+    ctx[1, 3:, 2] = 1.0 / J4                     # the gap's rotations
+    code = np.tile(1.0 / (4 * L * np.asarray(code_std, np.float64) ** 2), 4)
+    return dict(gate_out=frozen(out), gate_ctx=frozen(ctx), gate_code=frozen(code))
 
 
 def _fold_length(base, n):
@@ -860,7 +881,8 @@ def _fold_length(base, n):
 
     return base._replace(sizes=(D, L, H, G, n), N0=frozen(N0), N0t=frozen(N0.T), P=frozen(P),
                          window=None if np.all(window == 1.0) else frozen(window[:, None]),
-                         line_s=frozen(s[None, :, None]), line_1s=frozen((1.0 - s)[None, :, None]))
+                         line_s=frozen(s[None, :, None]), line_1s=frozen((1.0 - s)[None, :, None]),
+                         line_times=frozen(np.stack([1.0 - s, s])[:, :, None]))
 
 
 def _workspace(fold, B):
@@ -983,19 +1005,21 @@ def _interpolation_line(f, context):
     """:func:`qtg_runtime.form.interpolation_line` with the fold's constant times:
     ``(B, 4, D)`` float32 -> ``(B, T, D)`` float32."""
     B, D = context.shape[0], context.shape[2]
-    qa, qb = context[:, 1:2, 3:].reshape(B, 1, -1, 4), context[:, 2:3, 3:].reshape(B, 1, -1, 4)
-    theta = np.arccos(np.clip(_vecdot(qa, qb), -1.0, 1.0))  # (B, 1, J)
+    T = f.line_s.shape[1]
+    ends = context[:, 1:3].reshape(B, 2, 1, 1, D)  # past1, target0
+    q = ends[..., 3:].reshape(B, 2, 1, -1, 4)  # (B, 2, 1, J, 4)
+    # target quaternions are signed nearest the past's (model space): the dot is >= 0
+    theta = np.arccos(np.minimum(_vecdot(q[:, 0], q[:, 1]), 1.0))  # (B, 1, J)
     sin = np.sin(theta)
-    near = sin < 1e-6
-    sin[near] = 1.0
-    s, s1 = f.line_s, f.line_1s
-    wa, wb = np.sin(s1 * theta) / sin, np.sin(s * theta) / sin  # (B, T, J)
-    if near.any():
-        wa = np.where(near, s1, wa)
-        wb = np.where(near, s, wb)
-    line = np.empty((B, s.shape[1], D), np.float32)
-    line[..., :3] = context[:, 1:2, :3] * s1 + context[:, 2:3, :3] * s
-    line[..., 3:] = (wa[..., None] * qa + wb[..., None] * qb).reshape(B, s.shape[1], D - 3)
+    if sin.min() < 1e-6:  # (nearly) equal rotations: linear weights there
+        near = sin < 1e-6
+        weights = np.where(near[:, None], f.line_times[None], np.sin(f.line_times * theta[:, None]) / np.where(near, 1.0, sin)[:, None])
+    else:
+        weights = np.sin(f.line_times * theta[:, None])  # (B, 2, T, J): sin((1 - s) theta), sin(s theta)
+        weights /= sin[:, None]
+    line = np.empty((B, T, D), np.float32)
+    line[..., 3:] = np.add.reduce(weights[..., None] * q, axis=1).reshape(B, T, D - 3)
+    line[..., :3] = np.add.reduce(f.line_times * ends[:, :, 0, 0, None, :3], axis=1)
     return line
 
 
@@ -1005,20 +1029,14 @@ def _gate(f, context, y, e):
     the correction ``y`` ``(B, T, DP)`` in model-space units (its padding columns are
     0), the codes without the encoder's last bias ``e`` ``(B, 4, L)``."""
     D, L, H, G, T = f.sizes
-    sq = np.square(y[:, :, :D])
-    vel = np.concatenate((context[:, 1:2] - context[:, :1], context[:, 3:] - context[:, 2:3]), axis=1)
-    vel_sq = np.square(vel)
-    z = (e - f.code_shift) * f.code_inv_std
-    feats = np.empty((len(context), 7))
-    feats[:, 0] = sq[..., 3:].sum(axis=(1, 2)) / (T * (D - 3))
-    feats[:, 1] = np.square(y[:, :, :3] * f.root_inv_std).sum(axis=(1, 2)) / (T * 3)
-    feats[:, 2] = vel_sq[..., 3:].sum(axis=(1, 2)) / (2 * (D - 3))
-    feats[:, 3] = np.square(vel[..., :3] * f.root_inv_std).sum(axis=(1, 2)) / 6
-    feats[:, 4] = np.square(context[:, 2, 3:] - context[:, 1, 3:]).sum(axis=1) / (D - 3)
-    feats[:, 5] = np.square(z).sum(axis=(1, 2)) / (4 * L)
-    feats[:, :6] = 0.5 * np.log(feats[:, :6] + form.GATE_EPS)
-    feats[:, 6] = math.log(T / f.time_scale)
-    return form.gate(feats, f.gate_weight, f.gate_bias).astype(np.float32)
+    B = len(context)
+    squares = np.empty((B, 6))  # the mean squares of form.gate_features, in its order (length last)
+    np.divide(np.add.reduce(np.square(y), axis=1) @ f.gate_out, T, out=squares[:, :2])
+    squares[:, 2:5] = np.tensordot(np.square(context[:, 1:] - context[:, :-1]), f.gate_ctx, axes=([1, 2], [0, 1]))
+    squares[:, 5] = np.square(e - f.code_shift).reshape(B, 4 * L) @ f.gate_code
+    a = np.log(squares + form.GATE_EPS) @ (0.5 * f.gate_weight[:6])
+    a += f.gate_weight[6] * math.log(T / f.time_scale) + f.gate_bias
+    return (0.5 * (1.0 + np.tanh(0.5 * a))).astype(np.float32)  # sigmoid, without overflow
 
 
 def _recurrence(steps, M, one, v):
