@@ -13,6 +13,7 @@ import dataclasses
 import math
 import os
 import tempfile
+import tokenize
 import zipfile
 import zlib
 
@@ -24,8 +25,10 @@ MAX_NPZ_BYTES = 2 ** 31
 # Largest .npy header read (numpy's own default).
 _MAX_HEADER = 10000
 # Exceptions that mean "this file is damaged or not what it claims": reported as ValueError.
+# tokenize.TokenError: numpy parses a .npy header with the tokenizer, so a damaged header can raise it.
 _DAMAGED = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError,
-            RuntimeError, OverflowError, KeyError, IndexError, TypeError, SyntaxError, UnicodeDecodeError)
+            RuntimeError, OverflowError, KeyError, IndexError, TypeError, SyntaxError, UnicodeDecodeError,
+            tokenize.TokenError)
 # OSErrors that are about the path, not the contents: raised as they are.
 _PATH_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
 

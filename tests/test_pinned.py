@@ -87,10 +87,10 @@ def test_differences_catch_a_changed_figure_and_a_missing_kind():
     n = str(committed["lengths"][0])
     qtg = changed["by_length"][n]["methods"]["qtg"]
     kind = next(iter(qtg["per_kind"]))
-    qtg["per_kind"][kind]["npss"] *= 1.01
+    qtg["per_kind"][kind]["mpjpe_cm"] *= 1.01  # a figure well above the tolerances' floor
     del qtg["per_kind"][next(reversed(qtg["per_kind"]))]
     bad = differences(changed, committed)
-    assert any(f"'{kind}') npss" in line for line in bad)
+    assert any(f"'{kind}') mpjpe_cm" in line for line in bad)
     assert any("not evaluated" in line for line in bad)
 
 
