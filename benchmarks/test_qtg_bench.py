@@ -156,7 +156,6 @@ def test_profile_script_stages_and_call_counts(runtime_model, feeds):
     assert rows[0][1] == f"(1, {M.shape[0]}) @ ({M.shape[0]}, {M.shape[1]})" and rows[0][3] == loop["dot"] + loop["matmul"]
     assert all(us > 0 for _, _, us, _ in rows)
     # the wrappers are gone again
-    import numpy as np
     from qtg_runtime import model as rt
     assert isinstance(np.add, np.ufunc) and rt._recurrence.__name__ == "_recurrence"
     assert "_context" not in vars(runtime_model)

@@ -25,7 +25,6 @@ offsets (actors differ in bone length): ``Dataset.clip_offsets``.
 import dataclasses
 import gzip
 import hashlib
-import io
 import json
 import os
 import re
@@ -37,7 +36,7 @@ import zipfile
 import numpy as np
 from numpy.lib import format as npy_format
 
-from qtg_runtime import bvh, files, quat, skeleton, space
+from qtg_runtime import bvh, files, space
 # The clip <-> model conversion lives in the runtime; ``moving_joints`` here is the
 # default joint choice (every joint that moves and the static joints connecting them).
 from qtg_runtime.rig import UNITS, clip_arrays, model_skeleton, nominal_fps, resample, scale_motion  # noqa: F401

@@ -403,7 +403,7 @@ class Model:
         two-bone IK of each leg, faded in and out); it is the runtime's post-process, not
         part of the network (``run`` and the ONNX graph do not have it).
         """
-        J, D = self.num_joints, self.pose_size
+        J = self.num_joints
         T = self._length(length)
         pr, qp, tr, qt = (np.asarray(a) for a in (past_root, past_rot, target_root, target_rot))
         lead = validate.lead_shape("past_root", pr, (2, 3), None)
@@ -675,13 +675,9 @@ class Fold(NamedTuple):
     gate: bool
     gate_weight: np.ndarray  # (7,)
     gate_bias: float
-    root_inv_std: np.ndarray  # (3,)
     code_shift: np.ndarray  # (L,): code_mean - b_e2
-    code_inv_std: np.ndarray  # (L,)
     time_scale: int
-    line_s: np.ndarray      # (1, n, 1), per length: s = t / (n + 1)
-    line_1s: np.ndarray     # (1, n, 1), per length: 1 - s
-    line_times: np.ndarray  # (2, n, 1), per length: [1 - s, s], the slerp's two weights' angles
+    line_times: np.ndarray  # (2, n, 1), per length: [1 - s, s] with s = t / (n + 1), the slerp's two weights' angles
     gate_out: np.ndarray    # (DP, 2): summed squared correction -> its rotation and root features (x n)
     gate_ctx: np.ndarray    # (3, D, 3): squared context differences -> the velocity and gap features
     gate_code: np.ndarray   # (4 L,): squared centred codes -> the novelty feature
@@ -834,9 +830,8 @@ def _fold(weights, cfg):
         dec1=frozen(dec1), dec2=frozen(dec2), dec_bias=frozen(P_const[0]), P_const=frozen(P_const), P=None,
         window=None, quat_sum=frozen(quat_sum), quat_spread=frozen(quat_spread),
         gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_weight=frozen(w["gate_weight"]),
-        gate_bias=float(w["gate_bias"][0]), root_inv_std=frozen(1.0 / std[:3]),
-        code_shift=frozen(w["code_mean"] - w["encoder.2.bias"]), code_inv_std=frozen(1.0 / w["code_std"]),
-        time_scale=scale, line_s=None, line_1s=None, line_times=None, blend_kind=cfg["base"],
+        gate_bias=float(w["gate_bias"][0]), code_shift=frozen(w["code_mean"] - w["encoder.2.bias"]),
+        time_scale=scale, line_times=None, blend_kind=cfg["base"],
         window_kind=cfg.get("window", "none"), **_gate_weights(D, L, std, w["code_std"], dec2.shape[1], frozen))
 
 
@@ -881,7 +876,6 @@ def _fold_length(base, n):
 
     return base._replace(sizes=(D, L, H, G, n), N0=frozen(N0), N0t=frozen(N0.T), P=frozen(P),
                          window=None if np.all(window == 1.0) else frozen(window[:, None]),
-                         line_s=frozen(s[None, :, None]), line_1s=frozen((1.0 - s)[None, :, None]),
                          line_times=frozen(np.stack([1.0 - s, s])[:, :, None]))
 
 
@@ -1005,7 +999,7 @@ def _interpolation_line(f, context):
     """:func:`qtg_runtime.form.interpolation_line` with the fold's constant times:
     ``(B, 4, D)`` float32 -> ``(B, T, D)`` float32."""
     B, D = context.shape[0], context.shape[2]
-    T = f.line_s.shape[1]
+    T = f.line_times.shape[1]
     ends = context[:, 1:3].reshape(B, 2, 1, 1, D)  # past1, target0
     q = ends[..., 3:].reshape(B, 2, 1, -1, 4)  # (B, 2, 1, J, 4)
     # target quaternions are signed nearest the past's (model space): the dot is >= 0

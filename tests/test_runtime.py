@@ -757,7 +757,7 @@ def test_fold_fields_of_a_length():
                window="sine", gate=True)
     w = random_weights(cfg, np.random.default_rng(0))
     base = rm._fold(w, cfg)
-    per_length = ("N0", "N0t", "P", "window", "line_s", "line_1s")
+    per_length = ("N0", "N0t", "P", "window", "line_times")
     assert base.sizes == (15, 8, 16, 8, None) and all(getattr(base, k) is None for k in per_length)
     f = rm._fold_length(base, 12)
     assert f.sizes == (15, 8, 16, 8, 12) and all(getattr(f, k) is not None for k in per_length)
