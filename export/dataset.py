@@ -528,6 +528,8 @@ def load(path):
         raise ValueError(f"{path}: not a QTG dataset cache ({e.detail})") from None
     except ValueError as e:
         raise ValueError(f"{path}: not a QTG dataset cache ({e})") from None
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such dataset cache (make one with `qtg prepare`)") from None
     if "version" not in data:
         raise ValueError(f"{path}: not a QTG dataset cache (no 'version' entry)")
     if int(data["version"]) != CACHE_VERSION:

@@ -367,3 +367,8 @@ def test_prepare_reports_short_clips_and_empty_splits(sample_clips, tmp_path):
     with pytest.raises(ValueError, match="no joint 'Tail'"):
         dataset.prepare(sample_clips[0], tmp_path / "y.npz", dataset.Config(joints=["Hips", "Tail"]), progress=False)
     assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
+
+
+def test_a_missing_cache_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"nothere\.npz: no such dataset cache"):
+        dataset.load(tmp_path / "nothere.npz")
