@@ -173,6 +173,9 @@ RESULTS_SCHEMA = {
 }
 # Optional (results written before it lack it): why there are no foot figures, null when there are.
 RESULTS_SCHEMA["properties"]["settings"]["properties"]["foot_metrics_unavailable"] = {"type": ["string", "null"]}
+# Optional too: the NumPy model the qtg rows ran (null when none did).
+RESULTS_SCHEMA["properties"]["model"] = {"oneOf": [{"type": "null"}, _object({
+    "path": {"type": "string"}, "sha256": {"type": "string", "pattern": "^[0-9a-f]{64}$"}, "gate": {"type": "boolean"}})]}
 NO_FEET = ("no foot joints: none of the model joints is named like a foot or ankle with a side (LeftFoot, Foot_L, "
            "l_ankle, ...); name the two ankles with --feet LEFT,RIGHT")
 
@@ -312,6 +315,15 @@ def qtg_method(model, **options):
         return tuple(model.generate_transition(past_root, past_rot, target_root, target_rot, **kw)) + (None,)
 
     return Method(run, None if "length" in params else T)
+
+
+def model_entry(model, methods):
+    """results.json's ``model``: the weight file the qtg rows ran (its path, the sha256 of
+    its weights, whether its gate is on), or None when no qtg row ran."""
+    sha = getattr(model, "sha256", None)  # stand-in models of the tests have none
+    if sha is None or not any(name in methods for name in MODEL_METHODS):
+        return None
+    return {"path": os.path.relpath(model.path) if model.path else "", "sha256": sha, "gate": bool(model.has_gate)}
 
 
 def load_qtg(model_path):
@@ -791,7 +803,7 @@ def run_evaluate(a):
     body = evaluate(ds, split, lengths, methods, a.stride, settings, stats_label, progress=not a.quiet)
     results = {"version": RESULTS_VERSION, "data": [os.fspath(d) for d in a.data], "split": split, "clips": len(clips),
                "stride": int(a.stride), "fps": float(ds.fps), "joints": list(ds.joint_names), **body,
-               "unavailable": unavailable}
+               "unavailable": unavailable, "model": model_entry(model, methods)}
     command = command_line(a, split, lengths)
     report.write_outputs(results, a.out, command, plot=a.plot)
     print(report.markdown(results, command))

@@ -5,6 +5,7 @@ schema (validated with jsonschema), determinism, and the QTG rows through the ru
 import csv
 import json
 import math
+import os
 
 import jsonschema
 import numpy as np
@@ -59,6 +60,7 @@ def test_window_count_and_exact_values_on_steady_motion(steady_folder, tmp_path)
     r = load(out)
     jsonschema.validate(r, evaluate.RESULTS_SCHEMA)
     assert r["clips"] == 4 and r["split"] == "all" and r["joints"] == ["Hips"] and r["lengths"] == [10, 30]
+    assert r["model"] is None  # no qtg row ran
     thirty, ten = r["by_length"]["30"], r["by_length"]["10"]
     assert thirty["windows"] == 0 + 1 + 2 + 3
     assert thirty["by_kind"] == {"walk": {"windows": 1, "clips": 2}, "walk-turn-left": {"windows": 3, "clips": 1},
@@ -394,7 +396,10 @@ def test_a_torch_checkpoint_evaluates_like_its_numpy_export(sample_cache, tmp_pa
     assert cli.main(["evaluate", "--data", str(sample_cache), "--out", str(out), "--split", "all", "--quiet",
                      "--no-plot", "--model", str(npz), "--methods", "qtg,qtg_no_feet,interpolation",
                      "--checkpoint", f"torch_qtg={ckpt}"]) == 0
-    part = json.loads((out / "results.json").read_text())["by_length"]["30"]
+    results = json.loads((out / "results.json").read_text())
+    jsonschema.validate(results, evaluate.RESULTS_SCHEMA)
+    assert results["model"] == {"path": os.path.relpath(npz), "sha256": qtg_runtime.load_model(npz).sha256, "gate": False}
+    part = results["by_length"]["30"]
     a, b = part["methods"]["qtg_no_feet"], part["methods"]["torch_qtg"]  # torch has no foot clean-up
     assert a["mpjpe_cm"] > 0
     assert b["mpjpe_cm"] == pytest.approx(a["mpjpe_cm"], abs=1e-3)

@@ -155,6 +155,15 @@ def results_rows(r, kinds):
     return out
 
 
+def model_note(results):
+    """', QTG from `PATH` (sha256 `abcd...`)' when the file records its model (files
+    written before results.json had ``model`` do not)."""
+    m = results.get("model")
+    if not m:
+        return ""
+    return f", QTG from `{m['path']}` (sha256 `{m['sha256'][:16]}...`{'' if m['gate'] else ', gate off'})"
+
+
 def results_table(path, results, command):
     """The README's results table of one results.json (Markdown lines)."""
     check_results(path, results)
@@ -164,7 +173,7 @@ def results_table(path, results, command):
     report = Path(path).parent / "results.md"
     lines = [f"From [`{path}`]({path}): split `{results['split']}` of {data}, {results['clips']} clips at "
              f"{results['fps']:g} fps, a window of 2 + N + 2 frames every {results['stride']} frames, "
-             f"N = {lengths}; one row per motion kind at N = {main}. Made by:", "",
+             f"N = {lengths}; one row per motion kind at N = {main}{model_note(results)}. Made by:", "",
              "```sh", command, "```", ""]
     cols = ["N", "kind", "windows", "interpolation cm"]
     for m in COMPARED:
