@@ -375,6 +375,16 @@ def test_damaged_gzip_and_binary_files_are_bvh_errors(tmp_path, sample_clips):
         bvh.load(tmp_path / "missing.bvh")
 
 
+def load_or_bvh_error(text):
+    """The motion of BVH ``text``, or None where the reader refuses it with a BVHError
+    that names the file (any other exception fails the test)."""
+    try:
+        return bvh.loads(text, "fuzz.bvh")
+    except bvh.BVHError as e:
+        assert str(e).startswith("fuzz.bvh")
+        return None
+
+
 @settings(suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_mutated_files_load_or_raise_bvh_error(data):
@@ -395,10 +405,8 @@ def test_mutated_files_load_or_raise_bvh_error(data):
     else:
         lines = lines[:i]
     text = "\n".join(lines) + "\n"
-    try:
-        m = bvh.loads(text, "fuzz.bvh")
-    except bvh.BVHError as e:
-        assert str(e).startswith("fuzz.bvh")
+    m = load_or_bvh_error(text)
+    if m is None:
         return
     n_channels = sum(len(c) for c in m.channels)
     frames = [l for l in text.splitlines()[text.splitlines().index("MOTION") + 3:] if l.strip()]
@@ -573,10 +581,8 @@ def test_randomly_edited_files_load_or_raise_bvh_error_and_round_trip(data):
         else:
             lines = lines[:i]
         text = "\n".join(lines) + "\n"
-    try:
-        m = bvh.loads(text, "fuzz.bvh")
-    except bvh.BVHError as e:
-        assert str(e).startswith("fuzz.bvh")
+    m = load_or_bvh_error(text)
+    if m is None:
         return
     assert np.all(np.isfinite(m.rotations)) and np.all(np.isfinite(m.positions))
     assert bvh.MIN_FRAME_TIME <= m.frame_time <= bvh.MAX_FRAME_TIME
