@@ -57,6 +57,8 @@ _ALIGN = 64
 # Context frames farther apart than this (cm, 10 km) are refused: float32 model space
 # would lose the motion (and overflow towards 1e38).
 MAX_DISTANCE_CM = 1e6
+# The largest float32 below 1: the interpolation line's cosines are kept under it (_line_rows).
+_BELOW_ONE = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
 
 
 # ----------------------------------------------------------------------------- file format
@@ -671,16 +673,18 @@ class Fold(NamedTuple):
     window: object          # (n, 1) seam window, per length; None where it is all ones
     quat_sum: np.ndarray    # (DP, J + 1): y^2 -> each joint's squared norm, and the pad one
     quat_spread: np.ndarray  # (J + 1, DP): norms -> their joint's columns (1 on the root's)
-    # safety gate and interpolation line
+    # safety gate and interpolation line (docs/fold.md, "The safety gate")
     gate: bool
     gate_weight: np.ndarray  # (7,)
     gate_bias: float
-    code_shift: np.ndarray  # (L,): code_mean - b_e2
+    code_shift: np.ndarray  # (4 L,): code_mean - b_e2, for each of the 4 codes
     time_scale: int
-    line_times: np.ndarray  # (2, n, 1), per length: [1 - s, s] with s = t / (n + 1), the slerp's two weights' angles
-    gate_out: np.ndarray    # (DP, 2): summed squared correction -> its rotation and root features (x n)
-    gate_ctx: np.ndarray    # (3, D, 3): squared context differences -> the velocity and gap features
-    gate_code: np.ndarray   # (4 L,): squared centred codes -> the novelty feature
+    gate_squares: np.ndarray  # (6, N): the gate's row (_squares_layout) -> the 6 mean squares, GATE_EPS included
+    gate_log_weight: np.ndarray  # (6,): 0.5 gate_weight[:6], on the logs of the mean squares
+    gate_frames: np.ndarray  # (n,), per length: 1 / n, the mean over the frames
+    gate_const: float       # per length: gate_weight[6] log(n / S) + gate_bias (the length feature)
+    gate_P: np.ndarray      # (6, n), per length: P's first 6 columns, transposed (the part the gate scales)
+    line_times: np.ndarray  # (2, n), per length: [1 - s, s] with s = t / (n + 1), the slerp's angle fractions
     # what _fold_length needs
     blend_kind: str         # form.blend_matrix kind
     window_kind: str
@@ -742,13 +746,44 @@ class Workspace(NamedTuple):
     norm_j: np.ndarray      # (BT, J + 1)
     norm: np.ndarray        # (BT, DP)
     norm_d: np.ndarray      # (BT, D) view
-    ext: np.ndarray         # (B, 7, DP): [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one]
+    ext: np.ndarray         # (B, 7, DP): [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one]; (B, K, DP) with a gate
     ext_diff: np.ndarray    # (B, 3, D) view
     ext_c1: np.ndarray      # (B, D) view
-    ext2: np.ndarray        # ext as the blend product takes it: (7, DP) or (B, 7, DP)
+    ext2: np.ndarray        # ext as the blend product takes it: (7, DP) or (B, 7, DP); (K, DP) or (B, K, DP) with a gate
+    P: np.ndarray           # the blend product's weights: fold.P, or with a gate the call's own (T, K) or (B, T, K)
     blend: np.ndarray       # (B, T, DP)
     blend_out: np.ndarray   # blend, (T, DP) at batch 1
     y_add: np.ndarray       # y, shaped as blend_out
+    # safety gate and interpolation line, None without a gate; batch 1 drops the B axis
+    # (docs/fold.md, "The safety gate"). K = 9 + 2 J: ext's rows, P's columns.
+    squares: object         # (B, N): the gate's row (_squares_layout)
+    sq_frames: object       # (B, DP) view: the frames' mean of y^2
+    sq_mean: object         # (B, DP) view: the frames' mean of y
+    sq_context: object      # (B, 3, DP) view: the squared context differences
+    sq_codes: object        # (B, 4 L) view: the squared centred codes
+    yy_bt: object           # (B, T, DP) view of yy: y^2
+    y_gate: object          # y, (T, DP) at batch 1, else (B, T, DP)
+    ext_diff_rows: object   # (B, 3, DP) view of ext: the context differences, padding (zeros) included
+    codes: object           # (B, 4 L) view of e
+    means: object           # (B, 6): the gate's mean squares
+    logs: object            # (B, 6): their logs
+    gw: object              # (B, T, 1): gate times seam window
+    g_col: object           # (B, 1, 1): the gate (None at batch 1, where it is a float)
+    rest_col: object        # (B, 1, 1): 1 - gate
+    PT: object              # (B, K, T): P's memory (P is its transpose): the rows below are contiguous
+    P_model: object         # (B, 6, T) view of PT: fold.gate_P times the gate
+    P_angles: object        # (B, 2 J, T) view of PT: (1 - s) theta_j, s theta_j, then their sines
+    ext_roots: object       # (B, 2, 3) view of ext rows 1, 3: the root's c2 - c1 and c1
+    ext_root: object        # (B, 2, 3) view of ext rows 7, 8: ext_roots times 1 - gate
+    ext_quat: object        # (B, 2, J, 4) strided view of ext rows 9 ..: each end's quaternion of each joint, in its own row
+    thetas: object          # (B, 2 J, 2): the slerp's angles theta_j at [j, 0] and [J + j, 1], else 0
+    theta: object           # (B, 2, J) strided view of thetas' angles: arccos writes both copies at once
+    sin_theta: object       # (B, J)
+    quat_scale: object      # (B, J): (1 - gate) / sin(theta)
+    quat_scale_b: object    # quat_scale shaped to multiply ext_quat: (J, 1) or (B, 1, J, 1)
+
+
+_GATE_FIELDS = Workspace._fields[Workspace._fields.index("squares"):]  # None without a gate
 
 
 def _fold(weights, cfg):
@@ -830,25 +865,46 @@ def _fold(weights, cfg):
         dec1=frozen(dec1), dec2=frozen(dec2), dec_bias=frozen(P_const[0]), P_const=frozen(P_const), P=None,
         window=None, quat_sum=frozen(quat_sum), quat_spread=frozen(quat_spread),
         gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_weight=frozen(w["gate_weight"]),
-        gate_bias=float(w["gate_bias"][0]), code_shift=frozen(w["code_mean"] - w["encoder.2.bias"]),
-        time_scale=scale, line_times=None, blend_kind=cfg["base"],
-        window_kind=cfg.get("window", "none"), **_gate_weights(D, L, std, w["code_std"], dec2.shape[1], frozen))
+        gate_bias=float(w["gate_bias"][0]), code_shift=frozen(np.tile(w["code_mean"] - w["encoder.2.bias"], 4)),
+        time_scale=scale, gate_squares=frozen(_gate_weights(D, L, std, w["code_std"], P_const[0])),
+        gate_log_weight=frozen(0.5 * w["gate_weight"][:6]), gate_frames=None, gate_const=None, gate_P=None,
+        line_times=None,
+        blend_kind=cfg["base"], window_kind=cfg.get("window", "none"))
 
 
-def _gate_weights(D, L, std, code_std, DP, frozen):
-    """The constant weights that turn sums of squares into the gate's mean squares
-    (:func:`qtg_runtime.form.gate_features`; the correction's are still to be divided by
-    the length)."""
-    J4 = D - 3
-    out = np.zeros((DP, 2))
-    out[3:D, 0] = 1.0 / J4                      # rotations of the correction
-    out[:3, 1] = 1.0 / (3.0 * std[:3] ** 2)     # root of the correction, in root-std units
-    ctx = np.zeros((3, D, 3))                   # rows: c1 - c0, c2 - c1, c3 - c2
-    ctx[[0, 2], 3:, 0] = 1.0 / (2 * J4)          # velocity of the rotations at both seams
-    ctx[[0, 2], :3, 1] = 1.0 / (6.0 * std[:3] ** 2)  # velocity of the root
-    ctx[1, 3:, 2] = 1.0 / J4                     # the gap's rotations
-    code = np.tile(1.0 / (4 * L * np.asarray(code_std, np.float64) ** 2), 4)
-    return dict(gate_out=frozen(out), gate_ctx=frozen(ctx), gate_code=frozen(code))
+def _squares_layout(DP, L):
+    """Where the gate's inputs lie in their row (``Workspace.squares``), as offsets
+    ``(frames, mean, context, codes, one, N)``: ``[frames, frames + DP)`` the frames'
+    mean of the squared correction ``y^2`` (without its bias ``u``), ``[mean, mean + DP)``
+    the frames' mean of ``y``, ``[context, context + 3 DP)`` the squared context
+    differences ``c1 - c0, c2 - c1, c3 - c2`` (whole padded rows), ``[codes, codes + 4 L)``
+    the squared centred codes, at ``one`` a 1 (for the constant terms), ``N`` the row's
+    padded length."""
+    one = 5 * DP + 4 * L
+    return 0, DP, 2 * DP, 5 * DP, one, -(-(one + 1) // 16) * 16
+
+
+def _gate_weights(D, L, std, code_std, u):
+    """``(6, N)``: the gate's row (:func:`_squares_layout`) -> the mean squares of
+    :func:`qtg_runtime.form.gate_features` in its order (the length, the 7th, is
+    :attr:`Fold.gate_const`), each plus ``GATE_EPS``. The correction's are of ``y + u``,
+    ``u`` the decoder's bias ``(DP,)``: ``mean (y + u)^2 = mean y^2 + 2 u mean y + u^2``."""
+    J4, DP = D - 3, len(u)
+    frames, mean, context, codes, one, N = _squares_layout(DP, L)
+    G = np.zeros((6, N))
+    per_column = np.zeros((2, DP))
+    per_column[0, 3:D] = 1.0 / J4                               # rotations of the correction
+    per_column[1, :3] = 1.0 / (3.0 * std[:3] ** 2)              # root of the correction, in root-std units
+    G[:2, frames:frames + DP] = per_column
+    G[:2, mean:mean + DP] = 2.0 * u * per_column
+    G[:2, one] = per_column @ (u * u)
+    ctx = G[:, context:codes].reshape(6, 3, DP)                 # rows c1 - c0, c2 - c1, c3 - c2
+    ctx[2, [0, 2], 3:D] = 1.0 / (2 * J4)                        # velocity of the rotations at both seams
+    ctx[3, [0, 2], :3] = 1.0 / (6.0 * std[:3] ** 2)             # velocity of the root
+    ctx[4, 1, 3:D] = 1.0 / J4                                   # the gap's rotations
+    G[5, codes:one] = np.tile(1.0 / (4 * L * np.asarray(code_std, np.float64) ** 2), 4)  # novelty of the codes
+    G[:, one] += form.GATE_EPS
+    return G
 
 
 def _fold_length(base, n):
@@ -865,8 +921,7 @@ def _fold_length(base, n):
     W = form.blend_matrix(base.blend_kind, n)
     window = form.seam_window(base.window_kind, n) if base.blend_kind != "none" else np.ones(n)
     rowsum = W.sum(1)
-    bias_col = np.zeros(n) if base.gate else window  # with a gate the bias is added before the window
-    P = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, bias_col, 1.0 - rowsum, np.ones(n)], axis=1)
+    P = np.stack([-W[:, 0], W[:, 2] + W[:, 3], W[:, 3], rowsum, window, 1.0 - rowsum, np.ones(n)], axis=1)
     s = np.arange(1, n + 1) / (n + 1)
 
     def frozen(a):
@@ -876,7 +931,9 @@ def _fold_length(base, n):
 
     return base._replace(sizes=(D, L, H, G, n), N0=frozen(N0), N0t=frozen(N0.T), P=frozen(P),
                          window=None if np.all(window == 1.0) else frozen(window[:, None]),
-                         line_times=frozen(np.stack([1.0 - s, s])[:, :, None]))
+                         gate_frames=frozen(np.full(n, 1.0 / n)),
+                         gate_const=float(base.gate_weight[6]) * math.log(n / S) + base.gate_bias,
+                         gate_P=frozen(P[:, :6].T), line_times=frozen(np.stack([1.0 - s, s])))
 
 
 def _workspace(fold, B):
@@ -897,11 +954,12 @@ def _workspace(fold, B):
 
     centred, e, x0 = zeros(B * 4, D + 1), zeros(B * 4, L), zeros(B, 3 * L + 1)
     z, y, norm = zeros(B, T, L + 1), zeros(B * T, DP), zeros(B * T, DP)
-    ext, blend = zeros(B, 7, DP), zeros(B, T, DP)
+    K = 9 + 2 * ((D - 3) // 4) if fold.gate else 7  # with a gate, ext has the interpolation line's rows too
+    ext, blend = zeros(B, K, DP), zeros(B, T, DP)
     centred[:, D] = 1.0
     x0[:, 3 * L] = 1.0
     z[:, :, L] = 1.0
-    ext[:, 4:] = fold.P_const
+    ext[:, 4:7] = fold.P_const
     e3 = e.reshape(B, 4, L)
     buf = zeros(T + 2, W, B)
     offsets = buf[2:, 4 * G:4 * G + L].transpose(2, 0, 1)  # (B, T, L): o_1 .. o_T
@@ -919,14 +977,59 @@ def _workspace(fold, B):
         q, prev = buf[k + 1], buf[k]
         steps.append(Step(s=prev[3 * G:3 * G + S] if k else None, q=q, rui=q[:3 * G], ru=q[:2 * G], r=q[:G],
                           u=q[G:2 * G], i=q[2 * G:3 * G], g=q[3 * G:4 * G], h=prev[3 * G:4 * G]))
+    yy = zeros(B * T, DP)
+    gated = _gate_workspace(fold, B, ext, y, yy, e) if fold.gate else dict(dict.fromkeys(_GATE_FIELDS), P=fold.P)
     return Workspace(
         centred=centred, centred_x=centred[:, :D].reshape(B, 4, D), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=e,
         e_next=e3[:, 1:], e_prev=e3[:, :-1], x0=x0, x0_diff=x0[:, :3 * L].reshape(B, 3, L),
         buf=buf, q0=buf[1], steps=tuple(steps), last_in=buf[T, 3 * G:3 * G + S], last_out=buf[T + 1, 4 * G:4 * G + L],
         z=z, z2=z.reshape(B * T, L + 1), h1=zeros(B * T, H), h1_tmp=zeros(B * T, H),
-        y=y, y_bt=y.reshape(B, T, DP), y_d=y[:, :D], yy=zeros(B * T, DP), norm_j=zeros(B * T, (D - 3) // 4 + 1),
+        y=y, y_bt=y.reshape(B, T, DP), y_d=y[:, :D], yy=yy, norm_j=zeros(B * T, (D - 3) // 4 + 1),
         norm=norm, norm_d=norm[:, :D], ext=ext, ext_diff=ext[:, :3, :D], ext_c1=ext[:, 3, :D], blend=blend,
-        **per_batch)
+        **per_batch, **gated)
+
+
+def _gate_workspace(fold, B, ext, y, yy, e):
+    """The gate's fields of a :class:`Workspace` (batch 1 without the B axis): the gate's
+    row, and the blend product's weights ``P`` ``(B, T, K)``, with the columns ``[gate_P
+    (times g), 1, s, 1, sin((1 - s) theta_j), sin(s theta_j)]`` on ``ext``'s rows ``[c1 -
+    c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one, the root's c2 - c1 and c1, past1's
+    and target0's quaternion of each joint]`` (docs/fold.md, "The safety gate"). ``ext``
+    ``(B, K, DP)``, ``y`` and ``yy`` ``(B T, DP)``, ``e`` ``(4 B, L)`` are the workspace's."""
+    D, L, H, G, T = fold.sizes
+    J, DP = (D - 3) // 4, fold.dec2.shape[1]
+    frames, mean, context, codes, one, N = _squares_layout(DP, L)
+
+    def zeros(*shape):
+        return _aligned(np.zeros(shape, np.float32))
+
+    squares = zeros(B, N)
+    squares[:, one] = 1.0
+    PT = zeros(B, 9 + 2 * J, T)
+    PT[:, 6] = 1.0                          # the pad one's row: always 1
+    PT[:, 7] = fold.line_times[1]           # the root's lerp c1 + s (c2 - c1), on rows that carry 1 - g
+    PT[:, 8] = 1.0
+    # ext row 9 + k J + j holds quaternion k of joint j in columns 3 + 4 j .. 3 + 4 j + 3: a view
+    # that steps one row and 4 columns from a joint to the next (zeros elsewhere, never written).
+    quat_rows = ext[:, 9:, 3:]
+    row, col = quat_rows.strides[1:]
+    ext_quat = np.lib.stride_tricks.as_strided(quat_rows, (B, 2, J, 4), (quat_rows.strides[0], J * row, row + 4 * col, col))
+    # thetas @ line_times = the angles [(1 - s) theta; s theta] (P_angles): theta_j at [j, 0] and [J + j, 1].
+    thetas, quat_scale = zeros(B, 2 * J, 2), zeros(B, J)
+    theta = np.lib.stride_tricks.as_strided(thetas, (B, 2, J), (thetas.strides[0], J * thetas.strides[1] + thetas.strides[2],
+                                                                 thetas.strides[1]))
+    arrays = dict(
+        squares=squares, sq_frames=squares[:, frames:frames + DP], sq_mean=squares[:, mean:mean + DP],
+        sq_context=squares[:, context:codes].reshape(B, 3, DP), sq_codes=squares[:, codes:one],
+        yy_bt=yy.reshape(B, T, DP), ext_diff_rows=ext[:, :3], codes=e.reshape(B, 4 * L), means=zeros(B, 6), logs=zeros(B, 6),
+        gw=zeros(B, T, 1), PT=PT, P_model=PT[:, :6], P_angles=PT[:, 9:], ext_roots=ext[:, 1:4:2, :3],
+        ext_root=ext[:, 7:9, :3], ext_quat=ext_quat, thetas=thetas, theta=theta, sin_theta=zeros(B, J),
+        quat_scale=quat_scale)
+    if B == 1:
+        return dict({k: v[0] for k, v in arrays.items()}, P=PT[0].T, y_gate=y, g_col=None, rest_col=None,
+                    quat_scale_b=quat_scale[0][:, None])
+    return dict(arrays, P=PT.transpose(0, 2, 1), y_gate=y.reshape(B, T, DP), g_col=zeros(B, 1, 1), rest_col=zeros(B, 1, 1),
+                quat_scale_b=quat_scale[:, None, :, None])
 
 
 def _aligned(a):
@@ -972,20 +1075,16 @@ def _run_fast(f, context, ws, out, gate):
     y = dot(h1, f.dec2, ws.y)
     subtract(context[:, 1:], context[:, :-1], ws.ext_diff)
     np.copyto(ws.ext_c1, context[:, 1])
-    if f.gate:
-        add(y, f.dec_bias, y)
-        gate[:] = _gate(f, context, ws.y_bt, ws.e.reshape(B, 4, L))
-    if f.window is not None:
+    if f.gate:  # g (model) + (1 - g) interpolation line: y times g w here, the rest in the product below
+        _line_rows(f, ws, context, _gate(f, ws, gate))
+    elif f.window is not None:
         multiply(ws.y_bt, f.window, ws.y_bt)
-    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one].
-    matmul(f.P, ws.ext2, out=ws.blend_out)
+    # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one] (with a gate, and the line's rows).
+    if B == 1:
+        dot(ws.P, ws.ext2, ws.blend_out)
+    else:
+        matmul(ws.P, ws.ext2, out=ws.blend_out)
     add(ws.y_add, ws.blend_out, ws.y_add)
-    if f.gate:  # y = line + g (y - line): the gate on all the model adds to interpolation
-        line = _interpolation_line(f, context)
-        y_d = ws.y_bt[..., :D]
-        subtract(y_d, line, y_d)
-        multiply(y_d, gate[:, None, None], y_d)
-        add(y_d, line, y_d)
     # Unit quaternions (the root's columns are divided by 1).
     norm = dot(multiply(y, y, ws.yy), f.quat_sum, ws.norm_j)
     np.sqrt(norm, norm)
@@ -995,42 +1094,81 @@ def _run_fast(f, context, ws, out, gate):
     return out
 
 
-def _interpolation_line(f, context):
-    """:func:`qtg_runtime.form.interpolation_line` with the fold's constant times:
-    ``(B, 4, D)`` float32 -> ``(B, T, D)`` float32."""
-    B, D = context.shape[0], context.shape[2]
-    T = f.line_times.shape[1]
-    ends = context[:, 1:3].reshape(B, 2, 1, 1, D)  # past1, target0
-    q = ends[..., 3:].reshape(B, 2, 1, -1, 4)  # (B, 2, 1, J, 4)
-    # target quaternions are signed nearest the past's (model space): the dot is >= 0
-    theta = np.arccos(np.minimum(_vecdot(q[:, 0], q[:, 1]), 1.0))  # (B, 1, J)
-    sin = np.sin(theta)
-    if sin.min() < 1e-6:  # (nearly) equal rotations: linear weights there
-        near = sin < 1e-6
-        weights = np.where(near[:, None], f.line_times[None], np.sin(f.line_times * theta[:, None]) / np.where(near, 1.0, sin)[:, None])
+def _gate(f, ws, gate):
+    """The safety gate (:func:`qtg_runtime.form.gate_features` and :func:`~qtg_runtime.form.gate`)
+    from the workspace's correction ``y`` (before its bias), context differences (``ext``)
+    and codes: written into ``gate`` ``(B,)`` float32, and returned (a float at batch 1,
+    else ``(B, 1, 1)``). The 6 mean squares are one product of ``gate_squares`` with the
+    gate's row (:func:`_squares_layout`)."""
+    multiply, y = np.multiply, ws.y_gate
+    if ws.g_col is None:  # batch 1: vectors
+        np.dot(f.gate_frames, y, ws.sq_mean)
+        np.dot(f.gate_frames, multiply(y, y, ws.yy_bt), ws.sq_frames)
     else:
-        weights = np.sin(f.line_times * theta[:, None])  # (B, 2, T, J): sin((1 - s) theta), sin(s theta)
-        weights /= sin[:, None]
-    line = np.empty((B, T, D), np.float32)
-    line[..., 3:] = np.add.reduce(weights[..., None] * q, axis=1).reshape(B, T, D - 3)
-    line[..., :3] = np.add.reduce(f.line_times * ends[:, :, 0, 0, None, :3], axis=1)
-    return line
+        np.matmul(f.gate_frames, y, out=ws.sq_mean)
+        np.matmul(f.gate_frames, multiply(y, y, ws.yy_bt), out=ws.sq_frames)
+    multiply(ws.ext_diff_rows, ws.ext_diff_rows, ws.sq_context)
+    codes = np.subtract(ws.codes, f.code_shift, ws.sq_codes)
+    multiply(codes, codes, codes)
+    if ws.g_col is None:
+        logs = np.log(np.dot(f.gate_squares, ws.squares, ws.means), ws.logs)
+        a = float(np.dot(logs, f.gate_log_weight)) + f.gate_const
+        g = gate[0] = 0.5 * (1.0 + math.tanh(0.5 * a))  # sigmoid, without overflow
+        return g
+    logs = np.log(np.dot(ws.squares, f.gate_squares.T, ws.means), ws.logs)
+    a = np.dot(logs, f.gate_log_weight)
+    a += f.gate_const
+    a *= 0.5
+    np.tanh(a, a)
+    a += 1.0
+    np.multiply(a, 0.5, gate)
+    np.copyto(ws.g_col[:, 0, 0], gate)
+    return ws.g_col
 
 
-def _gate(f, context, y, e):
-    """The safety gate ``(B,)`` (:func:`qtg_runtime.form.gate_features` and
-    :func:`~qtg_runtime.form.gate`) on the fast path's arrays: context ``(B, 4, D)``,
-    the correction ``y`` ``(B, T, DP)`` in model-space units (its padding columns are
-    0), the codes without the encoder's last bias ``e`` ``(B, 4, L)``."""
-    D, L, H, G, T = f.sizes
-    B = len(context)
-    squares = np.empty((B, 6))  # the mean squares of form.gate_features, in its order (length last)
-    np.divide(np.add.reduce(np.square(y), axis=1) @ f.gate_out, T, out=squares[:, :2])
-    squares[:, 2:5] = np.tensordot(np.square(context[:, 1:] - context[:, :-1]), f.gate_ctx, axes=([1, 2], [0, 1]))
-    squares[:, 5] = np.square(e - f.code_shift).reshape(B, 4 * L) @ f.gate_code
-    a = np.log(squares + form.GATE_EPS) @ (0.5 * f.gate_weight[:6])
-    a += f.gate_weight[6] * math.log(T / f.time_scale) + f.gate_bias
-    return (0.5 * (1.0 + np.tanh(0.5 * a))).astype(np.float32)  # sigmoid, without overflow
+def _line_rows(f, ws, context, g):
+    """With the gate ``g`` (:func:`_gate`) the output is ``g (model) + (1 - g) line``, the
+    interpolation line of :func:`qtg_runtime.form.interpolation_line`: multiply the
+    correction ``y`` by ``g w``, and fill the call's part of the blend product (docs/fold.md,
+    "The safety gate"): ``P``'s model columns (times ``g``) and slerp weights ``sin(s
+    theta)``, ``ext``'s line rows: the root's ``c2 - c1`` and ``c1`` times ``1 - g``, each
+    quaternion times ``(1 - g) / sin(theta)``. ``context`` ``(B, 4, D)``."""
+    multiply = np.multiply
+    J = (context.shape[2] - 3) // 4
+    if ws.g_col is None:  # batch 1
+        rest = scale = 1.0 - g
+        q = context[0, 1:3, 3:].reshape(2, J, 4)  # past1's, target0's quaternions
+    else:
+        rest = np.subtract(1.0, g, ws.rest_col)
+        scale = rest[:, :, 0]
+        q = context[:, 1:3, 3:].reshape(len(context), 2, J, 4)
+    multiply(ws.y_bt, g if f.window is None else multiply(f.window, g, ws.gw), ws.y_bt)
+    multiply(f.gate_P, g, ws.P_model)
+    multiply(ws.ext_roots, rest, ws.ext_root)
+    # The slerp's angles. Model space signs target0's quaternions nearest past1's (the dot is >= 0);
+    # the minimum keeps equal rotations off theta = 0, where the weights' limit is linear (as
+    # form.interpolation_line takes it): at the angle of the float32 just below 1 they are that
+    # to float32 rounding.
+    cos = _vecdot(q[..., 0, :, :], q[..., 1, :, :])
+    if _may_be_opposite(ws.means, J) and cos.min() <= -1.0:  # not model space: linear weights, as form.interpolation_line
+        cos[cos <= -1.0] = 1.0
+    theta = np.arccos(np.minimum(cos, _BELOW_ONE, out=cos)[..., None, :], ws.theta)  # into both copies in thetas
+    if ws.g_col is None:
+        angles = np.dot(ws.thetas, f.line_times, ws.P_angles)
+    else:
+        angles = np.matmul(ws.thetas, f.line_times, out=ws.P_angles)
+    np.sin(angles, angles)
+    np.divide(scale, np.sin(theta[..., 0, :], ws.sin_theta), ws.quat_scale)
+    multiply(q, ws.quat_scale_b, ws.ext_quat)
+
+
+def _may_be_opposite(means, J):
+    """False when surely no joint's past1 and target0 quaternions have a dot product of -1
+    or below, from the gate's mean square of their differences (``means`` ``(6,)`` or
+    ``(B, 6)``, :func:`_gate`): such a pair has ``|q_b - q_a|^2 >= 4`` (Cauchy-Schwarz), so
+    then the sum over the joints, ``4 J`` times that mean, is 4 or more."""
+    gap = means[4] if means.ndim == 1 else means[:, 4].max()
+    return float(gap) * (4 * J) >= 4.0 - 1e-2
 
 
 def _recurrence(steps, M, one, v):

@@ -85,6 +85,45 @@ def test_gated_model_is_the_same_in_torch_and_numpy(tmp_path, n):
     np.testing.assert_allclose(one_gate, gate[:1], atol=1e-6)
 
 
+def edge_windows():
+    """Random windows whose past1 and target0 hold, in window 0, equal rotations (joints
+    0-3, the slerp's theta = 0) and opposite quaternions (joint 4, dot -1: not model
+    space, where target0 is signed nearest past1; the line's weights are then linear)."""
+    past, target = exporter.random_windows(6, 87, seed=11)
+    q_past, q_target = past[:, 1, 3:].reshape(6, 21, 4), target[:, 0, 3:].reshape(6, 21, 4)
+    q_target[0, :4] = q_past[0, :4]
+    q_past[0, 4], q_target[0, 4] = 0.5, -0.5
+    return past, target
+
+
+@pytest.mark.parametrize("n", [2, 8, 30])
+def test_the_line_at_equal_and_opposite_rotations_is_the_reference(tmp_path, n):
+    """The fast path's gate and interpolation line at theta = 0 and at dot -1, at batch 1
+    and above, with the gate in play; and with the gate shut, the line itself: equal
+    rotations stay put, opposite ones give the linear weights' (1 - 2 s) q_a, normalised
+    (lengths without a frame at s = 1/2, where that is 0)."""
+    past, target = edge_windows()
+    model = gated_torch_model()
+    m = rm.load_model(npz_of(model, tmp_path))
+    out, gate = m.run(past, target, length=n, return_confidence=True)
+    ref, ref_gate = m.run_reference(past, target, length=n, return_confidence=True)
+    assert 0.05 < float(gate[0]) < 0.999
+    np.testing.assert_allclose(gate, ref_gate, atol=1e-5)
+    np.testing.assert_allclose(out, ref, atol=2e-4, rtol=1e-5)
+    one, one_gate = m.run(past[:1], target[:1], length=n, return_confidence=True)
+    np.testing.assert_allclose(one, ref[:1], atol=2e-4, rtol=1e-5)
+    np.testing.assert_allclose(one_gate, ref_gate[:1], atol=1e-5)
+    with torch.no_grad():
+        model.gate_weight.zero_()
+        model.gate_bias.fill_(-60.0)
+    shut = rm.load_model(npz_of(model, tmp_path))
+    for B in (1, 6):
+        line = shut.run(past[:B], target[:B], length=n)[0, :, 3:].reshape(n, 21, 4)
+        np.testing.assert_allclose(line[:, :4], np.broadcast_to(past[0, 1, 3:19].reshape(4, 4), (n, 4, 4)), atol=1e-6)
+        s = np.arange(1, n + 1) / (n + 1)
+        np.testing.assert_allclose(line[:, 4], np.sign(1 - 2 * s)[:, None] * np.full(4, 0.5), atol=1e-6)
+
+
 def test_onnx_graphs_of_a_gated_model_match_the_runtime(tmp_path):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
