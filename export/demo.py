@@ -2,13 +2,14 @@
 
     qtg demo [--out demo-out] [--force] [--no-gif]
 
-Generates a few transitions with the NumPy runtime (no torch): walk to run, run to
-walk, walk into a turn (between clips, ``--place align``), and two transitions
-inside one clip where the ground truth exists: in the right-turn clip (a motion
-kind the model never trained on) and in a run clip of the validation split. Every
-window of those two clips is generated and scored; the one drawn is the window of
-median QTG error (typical: neither the best nor the worst), chosen by that rule
-each run. Writes to ``--out``:
+Generates a few transitions with the NumPy runtime (no torch), on locomotion and on
+standing gestures. Between clips (``--place align``): walk to run, run to walk, walk
+into a turn, both hands raised into a left-hand wave. Inside one clip, where the
+ground truth exists: the right-turn clip and the right-hand wave clip (motion kinds
+the model never trained on), a run clip of the validation split and a both-hands
+raise of the test split (see :data:`SPLITS`). Every window of those clips is
+generated and scored; the one drawn is the window of median QTG error (typical:
+neither the best nor the worst), chosen by that rule each run. Writes to ``--out``:
 ``<name>.bvh`` (and ``<name>.truth.bvh``), ``<name>.png`` strips, one ``.gif``,
 and ``report.md``: the error against the ground truth next to interpolation's and
 inertialization's, and the milliseconds per transition, measured here.
@@ -35,12 +36,26 @@ TRANSITIONS = [
     ("walk-to-run", "walk to run", ("dataset-2_walk_normal_013", 100), ("dataset-2_run_normal_001", 20)),
     ("run-to-walk", "run to walk", ("dataset-2_run_normal_005", 40), ("dataset-2_walk_normal_006", 100)),
     ("walk-to-turn", "walk into a left turn", ("dataset-2_walk_normal_006", 80), ("dataset-2_walk-turn-left_normal_001", 40)),
+    ("raise-to-wave", "both hands raised into a left-hand wave",
+     ("dataset-2_raise-up-both-hands_normal_069", 30), ("dataset-2_wave-left-hand_normal_024", 90)),
     ("turn-right-truth", "inside the right-turn clip, with the ground truth", ("dataset-2_walk-turn-right_normal_001", None), None),
     ("run-truth", "inside a run clip, with the ground truth", ("dataset-2_run_normal_001", None), None),
+    ("raise-truth", "inside a both-hands raise, with the ground truth", ("dataset-2_raise-up-both-hands_normal_069", None), None),
+    ("wave-right-truth", "inside a right-hand wave, with the ground truth", ("dataset-2_wave-right-hand_normal_026", None), None),
 ]
 GIF = "turn-right-truth"
-SPLITS = {"dataset-2_walk-turn-right_normal_001": "holdout: walk-turn-right, never trained on",
-          "dataset-2_run_normal_001": "val: model selection only, not trained on"}
+# The split of each clip a transition is drawn from, in the model's dataset (cache/both.npz:
+# by a hash of the clip's name, qtg_export.dataset.clip_split); the report gives it for the
+# clips scored against their ground truth.
+SPLITS = {"dataset-2_walk_normal_013": "train",
+          "dataset-2_walk_normal_006": "train",
+          "dataset-2_run_normal_005": "train",
+          "dataset-2_walk-turn-left_normal_001": "train",
+          "dataset-2_walk-turn-right_normal_001": "holdout: walk-turn-right, never trained on",
+          "dataset-2_run_normal_001": "val: model selection only, not trained on",
+          "dataset-2_raise-up-both-hands_normal_069": "test: never trained or tuned on",
+          "dataset-2_wave-left-hand_normal_024": "test: never trained or tuned on",
+          "dataset-2_wave-right-hand_normal_026": "test, of the held-out kind wave-right-hand: never trained on"}
 
 
 def sample_path(name, folder=exporter.SAMPLE_DIR):
@@ -158,6 +173,9 @@ def run_demo(a):
         clip = None
         if within:
             errors, last_past = clip_errors(model, a_path, T)
+            if not len(last_past):
+                raise ValueError(f"{_rel(a_path)}: too short for one window of {generate.PAST} + {T} + {generate.TARGET} "
+                                 f"frames; choose a shorter --length")
             k = int(np.argsort(errors["qtg"], kind="stable")[(len(last_past) - 1) // 2])
             scale = generate.load_clip(a_path, model.fps)[1]
             a_frame = int(round(last_past[k] / scale))
@@ -214,13 +232,14 @@ def render_report(model, folder, results, speed, seconds, length=None):
              "| transition | past (A, frames) | target (B, frames) | files |", "| --- | --- | --- | --- |"]
     for x in results:
         r = x["result"]
-        a = f"{_base(x['a_path'])} {r['a_frame'] - 1}-{r['a_frame']}"
-        b = f"{_base(x['b_path'] or x['a_path'])} {r['b_frame']}-{r['b_frame'] + 1}"
+        a = f"{_base(x['a_path'])} {r['a_frame'] - 1}-{r['a_frame']}{_split_tag(x['a_path'])}"
+        b = f"{_base(x['b_path'] or x['a_path'])} {r['b_frame']}-{r['b_frame'] + 1}{_split_tag(x['b_path'] or x['a_path'])}"
         files = ", ".join(f"[{os.path.basename(p)}]({os.path.basename(p)})" for p in x["files"])
         lines.append(f"| {x['what']} | {a} | {b} | {files} |")
+    scored = [x for x in results if x["clip"]]
     lines += ["", "## Error against the ground truth", "",
               f"Mean per-joint position error (cm) over the {T} generated frames, {len(results[0]['result']['idx'])} joints, "
-              f"against the true in-between frames, for every window of 2 + {T} + 2 frames inside the two clips "
+              f"against the true in-between frames, for every window of 2 + {T} + 2 frames inside the {len(scored)} clips "
               "(every first frame):", "",
               "| clip (split) | windows | QTG mean | QTG best / median / worst | interpolation mean | inertialization mean |",
               "| --- | ---: | ---: | ---: | ---: | ---: |"]
@@ -240,7 +259,7 @@ def render_report(model, folder, results, speed, seconds, length=None):
             r, e = x["result"], x["result"]["errors"]
             lines.append(f"| {_base(x['a_path'])} | {r['a_frame'] - 1}-{r['b_frame'] + 1} | {e['qtg']:.2f} | "
                          f"{e['interpolation']:.2f} | {e['inertialization']:.2f} |")
-    lines += ["", "These are two clips, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
+    lines += ["", f"These are {len(scored)} clips, not an evaluation; `qtg evaluate` gives the error over the held-out sets.", "",
               "## Speed", "",
               "Milliseconds per transition, measured by this run (median of the calls counted), on the first transition's "
               f"context, with {THREADS_NOTE}; `qtg bench` times every engine more carefully:", "",
@@ -271,6 +290,12 @@ def _model_note(model):
     if "best" in t and "best_metric" in t:
         bits.append(f"{t['best_metric']} {t['best']:.2f}")
     return f" ({', '.join(bits)})"
+
+
+def _split_tag(path):
+    """`` (split)`` of a sample clip, its first word in :data:`SPLITS` (empty when not listed)."""
+    split = SPLITS.get(_base(path), "")
+    return f" ({split.split(':')[0].split(',')[0]})" if split else ""
 
 
 def _base(path):

@@ -89,9 +89,12 @@ def test_cache_contents(sample_cache, sample_clips):
     assert ds.fps == 30.0 and ds.transition == 30 and ds.window_length == L
     assert ds.joint_names[0] == "Hips" and ds.joint_names[-1] == "Toes_R" and len(ds.joint_names) == 21
     assert ds.parents[0] == -1 and all(0 <= p < j for j, p in enumerate(ds.parents) if j)
-    assert ds.kinds == ["run", "run", "walk-turn-left", "walk-turn-right", "walk", "walk"]
-    # Every walk-turn-right clip not in test is in holdout.
-    assert all(s in ("holdout", "test") for s, k in zip(ds.splits, ds.kinds) if k == "walk-turn-right")
+    assert ds.kinds == ["raise-up-both-hands", "run", "run", "walk-turn-left", "walk-turn-right", "walk", "walk",
+                        "wave-left-hand", "wave-right-hand"]
+    # Every clip of a held-out kind (walk-turn-right, wave-right-hand) not in test is in holdout.
+    assert ds.holdout_kinds == ("walk-turn-right", "wave-right-hand")
+    assert all(s in ("holdout", "test") for s, k in zip(ds.splits, ds.kinds) if k in ds.holdout_kinds)
+    assert {"holdout", "test"} <= set(ds.splits)
     # World-space root of the cache = the BVH's Hips global position (joint_Root does not move).
     m = bvh.load(sample_clips[0])
     pos, rot = ds.clip(0)

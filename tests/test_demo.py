@@ -60,7 +60,9 @@ def test_demo_writes_everything_and_refuses_to_overwrite(model, sample_dir, tmp_
         path = sample_dir / f"{clip}.bvh.gz"
         frames = bvh.load(path).frames
         every = [interpolation_error(path, k, model.joint_names) for k in range(1, frames - 32)]
-        row = next(line for line in report.splitlines() if line.startswith(f"| {clip} (")).split("|")
+        row = next(line for line in report.splitlines() if line.startswith(f"| {clip} ("))
+        assert row.startswith(f"| {clip} ({demo.SPLITS[clip]}) |")
+        row = row.split("|")
         assert int(row[2]) == len(every)
         assert abs(float(row[5]) - np.mean(every)) < 0.006
         qtg_mean, (best, median, worst) = float(row[3]), map(float, row[4].split("/"))
@@ -80,3 +82,45 @@ def test_demo_writes_everything_and_refuses_to_overwrite(model, sample_dir, tmp_
     assert "pass --force" in capsys.readouterr().err
     assert (out / "report.md").read_bytes() == before
     assert cli.main(["demo", "--out", str(out), "--no-gif", "--force"]) == 0
+
+
+def test_splits_are_the_datasets_and_gestures_come_from_the_test_split(sample_dir):
+    """SPLITS names each demo clip's split as ``qtg prepare`` assigns it (a hash of the
+    name, the same in cache/both.npz); the gesture clips are of the test split (never
+    trained or tuned on), and a clip of a held-out kind says it was never trained on."""
+    from qtg_export import dataset
+
+    config = dataset.Config()
+    used = {a for _, _, (a, _), _ in demo.TRANSITIONS} | {b[0] for _, _, _, b in demo.TRANSITIONS if b}
+    shipped = {p.name[:-len(".bvh.gz")] for p in sample_dir.glob("*.bvh.gz")}
+    assert used <= shipped and set(demo.SPLITS) == shipped
+    kinds = set()
+    for name, text in demo.SPLITS.items():
+        split, kind = dataset.clip_split(name + ".bvh", config), dataset.clip_kind(name + ".bvh")
+        assert text.split(":")[0].split(",")[0] == split, name
+        if kind in config.holdout_kinds:
+            assert "never trained on" in text and kind in text, name
+        if kind.startswith(("raise", "wave")):
+            assert split == "test", name
+            kinds.add(kind)
+    assert {"raise-up-both-hands", "wave-left-hand", "wave-right-hand"} <= kinds
+    # One clip scored against its ground truth is of the held-out gesture kind.
+    within = [a for _, _, (a, _), b in demo.TRANSITIONS if b is None]
+    assert "wave-right-hand" in {dataset.clip_kind(a + ".bvh") for a in within}
+
+
+def test_every_sample_clip_alone_gives_the_shipped_models_joints(model, sample_clips):
+    """``qtg prepare`` takes the default model joints from its first clip (every joint
+    that moves): each sample clip must move all 21, or a cache of the sample (whose first
+    clip by name is a standing gesture) would not fit the shipped model."""
+    from qtg_runtime import rig
+
+    for path in sample_clips:
+        assert rig.default_joints(bvh.load(path)) == list(model.joint_names), path.name
+
+
+def test_a_length_longer_than_a_clip_is_a_clear_error(tmp_path, capsys):
+    """--length 70: the 68-frame run clip holds no window of 2 + 70 + 2 frames; one line naming it."""
+    assert cli.main(["demo", "--out", str(tmp_path / "out"), "--length", "70", "--no-gif"]) == 2
+    err = capsys.readouterr().err
+    assert "dataset-2_run_normal_001.bvh.gz: too short for one window of 2 + 70 + 2 frames" in err

@@ -241,7 +241,7 @@ def test_compare_with_interpolation_by_hand():
     assert evaluate.compare_with_interpolation({"other": other}, groups) == {}
 
 
-def test_sample_cache_outputs_schema_and_determinism(sample_cache, tmp_path):
+def test_sample_cache_outputs_schema_and_determinism(sample_cache, sample_clips, tmp_path):
     methods = "interpolation,inertialization,zero_velocity"
     a, b = tmp_path / "a", tmp_path / "b"
     run(["--data", sample_cache, "--out", a, "--split", "all", "--methods", methods])
@@ -250,7 +250,7 @@ def test_sample_cache_outputs_schema_and_determinism(sample_cache, tmp_path):
         assert (a / name).read_text().replace(str(a), str(b)) == (b / name).read_text()
     r = load(a)
     jsonschema.validate(r, evaluate.RESULTS_SCHEMA)
-    assert r["version"] == 2 and r["lengths"] == [30] and r["clips"] == 6
+    assert r["version"] == 2 and r["lengths"] == [30] and r["clips"] == len(sample_clips)
     part = r["by_length"]["30"]
     assert set(part["methods"]) == {"interpolation", "inertialization", "zero_velocity", "ground_truth"}
     assert part["windows"] > 0 and sum(k["windows"] for k in part["by_kind"].values()) == part["windows"]

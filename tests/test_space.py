@@ -35,7 +35,7 @@ def windows_of(x, starts):
 
 @pytest.fixture(scope="module")
 def clip(sample_clips):
-    return bvh.load(sample_clips[2])  # walk-turn-left: the heading changes
+    return bvh.load(next(p for p in sample_clips if "_walk-turn-left_" in p.name))  # the heading changes
 
 
 def random_unit(rng, shape):
