@@ -99,14 +99,14 @@ def load_inputs(n, data=None, split="test", stride=10):
 
     ``data``: a dataset cache (``qtg prepare``); default ``cache/bandai.npz`` when
     present, else (or with ``data="sample"``) the shipped sample clips
-    (:func:`sample_dataset`). Windows of ``split`` are used when it has any, else
-    of every split."""
+    (:func:`sample_dataset`: all its windows, of every kind). Windows of ``split``
+    are used when it has any, else of every split."""
     from . import dataset
 
     if data is None and os.path.exists(DEFAULT_CACHE):
         data = DEFAULT_CACHE
-    if data is None or data == "sample":
-        return _windows(sample_dataset(), n, split, stride, "shipped sample clips")
+    if data is None or data == "sample":  # every window of the few clips: all their kinds of motion
+        return _windows(sample_dataset(), n, None, stride, "shipped sample clips")
     if not os.path.exists(data):
         raise ValueError(f"--data: no dataset cache at {data}")
     return _windows(dataset.load(data), n, split, stride, os.path.relpath(data))
@@ -114,7 +114,7 @@ def load_inputs(n, data=None, split="test", stride=10):
 
 def _windows(ds, n, split, stride, source):
     index = ds.window_index(split, stride)
-    if len(index) == 0:
+    if split is None or len(index) == 0:
         index, split = ds.window_index(None, stride), "all"
     if len(index) == 0:
         raise ValueError(f"{source}: no windows of {ds.window_length} frames")

@@ -36,11 +36,9 @@ import zipfile
 import numpy as np
 from numpy.lib import format as npy_format
 
-from qtg_runtime import bvh, files, space
-# The clip <-> model conversion lives in the runtime; ``moving_joints`` here is the
-# default joint choice (every joint that moves and the static joints connecting them).
-from qtg_runtime.rig import UNITS, clip_arrays, model_skeleton, nominal_fps, resample, scale_motion  # noqa: F401
-from qtg_runtime.rig import default_joints as moving_joints  # noqa: F401
+from qtg_runtime import bvh, files, skeleton, space
+# The clip <-> model conversion lives in the runtime.
+from qtg_runtime.rig import UNITS, clip_arrays, model_skeleton, moving_joints, nominal_fps, resample, scale_motion  # noqa: F401
 
 CACHE_VERSION = 2
 # Entries every cache of CACHE_VERSION has.
@@ -252,6 +250,9 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
             raise ValueError(f"clip {name!r} is in both {seen[name]} and {src}: clip names must be unique "
                              "(their split comes from the name)")
         seen[name] = src
+    # The model joints: --joints, else those that move in any clip (a standing gesture may
+    # never move a toe that a walk does), found in a first pass over the clips.
+    joints = list(config.joints) if config.joints else union_moving_joints(clips, progress)
     bar = _progress(clips, progress, "loading clips")
     names, kinds, sources_, splits, starts, pos_all, rot_all, offsets_all = [], [], [], [], [], [], [], []
     skel = None
@@ -259,7 +260,6 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
     for src, name, loader in bar:
         motion = scale_motion(loader(), scale)
         if skel is None:
-            joints = list(config.joints or moving_joints(motion))
             try:
                 _, parents, _ = model_skeleton(motion, joints)
             except (KeyError, ValueError) as e:
@@ -302,6 +302,25 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
     summary.update(seconds=round(time.perf_counter() - t0, 2), load_seconds=round(load_seconds, 2), out=os.fspath(out),
                    license=license, attribution=attribution, scale=scale, bone_cm=median_bone_cm(clip_offsets))
     return summary
+
+
+def union_moving_joints(clips, progress=True):
+    """The default model joints of several clips ``[(source, name, loader)]``: every joint
+    whose rotation changes in at least one clip, and the static joints that connect them
+    (:func:`qtg_runtime.rig.default_joints` over all the clips at once), in the first
+    clip's order. A ``ValueError`` when no joint moves in any clip; clips of another
+    topology are refused later, by name, when the cache is made."""
+    first, moving = None, set()
+    for src, name, loader in _progress(clips, progress, "finding the moving joints"):
+        motion = loader()
+        if first is None:
+            first = motion
+        moving.update(n for n in moving_joints(motion) if n in first.names)
+    if not moving:
+        raise ValueError(f"{clips[0][0]}: no joint's rotation changes in any of its {len(clips)} clips; "
+                         "name the model joints with --joints")
+    picked = skeleton.connected(first.parents, [first.names.index(n) for n in moving])
+    return [first.names[j] for j in picked]
 
 
 def median_bone_cm(clip_offsets):

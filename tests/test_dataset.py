@@ -324,6 +324,29 @@ def test_prepare_keeps_each_clips_bone_lengths(sample_clips, tmp_path):
     np.testing.assert_allclose(np.delete(ds.clip_offsets[i1], j, axis=0), np.delete(ds.clip_offsets[i0], j, axis=0), atol=1e-5)
 
 
+def frozen(motion, joint):
+    """``motion`` with ``joint``'s rotation held at its first frame's (a static joint)."""
+    motion.rotations = motion.rotations.copy()
+    motion.rotations[:, motion.index(joint)] = motion.rotations[:1, motion.index(joint)]
+    return motion
+
+
+@pytest.mark.parametrize("frozen_in", [(0,), (0, 1)])
+def test_model_joints_are_those_that_move_in_any_clip(sample_clips, tmp_path, frozen_in):
+    """A joint static in the first clip (a toe in a standing gesture) but moving in
+    another is a model joint; one static in every clip is not."""
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    first, second = sorted(sample_clips[:2], key=lambda p: p.name)
+    for k, path in enumerate((first, second)):
+        m = bvh.load(path)
+        bvh.save(folder / path.name.replace(".gz", ""), frozen(m, "Toes_L") if k in frozen_in else m)
+    dataset.prepare(folder, tmp_path / "x.npz", progress=False)
+    joints = dataset.load(tmp_path / "x.npz").joint_names
+    assert ("Toes_L" in joints) == (frozen_in == (0,))
+    assert len(joints) == (21 if frozen_in == (0,) else 20) and joints[0] == "Hips"
+
+
 def test_prepare_rejects_another_topology_naming_both_files(sample_clips, tmp_path):
     folder = tmp_path / "mixed"
     folder.mkdir()
