@@ -12,6 +12,8 @@ def add_calibrate_arguments(p):
     p.add_argument("--hard", action="store_true", help="the hard novelty gate (99th percentile), for comparison")
     p.add_argument("--steps", type=int, default=300, help="optimiser steps (default 300)")
     p.add_argument("--max-windows", dest="max_windows", type=int, default=400, help="windows per split and length (default 400)")
+    p.add_argument("--worse-weight", dest="worse_weight", type=float, default=1.0,
+                   help="weight of a window's excess over interpolation's error in the loss (default 1)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -20,10 +22,12 @@ def run_calibrate(a):
         raise ValueError(f"--out {a.out}: is the input checkpoint; write the calibrated one beside it")
     if a.steps < 1 or a.max_windows < 1:
         raise ValueError("--steps and --max-windows: expected positive whole numbers")
+    if not a.worse_weight >= 0:  # NaN too
+        raise ValueError(f"--worse-weight {a.worse_weight}: expected a number >= 0")
     from .calibration import calibrate
 
     cal = calibrate(a.checkpoint, a.data, a.out, hard=a.hard, steps=a.steps, max_windows=a.max_windows,
-                    progress=not a.quiet)
+                    progress=not a.quiet, worse_weight=a.worse_weight)
     print(f"wrote {a.out}: {cal['kind']} gate, weights {dict(zip(cal['features'], cal['weight']))}, bias {cal['bias']}")
     print(f"{'split/kind':34s} {'windows':>7s} {'interp':>7s} {'ungated':>8s} {'gated':>7s} {'gate':>5s} {'worse':>6s}")
     for name, r in cal["per_kind"].items():

@@ -12,7 +12,8 @@ that hurt on unseen motion, and to leave the model alone where it helps.
 
 Loss, per window: the gated transition's mean per-joint position error over
 interpolation's on the same window (so every kind counts alike, whatever its scale),
-plus the same ratio's excess over 1 (being worse than interpolation costs twice).
+plus ``worse_weight`` (default 1) times the same ratio's excess over 1 (being worse than
+interpolation costs twice; ``--worse-weight`` buys fewer worse windows with accuracy).
 
 ``--hard`` instead makes the hard gate the issue compared against: 0 (the blend) where
 the context's latent novelty is above its 99th percentile on the training windows, 1
@@ -97,9 +98,10 @@ def gate_of(model, cases, weight, bias):
     return torch.sigmoid(feats @ weight + bias), feats
 
 
-def loss_of(errors, interp):
+def loss_of(errors, interp, worse_weight=1.0):
+    """The calibration loss of per-window errors ``(N,)`` against interpolation's."""
     ratio = errors / interp.clamp_min(1e-3)
-    return ratio.mean() + torch.relu(ratio - 1.0).mean()
+    return ratio.mean() + worse_weight * torch.relu(ratio - 1.0).mean()
 
 
 def summarise(model, sets, parents, weight=None, bias=None):
@@ -127,7 +129,8 @@ def summarise(model, sets, parents, weight=None, bias=None):
     return rows
 
 
-def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400, stride=10, seed=0, progress=True):
+def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400, stride=10, seed=0, progress=True,
+              worse_weight=1.0):
     """Fit the gate (see the module docstring); writes the checkpoint ``out`` with the gate
     on and returns its ``calibration`` summary."""
     t0 = time.perf_counter()
@@ -170,7 +173,7 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
             total = 0.0
             for cases in sets:
                 g, _ = gate_of(model, cases, weight, bias)
-                total = total + loss_of(gated_error(model, cases, parents, g), cases.interp) / len(sets)
+                total = total + loss_of(gated_error(model, cases, parents, g), cases.interp, worse_weight) / len(sets)
             total = total + 1e-3 * (weight ** 2).sum()
             opt.zero_grad()
             total.backward()
@@ -186,7 +189,8 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
                        weight=[round(float(x), 6) for x in weight], bias=round(float(bias.reshape(-1)[0]), 6),
                        data=os.path.basename(os.fspath(data)), splits=["holdout", "val"], lengths=list(LENGTHS),
                        holdout_kinds=list(ds.holdout_kinds), windows=int(sum(len(s) for s in sets)),
-                       history=history, per_kind=summary, seconds=round(time.perf_counter() - t0, 1))
+                       history=history, per_kind=summary, seconds=round(time.perf_counter() - t0, 1),
+                       worse_weight=float(worse_weight))
     if hard:
         calibration.update(percentile=HARD_PERCENTILE, slope=HARD_SLOPE)
     config = dict(model.config, gate=True)

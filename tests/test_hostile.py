@@ -85,6 +85,8 @@ CASES = [
     ("ops --latent 0", ["ops", "--latent", "0"], "--latent"),
     ("calibrate damaged checkpoint", ["calibrate", "{bad.pt}", "--data", "{cut-cache.npz}", "--out", "{out}/c.pt",
                                       "--quiet"], "bad.pt"),
+    ("calibrate --worse-weight -1", ["calibrate", "{bad.pt}", "--data", "{cut-cache.npz}", "--out", "{out}/c.pt",
+                                     "--worse-weight", "-1"], "--worse-weight"),
 ]
 
 
