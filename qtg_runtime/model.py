@@ -58,6 +58,9 @@ _ALIGN = 64
 # would lose the motion (and overflow towards 1e38).
 MAX_DISTANCE_CM = 1e6
 # The largest float32 below 1: the interpolation line's cosines are kept under it (_line_rows).
+# The gate's smallest divisor there: below it the model's part, g (model - line), is under float32
+# rounding, and 1 / g keeps the outputs' squares far from float32's overflow.
+_MIN_GATE = 1e-9
 _BELOW_ONE = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
 
 
@@ -681,9 +684,8 @@ class Fold(NamedTuple):
     time_scale: int
     gate_squares: np.ndarray  # (6, N): the gate's row (_squares_layout) -> the 6 mean squares, GATE_EPS included
     gate_log_weight: np.ndarray  # (6,): 0.5 gate_weight[:6], on the logs of the mean squares
-    gate_frames: np.ndarray  # (n,), per length: 1 / n, the mean over the frames
+    gate_frames: np.ndarray  # (2, 2 n), per length: [y; y^2] (2 n rows) -> their means over the frames
     gate_const: float       # per length: gate_weight[6] log(n / S) + gate_bias (the length feature)
-    gate_P: np.ndarray      # (6, n), per length: P's first 6 columns, transposed (the part the gate scales)
     line_times: np.ndarray  # (2, n), per length: [1 - s, s] with s = t / (n + 1), the slerp's angle fractions
     # what _fold_length needs
     blend_kind: str         # form.blend_matrix kind
@@ -757,29 +759,31 @@ class Workspace(NamedTuple):
     # safety gate and interpolation line, None without a gate; batch 1 drops the B axis
     # (docs/fold.md, "The safety gate"). K = 9 + 2 J: ext's rows, P's columns.
     squares: object         # (B, N): the gate's row (_squares_layout)
-    sq_frames: object       # (B, DP) view: the frames' mean of y^2
-    sq_mean: object         # (B, DP) view: the frames' mean of y
+    sq_means: object        # (2, B, DP) view: the frames' means of y and of y^2
     sq_context: object      # (B, 3, DP) view: the squared context differences
     sq_codes: object        # (B, 4 L) view: the squared centred codes
     yy_bt: object           # (B, T, DP) view of yy: y^2
     y_gate: object          # y, (T, DP) at batch 1, else (B, T, DP)
+    y_pair: object          # [y; yy]: (2 T, DP) at batch 1, else (2, B, T, DP)
+    frame_means: object     # fold.gate_frames at batch 1, else its (T,) 1 / T
     ext_diff_rows: object   # (B, 3, DP) view of ext: the context differences, padding (zeros) included
     codes: object           # (B, 4 L) view of e
     means: object           # (B, 6): the gate's mean squares
     logs: object            # (B, 6): their logs
-    gw: object              # (B, T, 1): gate times seam window
     g_col: object           # (B, 1, 1): the gate (None at batch 1, where it is a float)
-    rest_col: object        # (B, 1, 1): 1 - gate
-    PT: object              # (B, K, T): P's memory (P is its transpose): the rows below are contiguous
-    P_model: object         # (B, 6, T) view of PT: fold.gate_P times the gate
+    g_max: object           # (B, 1, 1): max(g, _MIN_GATE)
+    rest_col: object        # (B, 1, 1): (1 - g) / g
+    PT: object              # (B, K, T): P's memory (P is its transpose): the slerp's rows are contiguous
     P_angles: object        # (B, 2 J, T) view of PT: (1 - s) theta_j, s theta_j, then their sines
+    ext_pad: object         # (B, 1) view of ext: the pad one's row's 1, 1 / g with a gate
     ext_roots: object       # (B, 2, 3) view of ext rows 1, 3: the root's c2 - c1 and c1
-    ext_root: object        # (B, 2, 3) view of ext rows 7, 8: ext_roots times 1 - gate
+    ext_root: object        # (B, 2, 3) view of ext rows 7, 8: ext_roots times (1 - g) / g
     ext_quat: object        # (B, 2, J, 4) strided view of ext rows 9 ..: each end's quaternion of each joint, in its own row
     thetas: object          # (B, 2 J, 2): the slerp's angles theta_j at [j, 0] and [J + j, 1], else 0
     theta: object           # (B, 2, J) strided view of thetas' angles: arccos writes both copies at once
+    theta_a: object         # (B, J) view: one copy
     sin_theta: object       # (B, J)
-    quat_scale: object      # (B, J): (1 - gate) / sin(theta)
+    quat_scale: object      # (B, J): (1 - g) / (g sin(theta))
     quat_scale_b: object    # quat_scale shaped to multiply ext_quat: (J, 1) or (B, 1, J, 1)
 
 
@@ -867,21 +871,20 @@ def _fold(weights, cfg):
         gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_weight=frozen(w["gate_weight"]),
         gate_bias=float(w["gate_bias"][0]), code_shift=frozen(np.tile(w["code_mean"] - w["encoder.2.bias"], 4)),
         time_scale=scale, gate_squares=frozen(_gate_weights(D, L, std, w["code_std"], P_const[0])),
-        gate_log_weight=frozen(0.5 * w["gate_weight"][:6]), gate_frames=None, gate_const=None, gate_P=None,
+        gate_log_weight=frozen(0.5 * w["gate_weight"][:6]), gate_frames=None, gate_const=None,
         line_times=None,
         blend_kind=cfg["base"], window_kind=cfg.get("window", "none"))
 
 
 def _squares_layout(DP, L):
     """Where the gate's inputs lie in their row (``Workspace.squares``), as offsets
-    ``(frames, mean, context, codes, one, N)``: ``[frames, frames + DP)`` the frames'
-    mean of the squared correction ``y^2`` (without its bias ``u``), ``[mean, mean + DP)``
-    the frames' mean of ``y``, ``[context, context + 3 DP)`` the squared context
-    differences ``c1 - c0, c2 - c1, c3 - c2`` (whole padded rows), ``[codes, codes + 4 L)``
-    the squared centred codes, at ``one`` a 1 (for the constant terms), ``N`` the row's
-    padded length."""
+    ``(means, context, codes, one, N)``: ``[means, means + 2 DP)`` the frames' means of the
+    correction ``y`` (without its bias ``u``) and of ``y^2``, ``[context, context + 3 DP)``
+    the squared context differences ``c1 - c0, c2 - c1, c3 - c2`` (whole padded rows),
+    ``[codes, codes + 4 L)`` the squared centred codes, at ``one`` a 1 (for the constant
+    terms), ``N`` the row's padded length."""
     one = 5 * DP + 4 * L
-    return 0, DP, 2 * DP, 5 * DP, one, -(-(one + 1) // 16) * 16
+    return 0, 2 * DP, 5 * DP, one, -(-(one + 1) // 16) * 16
 
 
 def _gate_weights(D, L, std, code_std, u):
@@ -890,13 +893,13 @@ def _gate_weights(D, L, std, code_std, u):
     :attr:`Fold.gate_const`), each plus ``GATE_EPS``. The correction's are of ``y + u``,
     ``u`` the decoder's bias ``(DP,)``: ``mean (y + u)^2 = mean y^2 + 2 u mean y + u^2``."""
     J4, DP = D - 3, len(u)
-    frames, mean, context, codes, one, N = _squares_layout(DP, L)
+    means, context, codes, one, N = _squares_layout(DP, L)
     G = np.zeros((6, N))
     per_column = np.zeros((2, DP))
     per_column[0, 3:D] = 1.0 / J4                               # rotations of the correction
     per_column[1, :3] = 1.0 / (3.0 * std[:3] ** 2)              # root of the correction, in root-std units
-    G[:2, frames:frames + DP] = per_column
-    G[:2, mean:mean + DP] = 2.0 * u * per_column
+    G[:2, means:means + DP] = 2.0 * u * per_column
+    G[:2, means + DP:context] = per_column
     G[:2, one] = per_column @ (u * u)
     ctx = G[:, context:codes].reshape(6, 3, DP)                 # rows c1 - c0, c2 - c1, c3 - c2
     ctx[2, [0, 2], 3:D] = 1.0 / (2 * J4)                        # velocity of the rotations at both seams
@@ -931,9 +934,9 @@ def _fold_length(base, n):
 
     return base._replace(sizes=(D, L, H, G, n), N0=frozen(N0), N0t=frozen(N0.T), P=frozen(P),
                          window=None if np.all(window == 1.0) else frozen(window[:, None]),
-                         gate_frames=frozen(np.full(n, 1.0 / n)),
+                         gate_frames=frozen(np.kron(np.eye(2), np.full((1, n), 1.0 / n))),
                          gate_const=float(base.gate_weight[6]) * math.log(n / S) + base.gate_bias,
-                         gate_P=frozen(P[:, :6].T), line_times=frozen(np.stack([1.0 - s, s])))
+                         line_times=frozen(np.stack([1.0 - s, s])))
 
 
 def _workspace(fold, B):
@@ -953,7 +956,8 @@ def _workspace(fold, B):
         return _aligned(np.zeros(shape, np.float32))
 
     centred, e, x0 = zeros(B * 4, D + 1), zeros(B * 4, L), zeros(B, 3 * L + 1)
-    z, y, norm = zeros(B, T, L + 1), zeros(B * T, DP), zeros(B * T, DP)
+    z, norm = zeros(B, T, L + 1), zeros(B * T, DP)
+    y, yy = y_pair = zeros(2, B * T, DP)  # y and y^2 side by side: the gate's frame means take both at once
     K = 9 + 2 * ((D - 3) // 4) if fold.gate else 7  # with a gate, ext has the interpolation line's rows too
     ext, blend = zeros(B, K, DP), zeros(B, T, DP)
     centred[:, D] = 1.0
@@ -977,8 +981,7 @@ def _workspace(fold, B):
         q, prev = buf[k + 1], buf[k]
         steps.append(Step(s=prev[3 * G:3 * G + S] if k else None, q=q, rui=q[:3 * G], ru=q[:2 * G], r=q[:G],
                           u=q[G:2 * G], i=q[2 * G:3 * G], g=q[3 * G:4 * G], h=prev[3 * G:4 * G]))
-    yy = zeros(B * T, DP)
-    gated = _gate_workspace(fold, B, ext, y, yy, e) if fold.gate else dict(dict.fromkeys(_GATE_FIELDS), P=fold.P)
+    gated = _gate_workspace(fold, B, ext, y_pair, e) if fold.gate else dict(dict.fromkeys(_GATE_FIELDS), P=fold.P)
     return Workspace(
         centred=centred, centred_x=centred[:, :D].reshape(B, 4, D), a=zeros(B * 4, H), a_tmp=zeros(B * 4, H), e=e,
         e_next=e3[:, 1:], e_prev=e3[:, :-1], x0=x0, x0_diff=x0[:, :3 * L].reshape(B, 3, L),
@@ -989,16 +992,17 @@ def _workspace(fold, B):
         **per_batch, **gated)
 
 
-def _gate_workspace(fold, B, ext, y, yy, e):
+def _gate_workspace(fold, B, ext, y_pair, e):
     """The gate's fields of a :class:`Workspace` (batch 1 without the B axis): the gate's
-    row, and the blend product's weights ``P`` ``(B, T, K)``, with the columns ``[gate_P
-    (times g), 1, s, 1, sin((1 - s) theta_j), sin(s theta_j)]`` on ``ext``'s rows ``[c1 -
-    c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one, the root's c2 - c1 and c1, past1's
-    and target0's quaternion of each joint]`` (docs/fold.md, "The safety gate"). ``ext``
-    ``(B, K, DP)``, ``y`` and ``yy`` ``(B T, DP)``, ``e`` ``(4 B, L)`` are the workspace's."""
+    row, and the blend product's weights ``P`` ``(B, T, K)``, with the columns ``[fold.P, s,
+    1, sin((1 - s) theta_j), sin(s theta_j)]`` on ``ext``'s rows ``[c1 - c0, c2 - c1, c3 -
+    c2, c1, dec_bias, mean, pad one (1 / g), the root's c2 - c1 and c1, past1's and target0's
+    quaternion of each joint]`` (docs/fold.md, "The safety gate"). ``ext``
+    ``(B, K, DP)``, ``y_pair`` ``(2, B T, DP)`` (``y``, ``yy``), ``e`` ``(4 B, L)`` are the workspace's."""
     D, L, H, G, T = fold.sizes
     J, DP = (D - 3) // 4, fold.dec2.shape[1]
-    frames, mean, context, codes, one, N = _squares_layout(DP, L)
+    means, context, codes, one, N = _squares_layout(DP, L)
+    y, yy = y_pair
 
     def zeros(*shape):
         return _aligned(np.zeros(shape, np.float32))
@@ -1006,7 +1010,7 @@ def _gate_workspace(fold, B, ext, y, yy, e):
     squares = zeros(B, N)
     squares[:, one] = 1.0
     PT = zeros(B, 9 + 2 * J, T)
-    PT[:, 6] = 1.0                          # the pad one's row: always 1
+    PT[:, :7] = fold.P.T                    # the model's blend, bias and mean; the pad one (ext holds 1 / g there)
     PT[:, 7] = fold.line_times[1]           # the root's lerp c1 + s (c2 - c1), on rows that carry 1 - g
     PT[:, 8] = 1.0
     # ext row 9 + k J + j holds quaternion k of joint j in columns 3 + 4 j .. 3 + 4 j + 3: a view
@@ -1019,17 +1023,20 @@ def _gate_workspace(fold, B, ext, y, yy, e):
     theta = np.lib.stride_tricks.as_strided(thetas, (B, 2, J), (thetas.strides[0], J * thetas.strides[1] + thetas.strides[2],
                                                                  thetas.strides[1]))
     arrays = dict(
-        squares=squares, sq_frames=squares[:, frames:frames + DP], sq_mean=squares[:, mean:mean + DP],
-        sq_context=squares[:, context:codes].reshape(B, 3, DP), sq_codes=squares[:, codes:one],
+        squares=squares, sq_context=squares[:, context:codes].reshape(B, 3, DP), sq_codes=squares[:, codes:one],
         yy_bt=yy.reshape(B, T, DP), ext_diff_rows=ext[:, :3], codes=e.reshape(B, 4 * L), means=zeros(B, 6), logs=zeros(B, 6),
-        gw=zeros(B, T, 1), PT=PT, P_model=PT[:, :6], P_angles=PT[:, 9:], ext_roots=ext[:, 1:4:2, :3],
-        ext_root=ext[:, 7:9, :3], ext_quat=ext_quat, thetas=thetas, theta=theta, sin_theta=zeros(B, J),
+        PT=PT, P_angles=PT[:, 9:], ext_pad=ext[:, 6, DP - 1:], ext_roots=ext[:, 1:4:2, :3],
+        ext_root=ext[:, 7:9, :3], ext_quat=ext_quat, thetas=thetas, theta=theta, theta_a=theta[:, 0], sin_theta=zeros(B, J),
         quat_scale=quat_scale)
     if B == 1:
-        return dict({k: v[0] for k, v in arrays.items()}, P=PT[0].T, y_gate=y, g_col=None, rest_col=None,
+        return dict({k: v[0] for k, v in arrays.items()}, P=PT[0].T, y_gate=y, y_pair=y_pair.reshape(2 * T, DP),
+                    frame_means=fold.gate_frames,
+                    sq_means=squares[0, means:context].reshape(2, DP), g_col=None, g_max=None, rest_col=None,
                     quat_scale_b=quat_scale[0][:, None])
-    return dict(arrays, P=PT.transpose(0, 2, 1), y_gate=y.reshape(B, T, DP), g_col=zeros(B, 1, 1), rest_col=zeros(B, 1, 1),
-                quat_scale_b=quat_scale[:, None, :, None])
+    return dict(arrays, P=PT.transpose(0, 2, 1), y_gate=y.reshape(B, T, DP), y_pair=y_pair.reshape(2, B, T, DP),
+                frame_means=fold.gate_frames[0, :T],
+                sq_means=squares[:, means:context].reshape(B, 2, DP).transpose(1, 0, 2), g_col=zeros(B, 1, 1),
+                g_max=zeros(B, 1, 1), rest_col=zeros(B, 1, 1), quat_scale_b=quat_scale[:, None, :, None])
 
 
 def _aligned(a):
@@ -1075,9 +1082,9 @@ def _run_fast(f, context, ws, out, gate):
     y = dot(h1, f.dec2, ws.y)
     subtract(context[:, 1:], context[:, :-1], ws.ext_diff)
     np.copyto(ws.ext_c1, context[:, 1])
-    if f.gate:  # g (model) + (1 - g) interpolation line: y times g w here, the rest in the product below
+    if f.gate:  # g (model) + (1 - g) interpolation line, divided by g: the line's part is in the product below
         _line_rows(f, ws, context, _gate(f, ws, gate))
-    elif f.window is not None:
+    if f.window is not None:
         multiply(ws.y_bt, f.window, ws.y_bt)
     # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one] (with a gate, and the line's rows).
     if B == 1:
@@ -1101,12 +1108,11 @@ def _gate(f, ws, gate):
     else ``(B, 1, 1)``). The 6 mean squares are one product of ``gate_squares`` with the
     gate's row (:func:`_squares_layout`)."""
     multiply, y = np.multiply, ws.y_gate
+    multiply(y, y, ws.yy_bt)
     if ws.g_col is None:  # batch 1: vectors
-        np.dot(f.gate_frames, y, ws.sq_mean)
-        np.dot(f.gate_frames, multiply(y, y, ws.yy_bt), ws.sq_frames)
+        np.dot(ws.frame_means, ws.y_pair, ws.sq_means)
     else:
-        np.matmul(f.gate_frames, y, out=ws.sq_mean)
-        np.matmul(f.gate_frames, multiply(y, y, ws.yy_bt), out=ws.sq_frames)
+        np.matmul(ws.frame_means, ws.y_pair, out=ws.sq_means)
     multiply(ws.ext_diff_rows, ws.ext_diff_rows, ws.sq_context)
     codes = np.subtract(ws.codes, f.code_shift, ws.sq_codes)
     multiply(codes, codes, codes)
@@ -1128,23 +1134,25 @@ def _gate(f, ws, gate):
 
 def _line_rows(f, ws, context, g):
     """With the gate ``g`` (:func:`_gate`) the output is ``g (model) + (1 - g) line``, the
-    interpolation line of :func:`qtg_runtime.form.interpolation_line`: multiply the
-    correction ``y`` by ``g w``, and fill the call's part of the blend product (docs/fold.md,
-    "The safety gate"): ``P``'s model columns (times ``g``) and slerp weights ``sin(s
-    theta)``, ``ext``'s line rows: the root's ``c2 - c1`` and ``c1`` times ``1 - g``, each
-    quaternion times ``(1 - g) / sin(theta)``. ``context`` ``(B, 4, D)``."""
-    multiply = np.multiply
+    interpolation line of :func:`qtg_runtime.form.interpolation_line`, or as the fast path
+    makes it, that divided by ``g``: ``model + (1 - g) / g line`` (docs/fold.md, "The safety
+    gate"; the unit quaternions at the end undo any scale of a whole row). This fills the
+    call's part of the blend product: ``P``'s slerp weights ``sin(s theta)`` and ``ext``'s
+    line rows, the root's ``c2 - c1`` and ``c1`` times ``(1 - g) / g``, each quaternion
+    times ``(1 - g) / (g sin(theta))``, and ``1 / g`` in the pad one's row. ``context``
+    ``(B, 4, D)``."""
     J = (context.shape[2] - 3) // 4
     if ws.g_col is None:  # batch 1
-        rest = scale = 1.0 - g
+        ws.ext_pad[...] = scale = 1.0 / max(g, _MIN_GATE)
+        rest = quat_rest = scale - 1.0
         q = context[0, 1:3, 3:].reshape(2, J, 4)  # past1's, target0's quaternions
     else:
-        rest = np.subtract(1.0, g, ws.rest_col)
-        scale = rest[:, :, 0]
+        g = np.maximum(g, _MIN_GATE, out=ws.g_max)
+        np.divide(1.0, g[:, 0], ws.ext_pad)
+        rest = np.divide(np.subtract(1.0, g, ws.rest_col), g, ws.rest_col)
+        quat_rest = rest[:, 0]
         q = context[:, 1:3, 3:].reshape(len(context), 2, J, 4)
-    multiply(ws.y_bt, g if f.window is None else multiply(f.window, g, ws.gw), ws.y_bt)
-    multiply(f.gate_P, g, ws.P_model)
-    multiply(ws.ext_roots, rest, ws.ext_root)
+    np.multiply(ws.ext_roots, rest, ws.ext_root)
     # The slerp's angles. Model space signs target0's quaternions nearest past1's (the dot is >= 0);
     # the minimum keeps equal rotations off theta = 0, where the weights' limit is linear (as
     # form.interpolation_line takes it): at the angle of the float32 just below 1 they are that
@@ -1152,14 +1160,15 @@ def _line_rows(f, ws, context, g):
     cos = _vecdot(q[..., 0, :, :], q[..., 1, :, :])
     if _may_be_opposite(ws.means, J) and cos.min() <= -1.0:  # not model space: linear weights, as form.interpolation_line
         cos[cos <= -1.0] = 1.0
-    theta = np.arccos(np.minimum(cos, _BELOW_ONE, out=cos)[..., None, :], ws.theta)  # into both copies in thetas
+    np.minimum(cos, _BELOW_ONE, out=cos)
+    np.arccos(cos if ws.g_col is None else cos[:, None], ws.theta)  # into both copies in thetas
     if ws.g_col is None:
         angles = np.dot(ws.thetas, f.line_times, ws.P_angles)
     else:
         angles = np.matmul(ws.thetas, f.line_times, out=ws.P_angles)
     np.sin(angles, angles)
-    np.divide(scale, np.sin(theta[..., 0, :], ws.sin_theta), ws.quat_scale)
-    multiply(q, ws.quat_scale_b, ws.ext_quat)
+    np.divide(quat_rest, np.sin(ws.theta_a, ws.sin_theta), ws.quat_scale)
+    np.multiply(q, ws.quat_scale_b, ws.ext_quat)
 
 
 def _may_be_opposite(means, J):
