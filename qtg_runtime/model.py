@@ -686,7 +686,8 @@ class Fold(NamedTuple):
     gate_log_weight: np.ndarray  # (6,): 0.5 gate_weight[:6], on the logs of the mean squares
     gate_frames: np.ndarray  # (2, 2 n), per length: [y; y^2] (2 n rows) -> their means over the frames
     gate_const: float       # per length: gate_weight[6] log(n / S) + gate_bias (the length feature)
-    line_times: np.ndarray  # (2, n), per length: [1 - s, s] with s = t / (n + 1), the slerp's angle fractions
+    line_times: np.ndarray  # (2, n + 1), per length: [1 - s, s] with s = t / (n + 1), the slerp's angle fractions,
+                            # then [1, 0] (s = 0, a frame whose sines are sin(theta) and 0)
     # what _fold_length needs
     blend_kind: str         # form.blend_matrix kind
     window_kind: str
@@ -752,9 +753,10 @@ class Workspace(NamedTuple):
     ext_diff: np.ndarray    # (B, 3, D) view
     ext_c1: np.ndarray      # (B, D) view
     ext2: np.ndarray        # ext as the blend product takes it: (7, DP) or (B, 7, DP); (K, DP) or (B, K, DP) with a gate
-    P: np.ndarray           # the blend product's weights: fold.P, or with a gate the call's own (T, K) or (B, T, K)
-    blend: np.ndarray       # (B, T, DP)
-    blend_out: np.ndarray   # blend, (T, DP) at batch 1
+    P: np.ndarray           # the blend product's weights: fold.P, or with a gate the call's own (T + 1, K) or (B, T + 1, K)
+    blend: np.ndarray       # (B, T, DP); with a gate (B, T + 1, DP), the last frame unused (_gate_workspace)
+    blend_prod: np.ndarray  # blend as the product writes it, (T, DP) or (T + 1, DP) at batch 1
+    blend_out: np.ndarray   # its first T frames, (T, DP) at batch 1
     y_add: np.ndarray       # y, shaped as blend_out
     # safety gate and interpolation line, None without a gate; batch 1 drops the B axis
     # (docs/fold.md, "The safety gate"). K = 9 + 2 J: ext's rows, P's columns.
@@ -773,16 +775,15 @@ class Workspace(NamedTuple):
     g_col: object           # (B, 1, 1): the gate (None at batch 1, where it is a float)
     g_max: object           # (B, 1, 1): max(g, _MIN_GATE)
     rest_col: object        # (B, 1, 1): (1 - g) / g
-    PT: object              # (B, K, T): P's memory (P is its transpose): the slerp's rows are contiguous
-    P_angles: object        # (B, 2 J, T) view of PT: (1 - s) theta_j, s theta_j, then their sines
+    PT: object              # (B, K, T + 1): P's memory (P is its transpose): the slerp's rows are contiguous
+    P_angles: object        # (B, 2 J, T + 1) view of PT: (1 - s) theta_j, s theta_j, then their sines
     ext_pad: object         # (B, 1) view of ext: the pad one's row's 1, 1 / g with a gate
     ext_roots: object       # (B, 2, 3) view of ext rows 1, 3: the root's c2 - c1 and c1
     ext_root: object        # (B, 2, 3) view of ext rows 7, 8: ext_roots times (1 - g) / g
     ext_quat: object        # (B, 2, J, 4) strided view of ext rows 9 ..: each end's quaternion of each joint, in its own row
     thetas: object          # (B, 2 J, 2): the slerp's angles theta_j at [j, 0] and [J + j, 1], else 0
     theta: object           # (B, 2, J) strided view of thetas' angles: arccos writes both copies at once
-    theta_a: object         # (B, J) view: one copy
-    sin_theta: object       # (B, J)
+    sin_theta: object       # (B, J) view of P_angles: the sines' frame's sin(theta)
     quat_scale: object      # (B, J): (1 - g) / (g sin(theta))
     quat_scale_b: object    # quat_scale shaped to multiply ext_quat: (J, 1) or (B, 1, J, 1)
 
@@ -936,7 +937,7 @@ def _fold_length(base, n):
                          window=None if np.all(window == 1.0) else frozen(window[:, None]),
                          gate_frames=frozen(np.kron(np.eye(2), np.full((1, n), 1.0 / n))),
                          gate_const=float(base.gate_weight[6]) * math.log(n / S) + base.gate_bias,
-                         line_times=frozen(np.stack([1.0 - s, s])))
+                         line_times=frozen(np.hstack([np.stack([1.0 - s, s]), [[1.0], [0.0]]])))
 
 
 def _workspace(fold, B):
@@ -959,7 +960,7 @@ def _workspace(fold, B):
     z, norm = zeros(B, T, L + 1), zeros(B * T, DP)
     y, yy = y_pair = zeros(2, B * T, DP)  # y and y^2 side by side: the gate's frame means take both at once
     K = 9 + 2 * ((D - 3) // 4) if fold.gate else 7  # with a gate, ext has the interpolation line's rows too
-    ext, blend = zeros(B, K, DP), zeros(B, T, DP)
+    ext, blend = zeros(B, K, DP), zeros(B, T + fold.gate, DP)  # with a gate, the product has the sines' frame too
     centred[:, D] = 1.0
     x0[:, 3 * L] = 1.0
     z[:, :, L] = 1.0
@@ -971,10 +972,11 @@ def _workspace(fold, B):
         M = _aligned(fold.M)  # private: its constant row takes the call's target-velocity term
         buf = buf[..., 0]
         per_batch = dict(x0_in=x0[0], tv=x0[0, 2 * L:], tv_term=M[S - 1, :3 * G], M=M, one=_aligned(np.ones(2 * G)),
-                         e2=e3[0, 2], offsets=offsets[0], z_out=z[0, :, :L], ext2=ext[0], blend_out=blend[0], y_add=y)
+                         e2=e3[0, 2], offsets=offsets[0], z_out=z[0, :, :L], ext2=ext[0], blend_prod=blend[0], blend_out=blend[0, :T],
+                         y_add=y)
     else:
         per_batch = dict(x0_in=x0.T, tv=x0[:, 2 * L:3 * L].T, tv_term=zeros(3 * G, B), M=fold.Mt, one=1.0,
-                         e2=e3[:, 2:3], offsets=offsets, z_out=z[:, :, :L], ext2=ext, blend_out=blend,
+                         e2=e3[:, 2:3], offsets=offsets, z_out=z[:, :, :L], ext2=ext, blend_prod=blend, blend_out=blend[:, :T],
                          y_add=y.reshape(B, T, DP))
     steps = []
     for k in range(T):
@@ -994,7 +996,7 @@ def _workspace(fold, B):
 
 def _gate_workspace(fold, B, ext, y_pair, e):
     """The gate's fields of a :class:`Workspace` (batch 1 without the B axis): the gate's
-    row, and the blend product's weights ``P`` ``(B, T, K)``, with the columns ``[fold.P, s,
+    row, and the blend product's weights ``P`` ``(B, T + 1, K)``, with the columns ``[fold.P, s,
     1, sin((1 - s) theta_j), sin(s theta_j)]`` on ``ext``'s rows ``[c1 - c0, c2 - c1, c3 -
     c2, c1, dec_bias, mean, pad one (1 / g), the root's c2 - c1 and c1, past1's and target0's
     quaternion of each joint]`` (docs/fold.md, "The safety gate"). ``ext``
@@ -1009,10 +1011,12 @@ def _gate_workspace(fold, B, ext, y_pair, e):
 
     squares = zeros(B, N)
     squares[:, one] = 1.0
-    PT = zeros(B, 9 + 2 * J, T)
-    PT[:, :7] = fold.P.T                    # the model's blend, bias and mean; the pad one (ext holds 1 / g there)
-    PT[:, 7] = fold.line_times[1]           # the root's lerp c1 + s (c2 - c1), on rows that carry 1 - g
-    PT[:, 8] = 1.0
+    # T + 1 frames: the last, at s = 0 (line_times), gives the slerp's rows sin(theta) and 0; its
+    # output frame is not used.
+    PT = zeros(B, 9 + 2 * J, T + 1)
+    PT[:, :7, :T] = fold.P.T                # the model's blend, bias and mean; the pad one (ext holds 1 / g there)
+    PT[:, 7, :T] = fold.line_times[1, :T]   # the root's lerp c1 + s (c2 - c1), on rows that carry (1 - g) / g
+    PT[:, 8, :T] = 1.0
     # ext row 9 + k J + j holds quaternion k of joint j in columns 3 + 4 j .. 3 + 4 j + 3: a view
     # that steps one row and 4 columns from a joint to the next (zeros elsewhere, never written).
     quat_rows = ext[:, 9:, 3:]
@@ -1026,7 +1030,7 @@ def _gate_workspace(fold, B, ext, y_pair, e):
         squares=squares, sq_context=squares[:, context:codes].reshape(B, 3, DP), sq_codes=squares[:, codes:one],
         yy_bt=yy.reshape(B, T, DP), ext_diff_rows=ext[:, :3], codes=e.reshape(B, 4 * L), means=zeros(B, 6), logs=zeros(B, 6),
         PT=PT, P_angles=PT[:, 9:], ext_pad=ext[:, 6, DP - 1:], ext_roots=ext[:, 1:4:2, :3],
-        ext_root=ext[:, 7:9, :3], ext_quat=ext_quat, thetas=thetas, theta=theta, theta_a=theta[:, 0], sin_theta=zeros(B, J),
+        ext_root=ext[:, 7:9, :3], ext_quat=ext_quat, thetas=thetas, theta=theta, sin_theta=PT[:, 9:9 + J, T],
         quat_scale=quat_scale)
     if B == 1:
         return dict({k: v[0] for k, v in arrays.items()}, P=PT[0].T, y_gate=y, y_pair=y_pair.reshape(2 * T, DP),
@@ -1088,9 +1092,9 @@ def _run_fast(f, context, ws, out, gate):
         multiply(ws.y_bt, f.window, ws.y_bt)
     # + blend and bias: P @ [c1 - c0, c2 - c1, c3 - c2, c1, dec_bias, mean, pad one] (with a gate, and the line's rows).
     if B == 1:
-        dot(ws.P, ws.ext2, ws.blend_out)
+        dot(ws.P, ws.ext2, ws.blend_prod)
     else:
-        matmul(ws.P, ws.ext2, out=ws.blend_out)
+        matmul(ws.P, ws.ext2, out=ws.blend_prod)
     add(ws.y_add, ws.blend_out, ws.y_add)
     # Unit quaternions (the root's columns are divided by 1).
     norm = dot(multiply(y, y, ws.yy), f.quat_sum, ws.norm_j)
@@ -1167,7 +1171,7 @@ def _line_rows(f, ws, context, g):
     else:
         angles = np.matmul(ws.thetas, f.line_times, out=ws.P_angles)
     np.sin(angles, angles)
-    np.divide(quat_rest, np.sin(ws.theta_a, ws.sin_theta), ws.quat_scale)
+    np.divide(quat_rest, ws.sin_theta, ws.quat_scale)
     np.multiply(q, ws.quat_scale_b, ws.ext_quat)
 
 
