@@ -217,50 +217,43 @@ def foot_contacts(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM):
 
 
 # ----------------------------------------------------------------------------- small kernels
-# At batch 1 the cost of :func:`plant` is the number of NumPy calls; at batch 64 it is
-# NumPy's overhead on tiny trailing axes and its large temporaries. So the kernels below work on arrays
-# whose components come first (``(3, ...)`` vectors, ``(3, 3, ...)`` matrices, ``(4, ...)``
-# quaternions (w, x, y, z)) and whose long item axes come last, in few calls each.
+# At batch 1 the cost of :func:`plant` is the number of NumPy calls, and of those with
+# many short inner loops (broadcasting over several small axes); at batch 64 it is the
+# arithmetic. So the kernels below work on arrays whose components come first (``(3, ...)``
+# vectors, ``(4, ...)`` quaternions (w, x, y, z)) and whose items (legs, sequences, frames)
+# make one long last axis, and they mix components with constant matrices (one ``@``
+# does many sums of products); sums over a component axis are ``np.add.reduce``
+# (``ndarray.sum`` adds a Python layer).
 
-# Rotation matrix (row-major) and squared norm of a quaternion from its products q_i q_j.
-_QI, _QJ = np.array([[0, 1, 2, 3, 0, 0, 0, 1, 1, 2], [0, 1, 2, 3, 1, 2, 3, 2, 3, 3]])
-_QQ = np.zeros((10, 10))  # (entry, product)
-for _row, _terms in enumerate([{0: 1, 1: 1, 2: -1, 3: -1}, {7: 2, 6: -2}, {8: 2, 5: 2},
-                               {7: 2, 6: 2}, {0: 1, 1: -1, 2: 1, 3: -1}, {9: 2, 4: -2},
-                               {8: 2, 5: -2}, {9: 2, 4: 2}, {0: 1, 1: -1, 2: -1, 3: 1}, {0: 1, 1: 1, 2: 1, 3: 1}]):
-    for _p, _v in _terms.items():
-        _QQ[_row, _p] = _v
-# Hamilton product: (a * b)_k = sum_i a_i (_QMUL[i, k] @ b), each _QMUL[i, k] a signed pick.
-_QMUL = np.zeros((4, 4, 4))
+# Rotation matrix (row-major) and squared norm of a quaternion from its 16 products q_i q_j
+# (those with i < j weighted by 2, those with i > j unused).
+_QQ = np.zeros((10, 4, 4))  # (entry, i, j)
+for _row, _terms in enumerate([{(0, 0): 1, (1, 1): 1, (2, 2): -1, (3, 3): -1}, {(1, 2): 2, (0, 3): -2},
+                               {(1, 3): 2, (0, 2): 2}, {(1, 2): 2, (0, 3): 2}, {(0, 0): 1, (1, 1): -1, (2, 2): 1, (3, 3): -1},
+                               {(2, 3): 2, (0, 1): -2}, {(1, 3): 2, (0, 2): -2}, {(2, 3): 2, (0, 1): 2},
+                               {(0, 0): 1, (1, 1): -1, (2, 2): -1, (3, 3): 1}, {(0, 0): 1, (1, 1): 1, (2, 2): 1, (3, 3): 1}]):
+    for (_i, _j), _v in _terms.items():
+        _QQ[_row, _i, _j] = _v
+_QQ = _QQ.reshape(10, 16)
+# Hamilton product: (a * b)_k = sum_ij _HAM[k, 4 i + j] a_i b_j; _HAM_CONJ: conj(a) * b.
+_HAM = np.zeros((4, 4, 4))  # (k, i, j)
 for _i, (_perm, _sign) in enumerate(zip([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]],
                                         [[1, 1, 1, 1], [-1, 1, -1, 1], [-1, 1, 1, -1], [-1, -1, 1, 1]])):
-    _QMUL[_i, range(4), _perm] = _sign
-_QMUL = _QMUL.reshape(16, 4)
-_EYE = np.eye(3)
+    _HAM[range(4), _i, _perm] = _sign
+_HAM_CONJ = (_HAM * np.array([1.0, -1.0, -1.0, -1.0])[:, None]).reshape(4, 16)
+_HAM = _HAM.reshape(4, 16)
+_sum, _minimum, _dot = np.add.reduce, np.minimum.reduce, np.dot
 
 
-def _matrices(q):
-    """Rotation matrices ``(3, 3, ...)`` of quaternions ``q (4, ...)`` of any nonzero
-    norm (those of ``q / |q|``), and the squared norms ``(...)``."""
-    products = q[_QI] * q[_QJ]
-    r = (_QQ @ products.reshape(10, -1)).reshape(products.shape)
-    return (r[:9] / r[9]).reshape((3, 3) + q.shape[1:]), r[9]
+def _products(q):
+    """The products ``(16, ...)`` of quaternions ``q (4, ...)``: ``[4 i + j] = q_i q_j``."""
+    return (q[:, None] * q[None]).reshape((16,) + q.shape[1:])
 
 
-def _mul(a, b, out=None):
-    """Matrix products ``(3, 3, ...)`` of matrices ``(3, 3, ...)`` (broadcasting)."""
-    return (a[:, :, None] * b[None]).sum(axis=1, out=out)
-
-
-def _apply(m, v):
-    """Matrices ``(3, 3, ...)`` times vectors ``(3, ...)``."""
-    return (m * v[None]).sum(axis=1)
-
-
-def _qmul(a, b, out=None):
-    """Hamilton products ``(4, ...)`` of quaternions ``(4, ...)`` (same shapes)."""
-    signed = (_QMUL @ b.reshape(4, -1)).reshape((4, 4) + b.shape[1:])
-    return (a[:, None] * signed).sum(axis=0, out=out)
+def _hamilton(a, b, table=_HAM, out=None):
+    """Hamilton products ``(4, n)`` of quaternions ``a, b (4, n)`` (``table=_HAM_CONJ``:
+    ``conj(a) * b``), into ``out`` if given."""
+    return _dot(table, (a[:, None] * b[None]).reshape(16, -1), out=out)
 
 
 _NEXT, _LAST = np.array([1, 2, 0]), np.array([2, 0, 1])  # (index arrays: faster than lists)
@@ -272,35 +265,46 @@ def _cross(a, b):
 
 
 def _norm(v):
-    return np.sqrt((v * v).sum(axis=0))
+    return np.sqrt(_sum(v * v, axis=0))
 
 
 # ----------------------------------------------------------------------------- two-bone IK
 
-# Of the dot products (lab^2, lcb^2, lac^2, lat^2, ac.ab, ab.bc, ac.at): the numerators of
-# the cosines of (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing), halved where the
-# denominator has a 2, less the lat^2 terms (_LAT2).
+# The leg hip a -> knee b -> ankle c and its target t. Five angles, in this order:
+# (ac_ab_0, swing, ba_bc_0, ac_ab_1, ba_bc_1): between hip->ankle and hip->knee now and
+# after, between hip->ankle and hip->target, between knee->hip and knee->ankle now and after.
+# Of the dot products (lab^2, lcb^2, lac^2, lat^2, ac.ab, ab.bc, ac.at) and lat^2 (the
+# clamped target distance squared): the numerators of their cosines, halved where the
+# denominator has a 2.
 _DOTS = np.array([[0, 1, 2, 3, 2, 0, 2], [0, 1, 2, 3, 0, 1, 3]])  # (ab, bc, ac, at) pairs
-_COS = np.array([[0, 0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, -1, 0], [0.5, -0.5, 0, 0, 0, 0, 0],
-                 [0.5, 0.5, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 1]])
-_LAT2 = np.array([0.0, 0.0, 0.5, -0.5, 0.0])[:, None]
-# The denominators: products of (lab, lcb, lac, lat0, lat), clamped away from 0.
-_DEN = np.array([[2, 0, 0, 0, 2], [0, 1, 4, 1, 3]])
-_FRAME = np.array([2, 1, 3, 0, 2])  # of (n_hip, m_hip, n_knee, m_knee): the five rotations' axes
+_COS = np.array([[0, 0, 0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, -1, 0, 0],
+                 [0.5, -0.5, 0, 0, 0, 0, 0, 0.5], [0.5, 0.5, 0, 0, 0, 0, 0, -0.5]])
+# The denominators: products of (lab, lcb, lac, lat0, lat), clamped away from 0 (the
+# first two, lac lab and lac lat0, also scale the tests for a straight leg and no swing).
+_DEN = np.array([[2, 2, 0, 0, 0], [0, 3, 1, 4, 1]])
+_STRAIGHT = np.array([1e-4, 1e-9])[:, None]  # |ac x ab| <= 1e-4 lac lab: straight; |ac x at| <= 1e-9 lac lat0: no swing
 # The dot products and the cross products ac x ab (bend axis), ac x at (swing axis) of
-# the leg's vectors u = (ab, bc, ac, at) (flat (12, n)) as _PRODUCTS[2] @ ((_PRODUCTS[0] @ u)
-# * (_PRODUCTS[1] @ u)): rows (7 dots, then the axes (3, 2) components first).
+# the leg's vectors u = (ab, bc, ac, at) (flat (12, n)) as _SUM @ (y[:_NT] * y[_NT:]),
+# y = _PICK @ u: rows (7 dots, an empty row for lat^2, then the axes (3, 2) components
+# first). The vectors are differences of the points (a, b, c, t), so _PICK takes those.
 _TERMS = [(3 * p + i, 3 * q + i, row, 1.0) for row, (p, q) in enumerate(_DOTS.T) for i in range(3)] + [
-    (6 + i, 3 * v + j, 7 + 2 * (t % 3) + axis, 1.0 if t < 3 else -1.0) for axis, v in enumerate((0, 3))
+    (6 + i, 3 * v + j, 8 + 2 * (t % 3) + axis, 1.0 if t < 3 else -1.0) for axis, v in enumerate((0, 3))
     for t, (i, j) in enumerate([(1, 2), (2, 0), (0, 1), (2, 1), (0, 2), (1, 0)])]
-_PRODUCTS = np.zeros((3, len(_TERMS), 13))
+_NT = len(_TERMS)
+_PRODUCTS = np.zeros((3, _NT, 14))
 for _t, (_i, _j, _row, _sign) in enumerate(_TERMS):
     _PRODUCTS[0, _t, _i] = _PRODUCTS[1, _t, _j] = 1.0
     _PRODUCTS[2, _t, _row] = _sign
-_PICK_A, _PICK_B, _SUM = _PRODUCTS[0, :, :12], _PRODUCTS[1, :, :12], _PRODUCTS[2].T.copy()
-# The rotations' angles (-(hip bend + knee bend), swing, -swing, hip bend, knee bend) from
-# the five angles (ac_ab_0, ba_bc_0, ac_ab_1, ba_bc_1, swing).
-_ANGLES = np.array([[1, 1, -1, -1, 0], [0, 0, 0, 0, 1], [0, 0, 0, 0, -1], [-1, 0, 1, 0, 0], [0, -1, 0, 1, 0]], float)
+_VECTORS = np.kron(np.array([[-1, 1, 0, 0], [0, -1, 1, 0], [-1, 0, 1, 0], [-1, 0, 0, 1]]), np.eye(3))  # points -> u
+_PICK = np.concatenate([_PRODUCTS[0, :, :12], _PRODUCTS[1, :, :12]]) @ _VECTORS
+_SUM = _PRODUCTS[2].T.copy()
+# The six turns of a leg's IK, half angles from the five angles (hip bend = ac_ab_1 -
+# ac_ab_0, knee bend = ba_bc_1 - ba_bc_0) and the axis each turns about (0: the bend axis,
+# 1: the swing axis): (swing, knee bend, -(hip bend + knee bend)) then (hip bend, none, -swing).
+# The hip turns by swing * hip bend, the knee by knee bend, the ankle undoes the knee's turn.
+_HALF = 0.5 * np.array([[0, 1, 0, 0, 0], [0, 0, -1, 0, 1], [1, 0, 1, -1, -1],
+                        [-1, 0, 0, 1, 0], [0, 0, 0, 0, 0], [0, -1, 0, 0, 0]])
+_TURN_AXES = np.array([1, 0, 0, 0, 0, 1])
 
 
 def _bend_axis(ac, ab, n, forward):
@@ -316,53 +320,83 @@ def _bend_axis(ac, ab, n, forward):
     return n
 
 
-def _two_bone(u, forward, eps=1e-4):
-    """The two-bone IK of the legs ``u (4, 3, n)``: hip->knee, knee->ankle, hip->ankle and
-    hip->target vectors. Returns the rotations' angles ``(5, n)`` (-(hip bend + knee bend),
-    swing, -swing, hip bend, knee bend) and the unit bend and swing axes ``(3, 2, n)``
-    (see :func:`two_bone_ik`); ``forward () -> (3, n)`` is called where a leg is straight."""
-    flat = u.reshape(12, -1)
-    products = _SUM @ ((_PICK_A @ flat) * (_PICK_B @ flat))
-    dots, axes = products[:7], products[7:].reshape(3, 2, -1)  # axes: ac x ab (bend), ac x at (swing)
+def _two_bone(points, forward, eps=1e-4):
+    """The two-bone IK of the legs ``points (4, 3, n)``: hip, knee, ankle and target
+    positions. Returns the half angles ``(6, n)`` of the six turns (see :data:`_HALF`)
+    and the unit bend and swing axes ``(3, 2, n)`` (see :func:`two_bone_ik`);
+    ``forward () -> (3, n)`` is called where a leg is straight."""
+    y = _dot(_PICK, points.reshape(12, -1))
+    products = _dot(_SUM, y[:_NT] * y[_NT:])
+    dots, axes = products[:8], products[8:].reshape(3, 2, -1)  # axes: ac x ab (bend), ac x at (swing)
+    den = np.empty((5,) + dots.shape[1:])  # lab_, lcb_, lac_, lat0_ (clamped), lat
     lengths = np.sqrt(dots[:4])  # lab, lcb, lac, lat0
     lab, lcb, lat0 = lengths[0], lengths[1], lengths[3]
     lo = np.abs(lab - lcb) + eps
-    lat = np.minimum(np.maximum(lat0, lo), np.maximum(lab + lcb - eps, lo))
-    den = np.concatenate([np.maximum(lengths, 1e-12), lat[None]])  # lab_, lcb_, lac_, lat0_, lat
-    cos = (_COS @ dots + _LAT2 * (lat * lat)) / (den[_DEN[0]] * den[_DEN[1]])
+    lat = np.minimum(np.maximum(lat0, lo), np.maximum(lab + lcb - eps, lo), out=den[4])
+    np.maximum(lengths, 1e-12, out=den[:4])
+    np.multiply(lat, lat, out=dots[7])
+    pairs = den[_DEN]
+    scale = np.multiply(pairs[0], pairs[1], out=pairs[0])
+    cos = _dot(_COS, dots) / scale
     angles = np.arccos(np.minimum(np.maximum(cos, -1.0), 1.0))
-    angles[4] *= lat0 > eps
-    norms = _norm(axes)
-    if (norms[0] <= 1e-4 * lengths[2] * lab).any():
-        axes[:, 0] = _bend_axis(u[2], u[0], axes[:, 0], forward())
-        norms[0] = _norm(axes[:, 0])
-    axes /= np.maximum(norms, 1e-300)
-    swing_ok = norms[1] > 1e-9 * den[2] * den[3]
-    if not swing_ok.all():  # parallel (no swing) or opposite (swing pi about the bend axis)
-        axes[:, 1] = np.where(swing_ok, axes[:, 1], axes[:, 0])
-    return _ANGLES @ angles, axes
+    angles[1] *= lat0 > eps
+    norms = _norm(axes)  # (2, n)
+    degenerate = norms <= _STRAIGHT * scale[:2]
+    if degenerate.any():
+        if degenerate[0].any():
+            axes[:, 0] = _bend_axis(points[2] - points[0], points[1] - points[0], axes[:, 0], forward())
+            norms[0] = _norm(axes[:, 0])
+        axes /= np.maximum(norms, 1e-300)
+        # parallel (no swing) or opposite (swing pi about the bend axis)
+        axes[:, 1] = np.where(degenerate[1], axes[:, 0], axes[:, 1])
+    else:
+        axes /= np.maximum(norms, 1e-300)
+    return _dot(_HALF, angles), axes
 
 
-def _leg_ik(local, globals_, u, forward):
-    """:func:`leg_ik` of ``n`` legs: local ``(4, 3, n)`` unit quaternions, globals_
-    ``(2, 3, 3, n)``, u ``(4, 3, n)`` (as :func:`_two_bone`): ``(4, 3, n)``."""
-    angles, axes = _two_bone(u, forward)
-    # The axes in the hip's and the knee's frames: (n_knee, m_hip, m_knee, n_hip, n_knee).
-    frame = (globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None]).sum(axis=2)  # (joint, axis, 3, n)
-    frame = frame.reshape(4, 3, -1)[_FRAME]
-    half = 0.5 * angles
+def _turns(half, axes):
+    """Unit quaternions ``(4, 6, n)`` of the turns by half angles ``half (6, n)`` about
+    unit axes ``axes (3, 6, n)``."""
     r = np.empty((4,) + half.shape)
     np.cos(half, out=r[0])
-    np.multiply(np.sin(half), np.swapaxes(frame, 0, 1), out=r[1:])
-    # hip * swing * bend; knee * bend; the ankle undoes the knee's new global change:
-    # (hip, knee, -(bend + bend) * -swing) times (swing * bend, knee bend, ankle).
-    z = np.empty((4, 6) + half.shape[1:])
-    z[:, :2] = local[:, :2]
-    _qmul(r[:, 0:2], r[:, 2:4], out=z[:, 2:4])
-    z[:, 4] = r[:, 4]
-    z[:, 5] = local[:, 2]
-    new = _qmul(z[:, :3], z[:, 3:])
-    return new * np.copysign(1.0, (new * local).sum(axis=0))
+    np.multiply(np.sin(half), axes, out=r[1:])
+    return r
+
+
+def _leg_ik_chain(chain, local, points, forward):
+    """New local rotations ``(4, 3, n)`` of ``n`` legs' hips, knees and ankles from their
+    chains' global rotations ``chain (4, 4, n)`` (unit quaternions of the hip's parent, the
+    hip, the knee and the ankle), their local ones ``local (4, 3, n)`` (which they sign
+    nearest) and ``points (4, 3, n)`` (as :func:`_two_bone`). The turns are about axes in
+    the world, so each joint's new local rotation is its parent's global one, inverted,
+    times its turns, times its own global one: ``conj(parent) * turns * own``."""
+    half, axes = _two_bone(points, forward)
+    r = _turns(half, axes[:, _TURN_AXES])
+    n = half.shape[-1]
+    inner = _hamilton(chain[:, :3].reshape(4, -1), r[:, :3].reshape(4, -1), _HAM_CONJ)
+    outer = _hamilton(r[:, 3:].reshape(4, -1), chain[:, 1:].reshape(4, -1))
+    new = _hamilton(inner, outer).reshape(4, 3, n)
+    return new * np.copysign(1.0, _sum(new * local, axis=0))
+
+
+def _leg_ik(local, globals_, points, forward):
+    """:func:`leg_ik` of ``n`` legs: local ``(4, 3, n)`` unit quaternions, globals_
+    ``(2, 3, 3, n)``, points ``(4, 3, n)`` (as :func:`_two_bone`): ``(4, 3, n)``. The turns
+    are about the axes in the hip's and the knee's frames (:func:`_leg_ik_chain` turns about
+    those in the world)."""
+    half, axes = _two_bone(points, forward)
+    # The axes in the hip's and the knee's frames, (joint, axis, 3, n).
+    frame = _sum(globals_[:, None] * np.swapaxes(axes, 0, 1)[None, :, :, None], axis=2)
+    r = _turns(half, np.swapaxes(frame.reshape(4, 3, -1)[[1, 2, 2, 0, 0, 3]], 0, 1))  # (m, n) of the hip, then the knee's
+    # (hip * swing, knee * knee bend, -(bend + bend) * -swing) times (hip bend, 1, ankle).
+    n = half.shape[-1]
+    left, right = np.empty((4, 3, n)), np.empty((4, 3, n))
+    left[:, :2], left[:, 2] = local[:, :2], r[:, 2]
+    right[:, :2], right[:, 2] = r[:, :2], r[:, 5]
+    right = _hamilton(left.reshape(4, -1), right.reshape(4, -1))
+    left[:, :2], left[:, 2] = r[:, 3:5], local[:, 2]
+    new = _hamilton(right, left.reshape(4, -1)).reshape(4, 3, n)
+    return new * np.copysign(1.0, _sum(new * local, axis=0))
 
 
 def _soa(x, tail):
@@ -372,14 +406,9 @@ def _soa(x, tail):
     return np.moveaxis(flat, 0, -1)
 
 
-def _leg_vectors(a, b, c, target):
-    """``(4, 3, n)``: hip->knee, knee->ankle, hip->ankle, hip->target of ``(3, n)`` points."""
-    u = np.empty((4,) + a.shape)
-    np.subtract(b, a, out=u[0])
-    np.subtract(c, b, out=u[1])
-    np.subtract(c, a, out=u[2])
-    np.subtract(target, a, out=u[3])
-    return u
+def _points(a, b, c, target, shape):
+    """Points ``(..., 3)`` broadcast to ``shape + (3,)``, as ``(4, 3, n)``."""
+    return np.ascontiguousarray(_soa(np.stack([np.broadcast_to(x, shape + (3,)) for x in (a, b, c, target)], -2), (4, 3)))
 
 
 def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
@@ -396,10 +425,11 @@ def two_bone_ik(a, b, c, target, forward=np.array([0.0, 0.0, 1.0]), eps=1e-4):
     hip by ``hip_bend`` about ``bend_axis``, then by ``swing`` about ``swing_axis``.
     """
     shape = np.broadcast_shapes(*(np.shape(x) for x in (a, b, c, target, forward)))[:-1]
-    a, b, c, target, forward = (_soa(np.broadcast_to(x, shape + (3,)), (3,)) for x in (a, b, c, target, forward))
-    angles, axes = _two_bone(_leg_vectors(a, b, c, target), lambda: forward, eps)
-    angles, axes = np.moveaxis(angles, 0, -1).reshape(shape + (5,)), axes.transpose(2, 1, 0).reshape(shape + (2, 3))
-    return angles[..., 3], angles[..., 4], angles[..., 1], axes[..., 0, :], axes[..., 1, :]
+    forward = _soa(np.broadcast_to(forward, shape + (3,)), (3,))
+    half, axes = _two_bone(_points(a, b, c, target, shape), lambda: forward, eps)
+    angles = 2.0 * np.moveaxis(half, 0, -1).reshape(shape + (6,))
+    axes = axes.transpose(2, 1, 0).reshape(shape + (2, 3))
+    return angles[..., 3], angles[..., 1], angles[..., 0], axes[..., 0, :], axes[..., 1, :]
 
 
 def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
@@ -418,9 +448,9 @@ def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
     def soa(x, tail):
         return _soa(np.broadcast_to(x, shape + tail), tail)
 
-    a, b, c, target, forward = (soa(x, (3,)) for x in (a, b, c, target, forward))
     local = np.swapaxes(soa(local, (3, 4)), 0, 1)  # (4, 3, n)
-    new = _leg_ik(local, soa(globals_, (2, 3, 3)), _leg_vectors(a, b, c, target), lambda: forward)
+    forward = soa(forward, (3,))
+    new = _leg_ik(local, soa(globals_, (2, 3, 3)), _points(a, b, c, target, shape), lambda: forward)
     return np.moveaxis(new, -1, 0).swapaxes(1, 2).reshape(shape + (3, 4))
 
 
@@ -429,92 +459,96 @@ def leg_ik(local, globals_, a, b, c, target, forward=np.array([0.0, 0.0, 1.0])):
 
 @functools.lru_cache(maxsize=64)
 def _frame_index(N):
-    """``(N,)`` frame indices and ``(N,)`` fractions ``k / max(N - 1, 1)``."""
+    """Read-only arrays of ``N`` frames: their indices ``k (N,)``, the same reversed, the
+    fractions ``k / max(N - 1, 1)``, and ``(2, 1, 1, N)``: ``k + 1`` and ``1 - k``."""
     k = np.arange(N)
-    return k, k / max(N - 1, 1)
+    arrays = k, k[::-1], k / max(N - 1, 1), np.stack([k + 1, 1 - k])[:, None, None]
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
 
 
 @functools.lru_cache(maxsize=64)
-def _row_base(shape, N):
-    """``shape + (1,)``: the flat index of frame 0 of each sequence in an array of
-    ``shape + (N + 2,)`` rows, whose first and last entry per row are padding."""
-    base = np.arange(int(np.prod(shape))).reshape(shape + (1,)) * (N + 2) + 1
-    base.flags.writeable = False
-    return base
+def _row_bounds(S, B, N):
+    """``(2, 2, S, B, 1)``: in rows ``(2, S, B, N + 2)`` padded with an entry at both
+    ends, the flat index of each row's frame 0, less 1 and plus 1 (read-only)."""
+    start = np.arange(2 * S * B).reshape(2, S, B, 1) * (N + 2) + 1
+    bounds = np.stack([start - 1, start + 1])
+    bounds.flags.writeable = False
+    return bounds
+
+
+_SIGNS = np.array([-1, 1])[:, None, None, None]
 
 
 def _runs(pad):
-    """Of contact frames ``pad (..., N + 2)`` (padded with a frame out of contact at both
-    ends), per frame: the start of the run it is in or of the last before (-1: none), the
-    end of the last run before (-1), the start of the next run (N: none) and the end of
-    the run it is in or of the next (N)."""
+    """The contact runs of the frames ``pad (S, B, N + 2)`` (contact frames, padded with a
+    frame out of contact at both ends): ``(2, S, B, N)``, per frame, in a run its first
+    and its last frame; between runs the frame after the end of the run before (0: none)
+    and the frame before the start of the run after (N - 1: none)."""
     N = pad.shape[-1] - 2
-    k, _ = _frame_index(N)
-    c = pad[..., 1:-1]
-    flags = np.empty((2,) + c.shape, bool)  # run starts, run ends
-    np.greater(c, pad[..., :-2], out=flags[0])
-    np.greater(c, pad[..., 2:], out=flags[1])
-    start, prev_end = np.maximum.accumulate(np.where(flags, k, -1), axis=-1)
-    next_start, end = np.minimum.accumulate(np.where(flags, k, N)[..., ::-1], axis=-1)[..., ::-1]
-    return start, prev_end, next_start, end
+    k, back = _frame_index(N)[:2]
+    change = pad[..., 1:] != pad[..., :-1]  # (S, B, N + 1): [k]: frame k differs from frame k - 1
+    ends = np.empty((2,) + pad.shape[:-1] + (N,), np.intp)
+    np.maximum.accumulate(np.where(change[..., :-1], k, 0), axis=-1, out=ends[0])
+    np.minimum.accumulate(np.where(change[..., :0:-1], back, N - 1), axis=-1, out=ends[1, ..., ::-1])
+    return ends
 
 
 def _pins(foot, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes, pin):
-    """:func:`pin_offsets` with components first and frames last: foot ``(2, 3, S, B, N)``
-    (ankle, toe), floor ``(2, S, B)``, toes ``(S,)`` or None: ``(3, S, B, N)``, or None
-    when no foot is planted anywhere."""
-    N = foot.shape[-1]
+    """:func:`pin_offsets` of ``S`` legs of ``B`` sequences: foot ``(2, 3, S, B, N)``
+    (ankle and toe positions, frames last), floor ``(2, S, B)``, toes ``(S,)`` or None:
+    the horizontal (x, z) displacements ``(2, S, B, N)``, or None when no foot is
+    planted anywhere."""
+    S, B, N = foot.shape[2:]
     low = foot[:, 1] < (floor + height_cm)[..., None]  # (2, S, B, N)
-    step = foot[..., 1:] - foot[..., :-1]
-    planted = low[..., 1:] & low[..., :-1] & (np.hypot(step[:, 0], step[:, 2]) < speed_cm)
+    xz = foot[:, ::2]
+    step = xz[..., 1:] - xz[..., :-1]  # (2, 2, S, B, N - 1): the ankle's and the toe's x and z
+    planted = low[..., 1:] & low[..., :-1]
+    planted &= np.hypot(step[:, 0], step[:, 1]) < speed_cm
     if toes is not None:
         planted[1] &= toes[:, None, None]
     if not planted.any():
         return None
     # The anchor's horizontal motion over planted steps (the ankle's, else the toe's), summed.
-    moved = np.where(planted[0], step[0], np.where(planted[1], step[1], 0.0))  # (3, S, B, N - 1)
-    moved[1] = 0.0
-    total = np.zeros(moved.shape[:-1] + (N,))
-    np.cumsum(moved, axis=-1, out=total[..., 1:])
-    # Contact frames, padded with a frame out of contact at both ends; run starts and ends.
-    pad = np.zeros(planted.shape[1:-1] + (N + 2,), bool)
-    contact = planted[0] | planted[1]
-    pad[..., 1:N] = contact
-    pad[..., 2:N + 1] |= contact
-    c = pad[..., 1:-1]
-    start, prev_end, next_start, end = _runs(pad)
-    # Per-frame values gathered from rows (3, S, B, N + 2) padded with zeros.
-    rows = np.zeros(total.shape[:-1] + (N + 2,))
-    flat = rows.reshape(3, -1)
-    base = _row_base(c.shape[:-1], N)
+    moved = np.where(planted[0], step[0], step[1] * planted[1])  # (2, S, B, N - 1)
+    total = np.zeros((2, S, B, N))
+    np.add.accumulate(moved, axis=-1, out=total[..., 1:])
+    # Contact frames (those a planted step starts or ends at), padded with a frame out of
+    # contact at both ends, and their runs.
+    steps = np.zeros((S, B, N + 1), bool)  # the planted steps, padded with one not planted at both ends
+    np.logical_or(planted[0], planted[1], out=steps[..., 1:N])
+    pad = np.zeros((S, B, N + 2), bool)
+    c = np.logical_or(steps[..., :-1], steps[..., 1:], out=pad[..., 1:-1])
+    ends = _runs(pad)
+    first, last = ends
+    size = last - first + 1  # in a run: its length; between runs: the frames between
+    # Per-frame values gathered from rows (2, S, B, N + 2) padded with zeros: at frames
+    # first - 1 and last + 1 (between runs: the end of the run before, the start of the next).
+    rows = np.zeros((2, S, B, N + 2))
+    flat = rows.reshape(-1)
+    at = ends[:, None] + _row_bounds(S, B, N)  # (2, 2, S, B, N)
     if pin == "mean":  # a free run pinned at the anchor's mean position over the run
-        np.cumsum(np.where(c, total, 0.0), axis=-1, out=rows[..., 1:-1])
-        anchor = (flat[:, end + base] - flat[:, start + (base - 1)]) / (end - start + 1)
+        np.add.accumulate(np.where(c, total, 0.0), axis=-1, out=rows[..., 1:-1])
+        anchor = (flat[at[1] - 1] - flat[at[0]]) / size
     else:  # where it touched down
         rows[..., 1:-1] = total
-        anchor = flat[:, start + base]
+        anchor = flat[at[0] + 1]
+    # A fixed end: in a run, one reaching it; between runs, no run on that side.
+    at_end = last == N - 1 if fixed_end else False
+    at_start = first == 0 if fixed_start else False
     if fixed_start or fixed_end:
         # Runs reaching a fixed end are pinned where that frame has the foot (total is 0
         # at frame 0); one reaching both moves as the context does, evenly over the run.
-        _, frac = _frame_index(N)
-        reach = end == N - 1 if fixed_end else False
-        held = start == 0 if fixed_start else False
-        weight = np.where(reach, np.where(held, frac, 1.0), 0.0)
-        anchor = np.where(reach | held, total[..., -1:] * weight, anchor)
-    in_run = anchor - total
-    # Outside runs: the neighbouring runs' end and start displacements fade out and in,
+        weight = np.where(at_end, np.where(at_start, _frame_index(N)[2], 1.0), 0.0)
+        anchor = np.where(at_end | at_start, total[..., -1:] * weight, anchor)
+    in_run = np.subtract(anchor, total, out=rows[..., 1:-1])
+    # Between runs: the neighbouring runs' end and start displacements fade out and in,
     # over blend + 1 frames or the room there is (a fixed end counts as a run).
-    rows[..., 1:-1] = in_run
-    k, _ = _frame_index(N)
-    room = next_start - prev_end
-    if fixed_end:
-        room -= next_start == N
-    if fixed_start:
-        room -= prev_end < 0
-    length = np.maximum(np.minimum(room, blend + 1), 1)
-    fade_out = np.maximum(length - (k - prev_end), 0) / length
-    fade_in = np.maximum(length - (next_start - k), 0) / length
-    out = flat[:, prev_end + base] * fade_out + flat[:, next_start + base] * fade_in
+    length = np.maximum(np.minimum(size + 1 - at_end - at_start, blend + 1), 1)
+    far = ends * _SIGNS + _frame_index(N)[3]  # (2, S, B, N): frames from the run before, to the next
+    fades = np.maximum(length - far, 0) / length
+    out = _sum(flat[at] * fades[:, None], axis=0)
     return np.where(c, in_run, out)
 
 
@@ -552,7 +586,10 @@ def pin_offsets(foot_pos, floor=None, height_cm=HEIGHT_CM, speed_cm=SPEED_CM, bl
     if toes is not None:
         toes = np.asarray(toes, bool)
     d = _pins(f, floor, height_cm, speed_cm, blend, fixed_start, fixed_end, toes, pin) if N > 1 else None
-    return np.zeros(lead + (N, S, 3)) if d is None else d.transpose(2, 3, 1, 0).reshape(lead + (N, S, 3))
+    out = np.zeros((f.shape[3], N, S, 3))
+    if d is not None:
+        out[..., ::2] = d.transpose(2, 3, 1, 0)
+    return out.reshape(lead + (N, S, 3))
 
 
 # ----------------------------------------------------------------------------- the clean-up
@@ -563,14 +600,18 @@ class FootRig(NamedTuple):
 
     The legs' ancestors shared by both (the trunk: the root, ...) and each leg's own
     chain down to the ankle, padded at its top with identity joints to a common length
-    ``L``; the last three levels are the hip, the knee and the ankle."""
+    ``L``: ``D = U + L`` levels from the root, the last three the hip, the knee and the
+    ankle."""
 
     feet: Feet
     num_joints: int
+    trunk: int  # U
     joints: np.ndarray  # (U + L * S,): the trunk's U joints, then level by level the legs' chains
-    trunk_offsets: np.ndarray  # (U - 1, 3, 1, 1): the offsets of the trunk's joints below the root
-    leg_offsets: np.ndarray  # (L + 1, 3, S, 1, 1): per level the legs' joints' offsets, then the toes' (0: none)
-    pad: object  # (L, S, 1, 1) bool where a chain is padded, or None
+    pad: object  # (L, S, 1) bool where a chain is padded, or None
+    turns: np.ndarray  # (D, S, 3, 16): per level, from its global rotation's products (_products), the offset
+    #                    of the level below turned by it (at the ankle: the toe's; 0 where there is none)
+    leg_joints: np.ndarray  # (3, S): the legs' hips, knees and ankles (the last 3 * S of joints)
+    key: tuple  # (joints, leg_joints) as tuples: the rig in :func:`_layout`'s cache
 
 
 def _ancestors(parents, j):
@@ -603,50 +644,54 @@ def prepare(offsets, parents, feet):
     while all(len(c) > U + 3 and c[U] == chains[0][U] for c in chains):
         U += 1
     trunk, legs = chains[0][:U], [c[U:] for c in chains]
-    L = max(map(len, legs))
+    L, S = max(map(len, legs)), len(legs)
     pad = np.array([[i < L - len(c) for c in legs] for i in range(L)])  # (L, S)
-    levels, steps = [], []  # per level the legs' joints (the root where padded) and offsets
+    levels = []  # per level the legs' joints (the root where padded)
     for i in range(L):
         levels += [trunk[0] if pad[i, s] else c[i - (L - len(c))] for s, c in enumerate(legs)]
-        steps.append([np.zeros(3) if pad[i, s] else offsets[levels[-len(legs) + s]] for s in range(len(legs))])
-    steps.append([offsets[leg.toe] if leg.toe >= 0 else np.zeros(3) for leg in feet])
-    return FootRig(Feet(*feet), len(parents), np.array(trunk + levels), offsets[trunk[1:]].reshape(-1, 3, 1, 1),
-                   np.swapaxes(np.array(steps), 1, 2)[..., None, None].copy(),
-                   pad[:, :, None, None] if pad.any() else None)
+    # Per chain level (the trunk's, then the legs') and leg, the offset of the level below
+    # (0 for a padding level), at the ankle the toe's (0: none).
+    step = [[offsets[j]] * S for j in trunk[1:]] + [[np.zeros(3) if pad[i, s] else offsets[levels[i * S + s]]
+                                                     for s in range(S)] for i in range(L)]
+    below = step + [[offsets[leg.toe] if leg.toe >= 0 else np.zeros(3) for leg in feet]]
+    turns = np.einsum("ijp,dsj->dsip", _QQ[:9].reshape(3, 3, 16), np.array(below))
+    joints, leg_joints = np.array(trunk + levels), np.array(levels[-3 * S:]).reshape(3, S)
+    pad = pad[:, :, None] if pad.any() else None
+    for a in (joints, leg_joints, turns) + ((pad,) if pad is not None else ()):
+        a.flags.writeable = False
+    return FootRig(Feet(*feet), len(parents), U, joints, pad, turns, leg_joints,
+                   (tuple(joints.tolist()), tuple(leg_joints.ravel().tolist())))
 
 
-def _leg_fk(rig, root, q):
-    """Forward kinematics of the legs from root positions ``root (3, B, F)`` and the
-    rig's joints' quaternions ``q (4, U + L * S, B, F)``: the hip's and the knee's
-    global matrices ``(2, 3, 3, S, B, F)``, the positions ``(4, 3, S, B, F)`` of hip,
-    knee, ankle and toe, the root's global matrices ``(3, 3, B, F)`` and the squared
-    norms ``(U + L * S, B, F)`` of ``q``."""
-    m, norm2 = _matrices(q)
-    U, L, S = len(rig.trunk_offsets) + 1, len(rig.leg_offsets) - 1, rig.leg_offsets.shape[2]
-    g, pos = m[:, :, 0], root
-    for i in range(1, U):  # down the trunk
-        pos = pos + _apply(g, rig.trunk_offsets[i - 1])
-        g = _mul(g, m[:, :, i])
-    g, pos = g[:, :, None], pos[:, None]  # both legs, level by level
-    legs = m[:, :, U:].reshape((3, 3, L, S) + q.shape[2:])
-    if rig.pad is not None:
-        legs = np.where(rig.pad, _EYE[:, :, None, None, None, None], legs)
-    globals_ = np.empty((2, 3, 3, S) + q.shape[2:])
-    positions = np.empty((4, 3, S) + q.shape[2:])
-    for i in range(L):
-        at = i - (L - 3)  # 0, 1, 2 at the hip, knee, ankle
-        pos = np.add(pos, _apply(g, rig.leg_offsets[i]), out=positions[at] if at >= 0 else None)
-        if i < L - 1:
-            g = _mul(g, legs[:, :, i], out=globals_[at] if at >= 0 else None)
-    # The toe: the ankle's rotation only turns its offset (no ankle matrix needed).
-    np.add(pos, _apply(g, _apply(legs[:, :, L - 1], rig.leg_offsets[L])), out=positions[3])
-    return globals_, positions, m[:, :, 0], norm2
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])[:, None, None]
 
 
-def _window(root, rot, context, joints, J):
-    """The whole window (past, transition, target frames), components first: root
-    positions ``(3, B, F)``, the quaternions ``(4, len(joints), B, F)`` of ``joints``,
-    and the numbers of past and target frames."""
+def _chain_fk(rig, root, q):
+    """Forward kinematics of the legs' chains from root positions ``root (3, n)`` and the
+    rig's joints' unit quaternions ``q (4, U + L * S, n)``: the chains' global rotations
+    ``(D, 4, S, n)`` and the positions ``(D, 3, S, n)`` of their levels below the root
+    and of the toes (..., the hip, the knee, the ankle, the toe)."""
+    D, S = rig.turns.shape[:2]
+    U, n = rig.trunk, q.shape[2]
+    g = np.empty((D, 4, S, n))
+    g[0] = q[:, :1]
+    for i in range(1, D):  # down the trunk, then both legs level by level
+        b = q[:, i:i + 1] if i < U else q[:, U + (i - U) * S:U + (i - U + 1) * S]
+        if i >= U and rig.pad is not None:
+            b = np.where(rig.pad[i - U], _IDENTITY, b)
+        _hamilton(g[i - 1], b, out=g[i].reshape(4, -1))
+    turned = np.matmul(rig.turns, (g[:, :, None] * g[:, None]).reshape(D, 16, S, n).transpose(0, 2, 1, 3))
+    np.add.accumulate(turned, axis=0, out=turned)  # (D, S, 3, n)
+    pos = np.empty((D, 3, S, n))
+    np.add(turned, root, out=pos.transpose(0, 2, 1, 3))
+    return g, pos
+
+
+def _window(root, rot, context, rig, J):
+    """The whole window (past, transition, target frames) of ``B`` sequences of ``F``
+    frames, components first: the root positions ``(3, B * F)``, the quaternions
+    ``(4, len(rig.joints), B * F)`` of the rig's joints, the output's indices of
+    :func:`_layout`, and the numbers of past and target frames."""
     lead = rot.shape[:-3]
     if context is None:
         roots, rots, P, K = [root], [rot], 0, 0
@@ -661,10 +706,45 @@ def _window(root, rot, context, joints, J):
             if a.shape != lead + tail:
                 raise ValueError(f"plant context {name}: expected shape {lead + tail}, got {a.shape}")
         roots, rots = [pr, root, tr], [pq, rot, tq]
-    R = np.concatenate(roots, axis=-2, dtype=np.float64)
-    q = np.concatenate([r[..., joints, :] for r in rots], axis=-3, dtype=np.float64)
-    R, q = R.reshape((-1,) + R.shape[-2:]), q.reshape((-1,) + q.shape[-3:])
-    return R.transpose(2, 0, 1), np.ascontiguousarray(q.transpose(3, 2, 0, 1)), P, K
+    B = rot.size // (rot.shape[-3] * J * 4)
+    flat = np.concatenate([a.reshape(-1) for a in rots + roots], dtype=np.float64)
+    take_q, take_root, put = _layout(rig, J, B, P, rot.shape[-3], K)
+    return flat[take_root], flat[take_q], put, P, K
+
+
+def _layout(rig, J, B, P, T, K):
+    """Flat indices of :func:`plant`'s windows of ``B`` sequences of ``P + T + K`` frames:
+    ``(4, len(rig.joints), B * F)`` and ``(3, B * F)``, where :func:`_window` finds the
+    rig's joints' quaternions and the root positions in the concatenation of the flattened
+    rotations and root positions (past, transition, target); and ``(4, 3, S * B * F)``,
+    where the legs' hips', knees' and ankles' quaternions of each (leg, sequence, frame)
+    go in the flattened result ``(B, T, J, 4)`` (frames of the transition only).
+    Small windows' indices are kept (read-only), larger ones made each time."""
+    key = rig.key + (J, B, P, T, K)
+    return _small_layout(*key) if B * (P + T + K) <= 512 else _small_layout.__wrapped__(*key)
+
+
+@functools.lru_cache(maxsize=32)
+def _small_layout(joints, leg_joints, J, B, P, T, K):
+    F, starts, at = P + T + K, [], 0
+    for frames, width in ((P, J * 4), (T, J * 4), (K, J * 4), (P, 3), (T, 3), (K, 3)):
+        starts.append(at)
+        at += B * frames * width
+    f = np.arange(F)
+    part = np.searchsorted([P, P + T], f, side="right")  # 0 past, 1 transition, 2 target
+    local = f - np.array([0, P, P + T])[part]
+    frames = np.array([P, T, K])[part]
+    b = np.arange(B)[:, None]
+    row_q = np.array(starts)[part] + (b * frames + local) * J * 4  # (B, F): the frame's first rotation entry
+    row_r = np.array(starts)[part + 3] + (b * frames + local) * 3
+    take_q = row_q.reshape(1, 1, -1) + (np.asarray(joints)[None, :, None] * 4 + np.arange(4)[:, None, None])
+    take_r = row_r.reshape(1, -1) + np.arange(3)[:, None]
+    legs = np.asarray(leg_joints).reshape(3, -1)  # (3, S)
+    out_row = np.clip(b * T + f - P, 0, B * T - 1) * J  # (B, F): the output's frame (clipped at the context)
+    put = ((out_row[None, None] + legs[..., None, None]) * 4).reshape(1, 3, -1) + np.arange(4)[:, None, None]
+    for a in (take_q, take_r, put):
+        a.flags.writeable = False
+    return take_q, take_r, put
 
 
 def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm=HEIGHT_CM,
@@ -706,37 +786,41 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     if rig.num_joints != J:
         raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
-    R, q, P, K = _window(root, rot, context, rig.joints, J)
+    R, original, put, P, K = _window(root, rot, context, rig, J)
+    q = original
     if not np.abs(q).max() < 1e150:  # quaternions of any scale: keep their squares finite
-        q /= np.abs(q).max(axis=0)
-    B, F = q.shape[2:]
-    globals_, positions, root_matrix, norm2 = _leg_fk(rig, R, q)
-    S = positions.shape[2]
-    foot = positions[2:]  # (2, 3, S, B, F): ankle, toe
+        q = q / np.abs(q).max(axis=0)
+    unit = q / np.sqrt(_sum(q * q, axis=0))
+    g, pos = _chain_fk(rig, R, unit)
+    D, S = rig.turns.shape[:2]
+    F = P + T + K
+    B, n = R.shape[1] // F, R.shape[1]
+    foot = pos[D - 2:].reshape(2, 3, S, B, F)  # ankle, toe
     if floor is None:
-        floor = foot[:, 1].min(axis=-1)
+        floor = _minimum(foot[:, 1], axis=-1)
     else:
         floor = np.broadcast_to(np.asarray(floor, np.float64), lead + (S, 2)).reshape(B, S, 2).transpose(2, 1, 0)
     # The inner frames: the last past frame, the transition, the first target frame.
     lo, hi = max(P - 1, 0), P + T + (1 if K else 0)
-    d = _pins(foot[..., lo:hi], floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None
+    d = _pins(np.ascontiguousarray(foot[..., lo:hi]), floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None
     if d is None:
         return out_root, out_rot
-    # The displacements of the transition's frames, (3, S, B, F) as the legs.
-    n = S * B * F
-    shift = np.zeros((3, S, B, F))
-    shift[..., P:P + T] = d[..., P - lo:P - lo + T]
-    moved = np.flatnonzero(shift.any(axis=0))  # the (leg, sequence, frame) items to move
+    # The leg IK of the (leg, sequence, frame) items that move, to the ankles' targets.
+    moved = np.flatnonzero((d[0] != 0.0) | (d[1] != 0.0))  # of the inner frames (S, B, N)
     if not len(moved):
         return out_root, out_rot
-    # The leg IK of those, all at once.
-    legs = q[:, -3 * S:].reshape(4, 3, n)  # hip, knee, ankle
-    local = legs[..., moved] / np.sqrt(norm2[-3 * S:].reshape(3, n)[:, moved])
-    a, b, c = positions[:3].reshape(3, 3, n)[..., moved]
-    u = _leg_vectors(a, b, c, c + shift.reshape(3, n)[:, moved])
-    new = legs.copy()
-    new[..., moved] = _leg_ik(local, globals_.reshape(2, 3, 3, n)[..., moved], u,
-                              lambda: np.broadcast_to(root_matrix[:, 2, None], (3, S, B, F)).reshape(3, n)[:, moved])
-    new = new.reshape(4, 3 * S, B, F)[..., P:P + T]
-    out_rot.reshape((B, T, J, 4))[:, :, rig.joints[-3 * S:]] = new.transpose(2, 3, 1, 0)
+    rows, frame = np.divmod(moved, hi - lo)
+    items = rows * F + frame + lo  # of the window's (S, B, F)
+    points = np.empty((4, 3, len(items)))  # hip, knee, ankle, target
+    np.take(pos[D - 4:D - 1].reshape(3, 3, -1), items, axis=-1, out=points[:3])
+    np.add(points[2, ::2], d.reshape(2, -1)[:, moved], out=points[3, ::2])
+    points[3, 1] = points[2, 1]
+    chain = g[D - 4:].transpose(1, 0, 2, 3).reshape(4, 4, -1)[..., items]
+    local = unit[:, -3 * S:].reshape(4, 3, -1)[..., items]
+
+    def forward():  # the root's z axis (its facing), where a leg is straight
+        return _dot(_QQ[[2, 5, 8]], _products(unit[:, 0, items % n]))
+
+    new = _leg_ik_chain(chain, local, points, forward)
+    out_rot.reshape(-1)[put[..., items]] = new
     return out_root, out_rot

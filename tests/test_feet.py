@@ -461,7 +461,9 @@ def test_plant_equals_the_previous_version(sample_clips, model, legs, reference,
             assert np.abs(want - rot).max() > 0.05  # the clean-up did something
             np.testing.assert_array_equal(got_root, want_root)
             np.testing.assert_allclose(got, want, atol=1e-7)  # arccos near 1 amplifies rounding
-            assert np.array_equal(got == rot, want == rot)  # the same entries untouched
+            # The same joints and frames untouched (a moved quaternion's exact zeros may come
+            # out as rounding noise in one version and exactly zero in the other).
+            assert np.array_equal((got == rot).all(-1), (want == rot).all(-1))
     # One window at a time (batch 1, float32) as the model calls it.
     for i in (0, len(R) // 2):
         ctx = tuple(a[i] for a in past + target)
@@ -514,7 +516,7 @@ def test_plant_on_an_uneven_rig_equals_the_previous_version(reference):
     assert legs == feet.Feet(feet.Leg(2, 3, 4, 5), feet.Leg(7, 8, 9, -1))
     rig = feet.prepare(np.zeros((11, 3)), parents, legs)
     # The trunk (Root, Pelvis), then level by level (left, right): the left chain is padded.
-    assert rig.joints.tolist() == [0, 1, 0, 6, 2, 7, 3, 8, 4, 9] and rig.pad[:, :, 0, 0].tolist() == [
+    assert rig.joints.tolist() == [0, 1, 0, 6, 2, 7, 3, 8, 4, 9] and rig.pad[:, :, 0].tolist() == [
         [True, False], [False, False], [False, False], [False, False]]
     offsets = np.array([[0, 0, 0], [0, 2.0, 0], [9.0, -3, 0], [0, -40.0, 2], [0, -42.0, -2], [0, -4.0, 12],
                         [-4.0, -1, 0], [-5.0, -2, 0], [0, -40.0, 2], [0, -42.0, -2], [0, 10.0, 0]])
@@ -539,7 +541,10 @@ def test_prepare(model, legs):
     rig = feet.prepare(model.offsets, model.parents, legs)
     assert rig.feet == legs and rig.num_joints == model.num_joints and rig.pad is None
     assert rig.joints.tolist() == [0, 13, 17, 14, 18, 15, 19]  # the root, then (hips, knees, ankles)
-    np.testing.assert_array_equal(rig.leg_offsets[-1, :, :, 0, 0].T, model.offsets[[16, 20]])  # the toes
+    assert rig.trunk == 1 and rig.leg_joints.tolist() == [[13, 17], [14, 18], [15, 19]]
+    # Each level turns the offset of the one below it (the ankle: the toe's); at rest, unturned.
+    rest = feet._products(np.array([1.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(rig.turns @ rest, model.offsets[[[13, 17], [14, 18], [15, 19], [16, 20]]])
     assert feet.prepare(model.offsets, model.parents, rig) is rig and feet.prepare(model.offsets, model.parents,
                                                                                      None) is None
     with pytest.raises(ValueError, match=r"offsets \(21, 3\)"):
