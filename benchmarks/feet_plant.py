@@ -2,14 +2,15 @@
 :func:`qtg_runtime.feet.plant`, against the ground truth, and the time of ``plant``.
 
     .venv/bin/python benchmarks/feet_plant.py /tmp/data/loco/bandai-namco-2-locomotion --every 10
+    .venv/bin/python benchmarks/feet_plant.py qtg_runtime/data/sample --every 1 --reference
 
 Windows of 2 + 30 + 2 frames every ``--stride`` frames of every ``--every``-th clip
-(30 fps). Foot skate as ``qtg evaluate`` measures it (metrics.foot_skate_cm over the
-last past frame and the transition, floors from the ground truth); MPJPE over the
-transition's frames. Then the time of one ``plant`` call at each ``--batch`` size
-(median and min over ``--repeat`` rounds, of the thread's CPU time and of the wall
-clock; the rig prepared once, as the model does); ``--reference`` also times the
-previous implementation (tests/feet_reference.py).
+(``.bvh`` or ``.bvh.gz``, 30 fps). Foot skate as ``qtg evaluate`` measures it
+(metrics.foot_skate_cm over the last past frame and the transition, floors from the
+ground truth); MPJPE over the transition's frames. Then the time of one ``plant`` call
+at each ``--batch`` size (median and min over ``--repeat`` rounds, of the thread's CPU
+time and of the wall clock; the rig prepared once, as the model does); ``--reference``
+also times the previous implementation (tests/feet_reference.py).
 """
 
 import argparse
@@ -49,7 +50,7 @@ def windows(paths, names, T, stride):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("source", type=Path, help="folder of .bvh clips")
+    ap.add_argument("source", type=Path, help="folder of .bvh or .bvh.gz clips")
     ap.add_argument("--every", type=int, default=10, help="take every N-th clip (default 10)")
     ap.add_argument("--stride", type=int, default=15, help="frames between windows (default 15)")
     ap.add_argument("--pin", choices=("mean", "start"), default="mean")
@@ -61,9 +62,9 @@ def main(argv=None):
         ap.error(f"--batch and --repeat: expected numbers >= 1, got {args.batch} and {args.repeat}")
     model = qtg_runtime.load_model()
     legs = feet.find_feet(model.joint_names, model.parents)
-    paths = sorted(args.source.glob("*.bvh"))[::args.every]
+    paths = sorted(list(args.source.glob("*.bvh")) + list(args.source.glob("*.bvh.gz")))[::args.every]
     if not paths:
-        sys.exit(f"{args.source}: no .bvh clips")
+        sys.exit(f"{args.source}: no .bvh or .bvh.gz clips")
     T = model.transition_length
     R, Q = windows(paths, model.joint_names, T, args.stride)
     past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])

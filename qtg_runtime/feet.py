@@ -21,12 +21,17 @@ A caller that plants many transitions of one rig computes the rig's constants on
     root, rot = feet.plant(root, rot, offsets, parents, rig, context=(past_root, past_rot,
                                                                       target_root, target_rot))
 
-``plant`` runs the legs' forward kinematics only (from the root, both legs stacked),
-labels the contacts of both feet in one pass, finds the contact runs with running
-maxima and minima of frame indices, and solves the IK of every leg and frame that
-moves in one set of array operations; with no foot planted it stops after the
-contacts. tests/feet_reference.py keeps the previous implementation, which gives
-the same frames two to three times as slowly (benchmarks/feet_plant.py --reference).
+``plant`` works on the legs' chains from the root only: their global rotations as unit
+quaternions (Hamilton products down the chains, both legs stacked) and the joints'
+positions from those rotations; it labels the contacts of both feet in one pass, finds
+the contact runs with running maxima of frame indices, and solves the IK of only the
+(leg, sequence, frame) items that move, in one set of array operations, its turns
+composed in world space (no joint frames needed); with no foot planted it stops after
+the contacts. At batch 1 its cost is the number and kind of NumPy calls, so the arrays
+keep the items on one long contiguous last axis and constant matrices mix their
+components. tests/feet_reference.py keeps an earlier implementation, which gives the
+same frames (to rounding) about three times as slowly (benchmarks/feet_plant.py
+--reference).
 
 Frames are ``root (..., F, 3)`` root positions (cm, Y up) and ``rot (..., F, J, 4)``
 quaternions (w, x, y, z), the root's global and the others local to their parent,
