@@ -506,6 +506,27 @@ def test_leg_ik_equals_the_previous_version(reference):
         np.testing.assert_allclose(got, want, atol=1e-7)
 
 
+def test_plant_ik_turns_in_the_world_as_leg_ik_does_in_the_joints_frames():
+    """plant's IK composes the turns with the chain's global rotations (conj(parent) * turns
+    * own); leg_ik turns about axes in the hip's and knee's frames: the same rotations, and
+    straight legs (which bend towards the root's facing) too."""
+    rng = np.random.default_rng(11)
+    rot = quat.normalize(rng.normal(size=(300, 5, 4)))
+    parents, offsets = _leg_skeleton()
+    local = np.broadcast_to(offsets, rot.shape[:-1] + (3,)).copy()
+    g_rot, g_pos = skeleton.forward_kinematics(rot, local, parents)
+    g_pos[:20, 2] = (g_pos[:20, 1] + g_pos[:20, 3]) / 2  # straight legs (both versions take the same points)
+    target = g_pos[:, 3] + rng.normal(0, 6, (300, 3)) * [1.0, 0.0, 1.0]
+    forward = quat.rotate(g_rot[:, 0], np.array([0.0, 0.0, 1.0]))
+    want = feet.leg_ik(rot[:, 1:4], quat.to_matrix(g_rot[:, 1:3]), g_pos[:, 1], g_pos[:, 2], g_pos[:, 3], target,
+                       forward)
+    points = np.stack([g_pos[:, 1], g_pos[:, 2], g_pos[:, 3], target]).transpose(0, 2, 1)  # (4, 3, n)
+    got = feet._leg_ik_chain(g_rot[:, :4].transpose(2, 1, 0), rot[:, 1:4].transpose(2, 1, 0), points,
+                             lambda: forward.T)
+    np.testing.assert_allclose(got.transpose(2, 1, 0), want, atol=1e-9)
+    assert np.abs(want - rot[:, 1:4]).max() > 0.1  # the legs did turn
+
+
 def test_plant_on_an_uneven_rig_equals_the_previous_version(reference):
     """Legs of different depths (the right hip below an extra joint, no right toe) and a
     trunk of two joints shared by both: padded chains give the same frames as before."""
