@@ -104,6 +104,18 @@ def test_results_table_figures_come_from_the_file():
     assert f"| {v['mpjpe_cm']:.2f} | {v['ratio']:.2f} | {100 * v['windows_worse']:.0f}% |" in line
 
 
+def test_results_table_is_the_shipped_models():
+    """The README's results were made by the weight file it ships (results.json records
+    the sha256 of the weights its qtg rows ran), not by an earlier or another model."""
+    import qtg_runtime
+
+    path = tables.blocks(README.read_text())["results"][0]
+    model = json.loads((ROOT / path).read_text()).get("model")
+    assert model is not None, f"{path}: records no model (rerun qtg evaluate)"
+    assert model["sha256"] == qtg_runtime.load_model().sha256, f"{path}: made by another model than the shipped one"
+    assert model["gate"], f"{path}: evaluated with the gate off, which is not how the model ships"
+
+
 def stale_copy(tmp_path):
     """A copy of the repository's README and files whose results table has one figure changed."""
     readme = tmp_path / "README.md"
