@@ -194,6 +194,8 @@ def add_train_arguments(s):
     s.add_argument("--max-steps", dest="max_steps", type=positive_int, help="stop (with a checkpoint) after this many steps in all")
     s.add_argument("--lengths", help="transition lengths drawn per step, A-B frames (default 5-60)")
     s.add_argument("--time-scale", dest="time_scale", type=positive_int, help="frames that make 1.0 of the time-to-arrival input (default 30)")
+    s.add_argument("--length-power", dest="length_power", type=non_negative_float,
+                   help="weigh each step's loss by (time scale / N)^P, N its length (default 0: alike)")
     s.add_argument("--augment", help="comma-separated: mirror, reverse, tempo, or none (default mirror,reverse,tempo)")
     s.add_argument("--p-mirror", dest="p_mirror", type=probability, help="share of windows mirrored (default 0.5)")
     s.add_argument("--p-reverse", dest="p_reverse", type=probability, help="share of windows played backwards (default 0.25)")

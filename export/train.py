@@ -17,7 +17,10 @@ Loss (each weight is configuration):
   frame, over the whole run from the last past frame through the transition to
   the first target frame: this is the seam term, it makes the first and last
   generated frames continue the context's motion instead of jumping;
-- ``w_recon``: auto-encoder reconstruction of the context poses (paper form only).
+- ``w_recon``: auto-encoder reconstruction of the context poses (paper form only);
+- ``length_power`` ``P`` (default 0): the step's whole loss times ``(time_scale / N) ** P``, so
+  that the long transitions' larger errors need not outweigh the short ones' (the errors grow
+  about as ``N ** 0.66`` here).
 
 Validation, after every epoch: the val split and the held-out kinds, at 10, 30 and 60
 frames; the score that picks ``best.pt`` is the mean over (split, length, kind) of the
@@ -72,7 +75,7 @@ def default_args():
     return dict(model="qtg", epochs=1000, batch=32, lr=1e-4, beta1=0.5, beta2=0.9, weight_decay=0.0,
                 stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0,
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
-                progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30,
+                progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30, length_power=0.0,
                 augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, tempo="0.8-1.25",
                 device="cpu")
 
@@ -306,6 +309,8 @@ class Losses:
             terms["recon"] = (self.model.reconstruct(ctx) - ctx).abs().mean()
             weights["recon"] = self.args["w_recon"]
         total = sum(weights[k] * v for k, v in terms.items())
+        if self.args.get("length_power"):
+            total = total * (self.args["time_scale"] / truth.shape[1]) ** self.args["length_power"]
         return total, {k: float(v.detach()) for k, v in terms.items()}
 
 

@@ -127,6 +127,21 @@ def test_smoke_training_lowers_the_loss(sample_cache, tmp_path):
     assert float(last) < 0.85 * float(first)
 
 
+@pytest.mark.parametrize("n", [10, 60])
+def test_length_power_scales_a_steps_loss_by_the_length(sample_cache, n):
+    """--length-power P: the loss of an N-frame step is the plain loss times (30 / N)^P."""
+    ds = dataset.load(sample_cache)
+    windows = torch.as_tensor(ds.windows("train", stride=10, length=n)[:8])
+    args = dict(train.default_args(), **SMALL)
+    torch.manual_seed(0)
+    model = QTG(**train.model_kwargs(args, ds))
+    with torch.no_grad():
+        plain, terms = train.Losses(model, ds.parents, args)(windows, ds.offsets)
+        weighted, same_terms = train.Losses(model, ds.parents, dict(args, length_power=0.66))(windows, ds.offsets)
+    assert float(weighted) == pytest.approx(float(plain) * (30 / n) ** 0.66, rel=1e-6)
+    assert terms == same_terms  # the logged terms stay unweighted
+
+
 def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
     out = tmp_path / "run"
     opts = dict(SMALL, epochs=1)
