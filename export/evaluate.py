@@ -597,7 +597,7 @@ def evaluation_settings(ds, split, stats=None, root_stats=None, stride=10, feet_
                 pos_mean=pos_mean, pos_std=pos_std, feet=joints,
                 floor=metrics.floor_heights(clip_positions(ds, ds.clips(None if split == "all" else split)), joints) if joints else np.zeros(0),
                 contact_height_cm=metrics.CONTACT_HEIGHT_CM, skate_speed_cm=metrics.SKATE_SPEED_CM,
-                planted_speed_cm=feet.SPEED_CM, feet_unavailable=None if joints else NO_FEET)
+                planted_speed_cm=metrics.PLANTED_SPEED_CM, feet_unavailable=None if joints else NO_FEET)
 
 
 def evaluate_length(ds, index, length, methods, settings, clips, bar=None):

@@ -49,7 +49,10 @@ import numpy as np
 from . import metrics
 
 HEIGHT_CM = metrics.CONTACT_HEIGHT_CM  # a foot joint below floor + this is low
-SPEED_CM = 2.0  # ... and one slower than this (cm per frame, horizontal) is planted (see benchmarks/feet_plant.py)
+# ... and one slower than this (cm per frame, horizontal) is planted. Chosen on the val split
+# (benchmarks/feet_sweep.py): the largest of 2-6 that raises no length's MPJPE by more than 2%;
+# generated feet that should rest often creep at 2-5 cm/frame, where the truth's rest below 1.
+SPEED_CM = 5.0
 BLEND = 3  # frames over which a correction fades in and out around a contact
 EPS = 1e-6
 

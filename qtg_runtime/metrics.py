@@ -20,6 +20,7 @@ from . import quat
 FEET = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")
 CONTACT_HEIGHT_CM = 2.0
 SKATE_SPEED_CM = 1.0
+PLANTED_SPEED_CM = 2.0  # a low foot slower than this (cm per frame) is planted, for the contact metrics
 FLOOR_PERCENTILE = 1.0
 UP = 1  # index of the vertical axis (Y up)
 

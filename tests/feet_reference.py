@@ -1,14 +1,15 @@
 """The previous, slower implementation of :func:`qtg_runtime.feet.plant` (commit 3992d39,
 qtg_runtime/feet.py), kept verbatim as a reference: tests/test_feet.py checks that the
-fast ``plant`` gives the same frames. Not part of the package; no tests of its own.
+fast ``plant`` gives the same frames. Not part of the package; no tests of its own. Its
+one change since: the contact speed threshold is the runtime's (a setting, not the algorithm).
 """
 
 import numpy as np
 
-from qtg_runtime import metrics
+from qtg_runtime import feet, metrics
 
 HEIGHT_CM = metrics.CONTACT_HEIGHT_CM
-SPEED_CM = 2.0
+SPEED_CM = feet.SPEED_CM
 BLEND = 3
 EPS = 1e-6
 

@@ -316,8 +316,8 @@ def test_plant_does_not_pop(sample_clips, model, legs):
 
 def test_plant_is_a_no_op_without_contact(sample_clips, model, legs):
     root, rot = _sliding_clip(sample_clips, model)
-    # Every foot moving fast (3 cm/frame > speed_cm): no contact anywhere.
-    root[:, 0] = root[0, 0] + 3.5 * np.arange(len(root))
+    # Every foot moving fast (faster than speed_cm): no contact anywhere.
+    root[:, 0] = root[0, 0] + (feet.SPEED_CM + 1.5) * np.arange(len(root))
     new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs)
     np.testing.assert_array_equal(new_rot, rot)
     np.testing.assert_array_equal(new_root, root)
