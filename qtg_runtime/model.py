@@ -670,8 +670,7 @@ class Fold(NamedTuple):
     # decoder and output
     dec1: np.ndarray        # (L + 1, H): [z - b_e2, 1] -> layer 1
     dec2: np.ndarray        # (H, DP): layer 2 times std, without its bias
-    dec_bias: np.ndarray    # (DP,): layer 2's bias times std
-    P_const: np.ndarray     # (3, DP): the rows [dec_bias, mean, pad one] of the output product
+    P_const: np.ndarray     # (3, DP): the rows [layer 2's bias times std, mean, pad one] of the output product
     P: np.ndarray           # (n, 7), per length: blend, bias and mean weights of each frame
     window: object          # (n, 1) seam window, per length; None where it is all ones
     quat_sum: np.ndarray    # (DP, J + 1): y^2 -> each joint's squared norm, and the pad one
@@ -867,7 +866,7 @@ def _fold(weights, cfg):
         M=frozen(M), Mt=frozen(M.T), M_o=frozen(M[:, o_]), M_ot=frozen(M[:, o_].T),
         V=frozen(V), Vt=frozen(V.T), V1=frozen(np.vstack([V, M[G + L + 1, r3]])),
         N0_base=N0, N0_time=(sign * w_tau, tau_), N0=None, N0t=None,
-        dec1=frozen(dec1), dec2=frozen(dec2), dec_bias=frozen(P_const[0]), P_const=frozen(P_const), P=None,
+        dec1=frozen(dec1), dec2=frozen(dec2), P_const=frozen(P_const), P=None,
         window=None, quat_sum=frozen(quat_sum), quat_spread=frozen(quat_spread),
         gate=bool(cfg["gate"]) and cfg["base"] != "none", gate_weight=frozen(w["gate_weight"]),
         gate_bias=float(w["gate_bias"][0]), code_shift=frozen(np.tile(w["code_mean"] - w["encoder.2.bias"], 4)),
