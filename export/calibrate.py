@@ -6,13 +6,15 @@ import os
 
 
 def add_calibrate_arguments(p):
+    from .cli import non_negative_float, positive_int
+
     p.add_argument("checkpoint", help="a trained QTG checkpoint (.pt)")
     p.add_argument("--data", required=True, help="the dataset cache it was trained on (with held-out kinds)")
     p.add_argument("--out", required=True, help="the calibrated checkpoint to write (.pt)")
     p.add_argument("--hard", action="store_true", help="the hard novelty gate (99th percentile), for comparison")
-    p.add_argument("--steps", type=int, default=300, help="optimiser steps (default 300)")
-    p.add_argument("--max-windows", dest="max_windows", type=int, default=400, help="windows per split and length (default 400)")
-    p.add_argument("--worse-weight", dest="worse_weight", type=float, default=1.0,
+    p.add_argument("--steps", type=positive_int, default=300, help="optimiser steps (default 300)")
+    p.add_argument("--max-windows", dest="max_windows", type=positive_int, default=400, help="windows per split and length (default 400)")
+    p.add_argument("--worse-weight", dest="worse_weight", type=non_negative_float, default=1.0,
                    help="weight of a window's excess over interpolation's error in the loss (default 1)")
     p.add_argument("--quiet", action="store_true")
 
@@ -20,10 +22,6 @@ def add_calibrate_arguments(p):
 def run_calibrate(a):
     if os.path.abspath(a.out) == os.path.abspath(a.checkpoint):
         raise ValueError(f"--out {a.out}: is the input checkpoint; write the calibrated one beside it")
-    if a.steps < 1 or a.max_windows < 1:
-        raise ValueError("--steps and --max-windows: expected positive whole numbers")
-    if not a.worse_weight >= 0:  # NaN too
-        raise ValueError(f"--worse-weight {a.worse_weight}: expected a number >= 0")
     from .calibration import calibrate
 
     cal = calibrate(a.checkpoint, a.data, a.out, hard=a.hard, steps=a.steps, max_windows=a.max_windows,
