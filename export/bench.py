@@ -113,9 +113,11 @@ def load_inputs(n, data=None, split="test", stride=10):
 
 
 def _windows(ds, n, split, stride, source):
+    """Up to ``n`` windows of ``split`` (None: every split; also when ``split`` has none)."""
     index = ds.window_index(split, stride)
-    if split is None or len(index) == 0:
-        index, split = ds.window_index(None, stride), "all"
+    if split is not None and len(index) == 0:
+        index, split = ds.window_index(None, stride), None
+    split = split or "all"
     if len(index) == 0:
         raise ValueError(f"{source}: no windows of {ds.window_length} frames")
     # spread the chosen windows over the whole split
