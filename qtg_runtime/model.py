@@ -57,10 +57,10 @@ _ALIGN = 64
 # Context frames farther apart than this (cm, 10 km) are refused: float32 model space
 # would lose the motion (and overflow towards 1e38).
 MAX_DISTANCE_CM = 1e6
-# The largest float32 below 1: the interpolation line's cosines are kept under it (_line_rows).
-# The gate's smallest divisor there: below it the model's part, g (model - line), is under float32
-# rounding, and 1 / g keeps the outputs' squares far from float32's overflow.
+# The gate's smallest divisor in _line_rows: below it the model's part, g (model - line), is under
+# float32 rounding, and 1 / g keeps the outputs' squares far from float32's overflow.
 _MIN_GATE = 1e-9
+# The largest float32 below 1: the interpolation line's cosines are kept under it (_line_rows).
 _BELOW_ONE = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
 
 
@@ -1161,7 +1161,7 @@ def _line_rows(f, ws, context, g):
     # form.interpolation_line takes it): at the angle of the float32 just below 1 they are that
     # to float32 rounding.
     cos = _vecdot(q[..., 0, :, :], q[..., 1, :, :])
-    if _may_be_opposite(ws.means, J) and cos.min() <= -1.0:  # not model space: linear weights, as form.interpolation_line
+    if cos.min() <= -1.0:  # opposite rotations (not model space): linear weights, as form.interpolation_line
         cos[cos <= -1.0] = 1.0
     np.minimum(cos, _BELOW_ONE, out=cos)
     np.arccos(cos if ws.g_col is None else cos[:, None], ws.theta)  # into both copies in thetas
@@ -1172,15 +1172,6 @@ def _line_rows(f, ws, context, g):
     np.sin(angles, angles)
     np.divide(quat_rest, ws.sin_theta, ws.quat_scale)
     np.multiply(q, ws.quat_scale_b, ws.ext_quat)
-
-
-def _may_be_opposite(means, J):
-    """False when surely no joint's past1 and target0 quaternions have a dot product of -1
-    or below, from the gate's mean square of their differences (``means`` ``(6,)`` or
-    ``(B, 6)``, :func:`_gate`): such a pair has ``|q_b - q_a|^2 >= 4`` (Cauchy-Schwarz), so
-    then the sum over the joints, ``4 J`` times that mean, is 4 or more."""
-    gap = means[4] if means.ndim == 1 else means[:, 4].max()
-    return float(gap) * (4 * J) >= 4.0 - 1e-2
 
 
 def _recurrence(steps, M, one, v):
