@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 import qtg_runtime
-from qtg_runtime import bvh, feet, metrics, quat, skeleton, space
+from qtg_runtime import bvh, feet, metrics, quat, skeleton
 
 
 def clip_arrays(clip, names):
@@ -74,21 +74,13 @@ def main(argv=None):
     new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target,
                                    pin=args.pin)
 
-    def whole(r, q):
-        return space.global_positions(np.concatenate([R[:, :2], r, R[:, -2:]], 1),
-                                      np.concatenate([Q[:, :2], q, Q[:, -2:]], 1), model.offsets, model.parents)
-
-    truth, before, after = whole(R[:, 2:-2], Q[:, 2:-2]), whole(root, rot), whole(new_root, new_rot)
-    fj = legs.foot_joints()
-    floor = metrics.floor_heights(truth, fj)
+    found = metrics.feet_in_windows(R, Q, {"model": (root, rot), "model+plant": (new_root, new_rot)},
+                                    model.offsets, model.parents, legs.foot_joints())
     print(f"{len(paths)} clips, {len(R)} windows, pin={args.pin}")
-    gt_skate = metrics.foot_skate_cm(truth[:, 1:-2], fj, floor)[0]
-    for name, g in (("truth", truth), ("model", before), ("model+plant", after)):
-        skate, ratio = metrics.foot_skate_cm(g[:, 1:-2], fj, floor)
-        mpjpe = metrics.mpjpe_cm(g[:, 2:-2], truth[:, 2:-2]).mean()
-        seams = metrics.seam_jumps(g)
-        print(f"{name:12s} skate {skate:.3f} cm/frame ({skate / gt_skate:.2f}x truth, {ratio:.1%} of contact steps "
-              f"> 1 cm)  MPJPE {mpjpe:.3f} cm  seam velocity jump start/end "
+    for name, m in found.items():
+        seams = metrics.seam_jumps(m["positions"])
+        print(f"{name:12s} skate {m['skate_cm']:.3f} cm/frame ({m['skate_ratio']:.2f}x truth, {m['skate_fraction']:.1%} "
+              f"of contact steps > 1 cm)  MPJPE {m['mpjpe_cm']:.3f} cm  seam velocity jump start/end "
               f"{seams['velocity_start'].mean():.3f}/{seams['velocity_end'].mean():.3f} cm")
     rig = feet.prepare(model.offsets, model.parents, legs)
     timed = [("plant", feet.plant, rig)]

@@ -17,7 +17,7 @@ from threadpoolctl import threadpool_limits
 
 import qtg_runtime
 from qtg_export import dataset
-from qtg_runtime import feet, metrics, quat, space
+from qtg_runtime import feet, metrics, quat
 
 
 def sweep(model, ds, length, speeds, windows, seed=0):
@@ -29,25 +29,14 @@ def sweep(model, ds, length, speeds, windows, seed=0):
     past, target = (R[:, :2], Q[:, :2]), (R[:, -2:], Q[:, -2:])
     root, rot = model.generate_transition(*past, *target, length=length, plant_feet=False)
 
-    def whole(r, q):
-        return space.global_positions(np.concatenate([R[:, :2], r, R[:, -2:]], 1),
-                                      np.concatenate([Q[:, :2], q, Q[:, -2:]], 1), model.offsets, model.parents)
-
-    truth = whole(R[:, 2:-2], Q[:, 2:-2])
-    joints = feet.find_feet(model.joint_names, model.parents).foot_joints()
-    floor = metrics.floor_heights(truth, joints)
-    true_skate = metrics.foot_skate_cm(truth[:, 1:-2], joints, floor)[0]
-
-    def row(label, r, q):
-        g = whole(r, q)
-        skate = metrics.foot_skate_cm(g[:, 1:-2], joints, floor)[0]
-        return label, skate, skate / true_skate, metrics.mpjpe_cm(g[:, 2:-2], truth[:, 2:-2]).mean()
-
     context = (past[0], quat.normalize(past[1]), target[0], quat.normalize(target[1]))
-    rows = [("truth", true_skate, 1.0, 0.0), row("no clean-up", root, rot)]
+    candidates = {"no clean-up": (root, rot)}
     for s in speeds:
-        rows.append(row(f"speed {s:g} cm/frame", *feet.plant(root, rot, model.offsets, model.parents, model.feet,
-                                                                context=context, speed_cm=s)))
+        candidates[f"speed {s:g} cm/frame"] = feet.plant(root, rot, model.offsets, model.parents, model.feet,
+                                                         context=context, speed_cm=s)
+    joints = feet.find_feet(model.joint_names, model.parents).foot_joints()
+    found = metrics.feet_in_windows(R, Q, candidates, model.offsets, model.parents, joints)
+    rows = [(name, m["skate_cm"], m["skate_ratio"], m["mpjpe_cm"]) for name, m in found.items()]
     return rows
 
 

@@ -15,7 +15,7 @@ quaternions flattened to ``(batch, time, 4 J)``.
 
 import numpy as np
 
-from . import quat
+from . import quat, space
 
 FEET = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")
 CONTACT_HEIGHT_CM = 2.0
@@ -193,6 +193,35 @@ def foot_skate_cm(pos, feet, floor, height=CONTACT_HEIGHT_CM, speed=SKATE_SPEED_
     if n == 0:
         return float("nan"), float("nan")
     return float(v[contact].sum() / n), float((v[contact] > speed).sum() / n)
+
+
+def feet_in_windows(R, Q, transitions, offsets, parents, feet):
+    """Foot skate and MPJPE of transitions put back into their windows, with the truth's.
+
+    ``R (B, F, 3)``, ``Q (B, F, J, 4)``: the true windows (``space.PAST`` context frames,
+    the ``n`` transition frames, ``space.TARGET`` frames); ``transitions``: a dict of
+    name -> ``(root (B, n, 3), rot (B, n, J, 4))`` that replace the window's transition
+    frames; ``feet``: foot joint indices. Skate (:func:`foot_skate_cm`) is over the last
+    past frame and the transition, on the floors of the truth's windows
+    (:func:`floor_heights`); MPJPE over the transition. Returns a dict of name -> dict
+    with ``positions`` ``(B, F, J, 3)`` (the whole window), ``skate_cm``,
+    ``skate_fraction``, ``skate_ratio`` (over the truth's) and ``mpjpe_cm``, ``"truth"``
+    first (its MPJPE 0)."""
+    P, E = space.PAST, R.shape[1] - space.TARGET
+
+    def whole(root, rot):
+        return space.global_positions(np.concatenate([R[:, :P], root, R[:, E:]], 1),
+                                      np.concatenate([Q[:, :P], rot, Q[:, E:]], 1), offsets, parents)
+
+    truth = whole(R[:, P:E], Q[:, P:E])
+    floor = floor_heights(truth, feet)
+    true_skate = foot_skate_cm(truth[:, P - 1:E], feet, floor)[0]
+    out = {}
+    for name, pos in dict(truth=truth, **{k: whole(*v) for k, v in transitions.items()}).items():
+        skate, fraction = foot_skate_cm(pos[:, P - 1:E], feet, floor)
+        out[name] = dict(positions=pos, skate_cm=skate, skate_fraction=fraction, skate_ratio=skate / true_skate,
+                         mpjpe_cm=float(mpjpe_cm(pos[:, P:E], truth[:, P:E]).mean()))
+    return out
 
 
 def seam_jumps(pos, past=2, target=2):

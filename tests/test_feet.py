@@ -405,15 +405,12 @@ def test_plant_on_real_windows(sample_clips, model, legs, method):
     new_root, new_rot = feet.plant(root, rot, model.offsets, model.parents, legs, context=past + target)
     assert np.isfinite(new_rot).all()
 
-    def whole(r, q):
-        return space.global_positions(np.concatenate([R[:, :2], r, R[:, -2:]], 1),
-                                      np.concatenate([Q[:, :2], q, Q[:, -2:]], 1), model.offsets, model.parents)
-
-    truth, before, after = whole(R[:, 2:-2], Q[:, 2:-2]), whole(root, rot), whole(new_root, new_rot)
     fj = legs.foot_joints()
-    floor = metrics.floor_heights(truth, fj)
-    skate = [metrics.foot_skate_cm(g[:, 1:-2], fj, floor)[0] for g in (truth, before, after)]
-    mpjpe = [metrics.mpjpe_cm(g[:, 2:-2], truth[:, 2:-2]).mean() for g in (before, after)]
+    found = metrics.feet_in_windows(R, Q, {"before": (root, rot), "after": (new_root, new_rot)},
+                                    model.offsets, model.parents, fj)
+    before, after = found["before"]["positions"], found["after"]["positions"]
+    skate = [found[k]["skate_cm"] for k in ("truth", "before", "after")]
+    mpjpe = [found[k]["mpjpe_cm"] for k in ("before", "after")]
     print(method, "skate truth, before, after", skate, "mpjpe before, after", mpjpe)
     assert skate[2] < 0.9 * skate[1]  # the model shipped 2026-12-16: 0.87 on these windows (the one before: < 0.85)
     assert mpjpe[1] < 1.02 * mpjpe[0]

@@ -121,6 +121,31 @@ def test_foot_skate_hand_case():
     assert math.isnan(metrics.foot_skate_cm(pos, [0], [0.0])[0])
 
 
+def test_feet_in_windows_hand_case():
+    """A leg of two 10 cm bones under a root 20 cm up, sliding 0.5 cm/frame in the truth; the
+    candidate's 4 transition frames are the truth's moved 3 cm along x."""
+    offsets = np.array([[0.0, 0.0, 0.0], [0.0, -10.0, 0.0], [0.0, -10.0, 0.0]])
+    parents = np.array([-1, 0, 1])
+    F = 2 + 4 + 2
+    R = np.zeros((1, F, 3))
+    R[0, :, 0] = 0.5 * np.arange(F)
+    R[0, :, 1] = 20.0
+    Q = np.zeros((1, F, 3, 4))
+    Q[..., 0] = 1.0
+    moved = R[:, 2:-2] + [3.0, 0.0, 0.0]
+    found = metrics.feet_in_windows(R, Q, {"moved": (moved, Q[:, 2:-2])}, offsets, parents, [2])
+    assert list(found) == ["truth", "moved"]
+    assert found["truth"]["positions"].shape == (1, F, 3, 3)
+    np.testing.assert_allclose(found["moved"]["positions"][0, 2:-2, 2, 0], R[0, 2:-2, 0] + 3.0)
+    assert found["truth"]["skate_cm"] == pytest.approx(0.5)
+    assert found["truth"]["mpjpe_cm"] == 0.0
+    # Skate over the last past frame and the transition: steps of 3.5, 0.5, 0.5, 0.5 cm.
+    assert found["moved"]["skate_cm"] == pytest.approx(1.25)
+    assert found["moved"]["skate_ratio"] == pytest.approx(2.5)
+    assert found["moved"]["skate_fraction"] == pytest.approx(0.25)  # one of 4 steps over 1 cm
+    assert found["moved"]["mpjpe_cm"] == pytest.approx(3.0)
+
+
 def test_seam_jumps_hand_cases():
     k = np.arange(8, dtype=float)  # frames: 2 past, 4 generated, 2 target
     pos = np.zeros((8, 1, 3))
