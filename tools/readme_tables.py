@@ -211,28 +211,38 @@ def bench_groups(doc):
 
 def bench_table(path, doc):
     """The README's benchmark table of one ``qtg bench --json`` file (Markdown lines):
-    one row per engine, threading and length, µs per transition and the ratio to
-    onnxruntime's time at every batch size, and the paper's budget at the smallest."""
+    one row per engine and length, µs per transition and the ratio to onnxruntime's time
+    at every batch size, one thread and the default threads in one cell ("1 / default"),
+    and the paper's budget at the smallest batch, one thread."""
     if not isinstance(doc, dict) or not isinstance(doc.get("rows"), list) or "model" not in doc:
         raise ValueError(f"{path}: not a qtg bench --json file (no 'rows' and 'model')")
-    groups = bench_groups(doc)
-    batches = sorted({b for g in groups.values() for b in g})
+    rows = {}  # (engine, frames) -> {threads: {batch: row}}, in the file's order
+    for (engine, threads, frames), by_batch in bench_groups(doc).items():
+        rows.setdefault((engine, frames), {})[threads] = by_batch
+    batches = sorted({b for g in rows.values() for t in g.values() for b in t})
+    threads = sorted({t for g in rows.values() for t in g}, key=lambda t: (t != "1", t))
     m, c = doc.get("machine", {}), doc["model"]["config"]
     lines = [f"From [`{path}`]({path}), {doc.get('time', '')}: {m.get('machine', '')}, {m.get('cpus', '?')} CPUs, "
              f"{blas(doc)}, numpy {m.get('numpy', '?')}, Python {m.get('python', '?')}; model `{doc['model'].get('npz')}` "
              f"(latent {c.get('latent')}, hidden {c.get('hidden')}, GRU {c.get('gru')}); "
              f"{doc.get('passes', 1)} interleaved passes; medians. Made by:", "",
              "```sh", doc.get("command", "qtg bench"), "```", ""]
-    cols = ["engine", "threads", "frames"]
+    both = " / ".join("1 thread" if t == "1" else t for t in threads)
+    cols = ["engine", "frames"]
     for b in batches:
-        cols += [f"batch {b}: µs/transition", "× ORT"]
-    lines += header(cols + [f"batch {batches[0]}: × budget"], 2)
-    for (engine, threads, frames), by_batch in groups.items():
-        cells = [engine, threads, str(frames)]
+        cols += [f"batch {b}: µs/transition ({both})", "× ORT"]
+    lines += header(cols + [f"batch {batches[0]}, 1 thread: × budget"], 1)
+
+    def cell(by_threads, b, value):
+        values = [value(by_threads[t][b]) if b in by_threads.get(t, {}) else "–" for t in threads]
+        return "–" if all(v in ("–", "") for v in values) else " / ".join(values)
+
+    for (engine, frames), by_threads in rows.items():
+        cells = [engine, str(frames)]
         for b in batches:
-            r = by_batch.get(b)
-            cells += [us(r["per_transition_us"]), fmt(r.get("vs_onnxruntime"))] if r else ["–", "–"]
-        first = by_batch.get(batches[0])
+            cells += [cell(by_threads, b, lambda r: us(r["per_transition_us"])),
+                      cell(by_threads, b, lambda r: fmt(r.get("vs_onnxruntime")))]
+        first = by_threads.get(threads[0], {}).get(batches[0])
         cells.append(fmt(first["per_transition_us"] / BUDGET_US) if first else "–")
         lines.append(row(cells))
     lines += ["", f"× ORT: time per call over onnxruntime's at the same batch and threading (below 1: faster); "
