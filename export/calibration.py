@@ -84,9 +84,11 @@ class Cases:
 
 
 def gated_error(model, cases, parents, gate=None):
-    """``(N,)`` per-window MPJPE (cm) of the gated transitions; ``gate`` ``(N,)`` or None (ungated)."""
-    g = torch.ones(len(cases)) if gate is None else gate
-    y = cases.line + g[:, None, None] * (cases.blend + cases.window * cases.correction - cases.line)
+    """``(N,)`` per-window MPJPE (cm) of the gated transitions; ``gate`` ``(N,)``, or
+    ``(N, D)`` (one weight per pose channel), or None (ungated)."""
+    g = torch.ones(len(cases.truth)) if gate is None else gate
+    g = g[:, None, None] if g.dim() == 1 else g[:, None, :]
+    y = cases.line + g * (cases.blend + cases.window * cases.correction - cases.line)
     pred = normalize_quats(model.norm.inverse(y))
     gp = global_positions(pred, cases.offsets, parents)
     gt = global_positions(cases.truth, cases.offsets, parents)

@@ -17,3 +17,55 @@ def test_loss_is_the_mean_ratio_plus_the_weighted_excess_over_interpolation():
 def test_a_window_where_interpolation_is_exact_does_not_divide_by_zero():
     loss = calibration.loss_of(torch.tensor([0.002]), torch.tensor([0.0]))
     assert float(loss) == pytest.approx(2.0 + 1.0)  # the ratio over the 1e-3 floor, and its excess
+
+
+def test_a_gate_per_channel_equal_to_one_per_window_gives_the_same_errors():
+    from types import SimpleNamespace
+
+    from qtg_export.model import QTG, global_positions, normalize_quats
+
+    J, B, n = 3, 4, 5
+    D = 3 + 4 * J
+    model = QTG(D, latent=4, hidden=8, gru=4)
+    gen = torch.Generator().manual_seed(0)
+
+    def poses():
+        return torch.randn(B, n, D, generator=gen)
+
+    cases = SimpleNamespace(line=poses(), blend=poses(), correction=poses(), window=torch.rand(n, 1, generator=gen),
+                            truth=normalize_quats(poses()), offsets=torch.randn(B, 1, J, 3, generator=gen))
+    parents = [-1, 0, 1]
+    gate = torch.rand(B, generator=gen)
+    per_window = calibration.gated_error(model, cases, parents, gate)
+    assert torch.allclose(calibration.gated_error(model, cases, parents, gate[:, None].expand(B, D)), per_window)
+    assert torch.allclose(calibration.gated_error(model, cases, parents, None),
+                          calibration.gated_error(model, cases, parents, torch.ones(B, D)))
+    # A gate of 0 on every channel is the interpolation line.
+    line = global_positions(normalize_quats(model.norm.inverse(cases.line)), cases.offsets, parents)
+    truth = global_positions(cases.truth, cases.offsets, parents)
+    assert torch.allclose(calibration.gated_error(model, cases, parents, torch.zeros(B, D)),
+                          (line - truth).norm(dim=-1).mean(dim=(1, 2)))
+    # Mixed: only the channels gated open differ from the line's.
+    half = torch.zeros(B, D)
+    half[:, :3] = 1.0
+    assert not torch.allclose(calibration.gated_error(model, cases, parents, half),
+                              calibration.gated_error(model, cases, parents, torch.zeros(B, D)))
+
+
+def test_body_parts_of_the_part_gate_experiment():
+    """benchmarks/part_gate.py: a new part at each child of a joint with two or more children."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "part_gate.py"
+    spec = importlib.util.spec_from_file_location("part_gate", path)
+    part_gate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(part_gate)
+    parents = [-1, 0, 1, 2, 1, 4, 0, 6]
+    part = part_gate.body_parts(parents)
+    assert part.tolist() == [0, 1, 2, 2, 3, 3, 4, 4]
+    channels = part_gate.channel_map(part)
+    assert channels.shape == (3 + 4 * 8, 5)
+    assert channels.sum(1).tolist() == [1.0] * (3 + 4 * 8)  # every channel in one part
+    assert channels[:7, 0].tolist() == [1.0] * 7  # the root translation and the root's quaternion
+    assert channels[3 + 4 * 7:, 4].tolist() == [1.0] * 4  # joint 7's quaternion
