@@ -337,19 +337,26 @@ def global_positions(pose, offsets, parents):
     return space.global_positions(root, rot, offsets, parents)
 
 
-def pose_difference(a, b, root_std):
-    """Largest absolute difference of two pose-vector arrays ``(..., D)`` in the model's
-    own units: quaternions as they are, the root translation divided by the
-    normaliser's ``root_std`` ``(3,)`` (the scale the network computes it in; in cm,
-    1e-4 would be a couple of float32 steps at the 4 m a transition can span).
-    Returns ``(pose, root_cm)``: that difference, and the root's in cm."""
-    d = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
+def pose_difference(a, b, root_std, root_mean=0.0):
+    """Largest difference of two pose-vector arrays ``(..., D)`` in the model's own units,
+    relative where a value is above 1 (``np.allclose``'s reading with atol = rtol): the
+    quaternion components as they are (unit quaternions: absolute), the root translation
+    normalised, ``(x - root_mean) / root_std`` ``(3,)`` (the scale the network computes
+    it in), and divided by ``max(1, |value|)``. Random test windows put the root far from
+    the training data (a normalised height of -12: 62 cm under a standing height's 2.3 cm
+    std), where float32 rounds it to about 1e-6 and the Hermite blend's tangents, ``n + 1``
+    times the context's velocities, magnify that. Returns ``(pose, root_cm)``: that
+    difference, and the root's largest absolute one in cm."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = np.abs(a - b)
     root_cm = float(d[..., :3].max(initial=0.0))
-    pose = max(float(d[..., 3:].max(initial=0.0)), float((d[..., :3] / np.asarray(root_std)).max(initial=0.0)))
-    return pose, root_cm
+    std, mean = np.asarray(root_std, np.float64), np.asarray(root_mean, np.float64)
+    size = np.maximum(np.abs(a[..., :3] - mean), np.abs(b[..., :3] - mean)) / std
+    root = d[..., :3] / std / np.maximum(size, 1.0)
+    return max(float(d[..., 3:].max(initial=0.0)), float(root.max(initial=0.0))), root_cm
 
 
-def compare(outputs, offsets, parents, root_std):
+def compare(outputs, offsets, parents, root_std, root_mean=0.0):
     """Largest pairwise differences of ``{engine: (B, T, D)}``. Returns
     ``{"a vs b": (pose, root_cm, positions_cm)}``: see :func:`pose_difference`; the
     last is the largest distance between global joint positions after forward kinematics."""
@@ -358,7 +365,7 @@ def compare(outputs, offsets, parents, root_std):
     res = {}
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            dp, dr = pose_difference(outputs[a], outputs[b], root_std)
+            dp, dr = pose_difference(outputs[a], outputs[b], root_std, root_mean)
             dg = float(np.linalg.norm(pos[a] - pos[b], axis=-1).max())
             res[f"{a} vs {b}"] = (dp, dr, dg)
     return res
@@ -419,8 +426,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
             gate_diff = max(float(np.abs(g - gates["numpy"]).max()) for g in gates.values())
             if gate_diff > GATE_TOL:
                 rows.append((f"{kind} B={B}", "confidence", gate_diff, 0.0, float("inf")))
-            root_std = model.meta["normalisation"]["root_std"]
-            for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
+            for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"]).items():
                 rows.append((f"{kind} B={B}", pair) + diffs)
     if "torch" in engines:  # ONNX graphs have one length; the runtime and torch take any
         past, target = random_windows(4, D, seed, **norm)
@@ -428,8 +434,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
             with torch.inference_mode():
                 ref = tm(torch.from_numpy(past), torch.from_numpy(target), length=n).numpy()
             outs = {"numpy": model.run(past, target, length=n), "torch": ref}
-            root_std = model.meta["normalisation"]["root_std"]
-            for pair, diffs in compare(outs, model.offsets, model.parents, root_std).items():
+            for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"]).items():
                 rows.append((f"random B=4 N={n}", pair) + diffs)
     if len(engines) < 2:
         skipped["comparison"] = "only one engine available: nothing to compare"
@@ -456,8 +461,8 @@ def format_report(report):
     for k, why in report["skipped"].items():
         lines.append(f"skipped {k}: {why}")
     verdict = "OK" if report["ok"] else "FAILED"
-    lines.append(f"{verdict}: largest differences; tolerance {POSE_TOL:g} on pose vectors (quaternions, and the root "
-                 f"translation over root_std), {POS_TOL_CM:g} cm on global joint positions")
+    lines.append(f"{verdict}: largest differences; tolerance {POSE_TOL:g} on pose vectors (quaternions, and the "
+                 f"normalised root translation, relative above 1), {POS_TOL_CM:g} cm on global joint positions")
     return "\n".join(lines)
 
 

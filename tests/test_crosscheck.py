@@ -1,9 +1,9 @@
 """Three engines, one model: the NumPy runtime, onnxruntime on the exported ONNX graph,
 and the torch QTG, on the same inputs (random and real windows of the sample clips,
-batch 1 and 64). Pose vectors agree within 1e-4 in the model's units (quaternion
-components; the root translation over root_std: in cm a transition spans up to 4 m,
-where 1e-4 cm is about one float32 step, and torch alone is 1.4e-4 cm from float64
-there), and global joint positions after forward kinematics within 0.01 cm.
+batch 1 and 64). Pose vectors agree within 1e-4 in the model's units, relative where a
+value is above 1 (quaternion components; the normalised root translation,
+qtg_export.exporter.pose_difference), and global joint positions after forward
+kinematics within 0.01 cm.
 
 Runs on the shipped pair (qtg_runtime/models/qtg.npz + qtg.onnx) and on a fresh
 export of a random model with a non-zero correction and the sine seam window.
@@ -66,7 +66,7 @@ def engines(npz, onnx_path):
 
 def check_pair(npz, onnx_path, windows):
     model, fns = engines(npz, onnx_path)
-    std = model.meta["normalisation"]["root_std"]
+    norm = model.meta["normalisation"]
     worst = {}
     for kind, (past_all, target_all) in windows.items():
         for B in (1, 64):
@@ -74,7 +74,8 @@ def check_pair(npz, onnx_path, windows):
             outs = {k: np.asarray(f(past, target)) for k, f in fns.items()}
             for out in outs.values():
                 assert out.shape == (B, 30, model.pose_size) and np.isfinite(out).all()
-            for pair, (dp, _, dg) in exporter.compare(outs, model.offsets, model.parents, std).items():
+            for pair, (dp, _, dg) in exporter.compare(outs, model.offsets, model.parents, norm["root_std"],
+                                                        norm["root_mean"]).items():
                 worst[(kind, B, pair)] = (dp, dg)
                 assert dp <= POSE_TOL, (kind, B, pair, dp)
                 assert dg <= POS_TOL_CM, (kind, B, pair, dg)
@@ -98,6 +99,25 @@ def test_engines_are_not_trivially_equal(random_pair, windows):
     past, target = windows["real"]
     d, _ = exporter.pose_difference(a.run(past, target), b.run(past, target), a.meta["normalisation"]["root_std"])
     assert d > 100 * POSE_TOL
+
+
+def test_pose_difference_is_relative_above_one():
+    """Quaternion components absolute; the root normalised, and relative where its
+    normalised value is above 1."""
+    std, mean = np.array([10.0, 2.0, 50.0]), np.array([0.0, 90.0, 0.0])
+    a = np.zeros((1, 1, 7))
+    a[..., :3], a[..., 3] = mean, 1.0
+    b = a.copy()
+    b[..., 4] = 3e-4  # a quaternion component
+    assert exporter.pose_difference(a, b, std, mean) == pytest.approx((3e-4, 0.0))
+    b = a.copy()
+    b[..., 1] += 2e-3  # 1e-3 in normalised units, at the mean: absolute
+    assert exporter.pose_difference(a, b, std, mean) == pytest.approx((1e-3, 2e-3))
+    far = a.copy()
+    far[..., 1] = 90.0 - 24.0  # normalised -12
+    moved = far.copy()
+    moved[..., 1] += 2e-3  # 1e-3 normalised, 1e-3 / 12 relative
+    assert exporter.pose_difference(far, moved, std, mean) == pytest.approx((1e-3 / 12, 2e-3), rel=1e-6)
 
 
 def test_fk_difference_is_measured_in_cm(windows):

@@ -4,8 +4,8 @@ invariances, input validation, the weight file's checks, and thread safety.
 
 Only numpy is needed (the torch / onnxruntime comparisons are in test_crosscheck.py).
 Pose differences are compared in the model's units: quaternion components as they
-are, the root translation divided by the normaliser's root_std (see
-qtg_export.exporter.pose_difference).
+are, the root translation over its scale (model_units; qtg_export.exporter.pose_difference
+reads the engines' differences the same way).
 """
 
 import json
