@@ -21,7 +21,8 @@ from qtg_runtime import feet, metrics, quat
 
 
 def sweep(model, ds, length, speeds, windows, seed=0):
-    """``[(label, skate cm/frame, skate / truth's, MPJPE cm)]``: no clean-up, then each speed."""
+    """``[(label, skate cm/frame, skate / truth's, MPJPE cm)]``: the truth, no clean-up, each speed,
+    and the runtime's default at this length (:func:`qtg_runtime.feet.contact_speed`)."""
     index = ds.window_index("val", 10, length)
     rng = np.random.default_rng(seed)
     index = index[np.sort(rng.choice(len(index), size=min(windows, len(index)), replace=False))]
@@ -34,6 +35,8 @@ def sweep(model, ds, length, speeds, windows, seed=0):
     for s in speeds:
         candidates[f"speed {s:g} cm/frame"] = feet.plant(root, rot, model.offsets, model.parents, model.feet,
                                                          context=context, speed_cm=s)
+    candidates[f"default: {feet.contact_speed(length):g} cm/frame"] = feet.plant(
+        root, rot, model.offsets, model.parents, model.feet, context=context)
     joints = feet.find_feet(model.joint_names, model.parents).foot_joints()
     found = metrics.feet_in_windows(R, Q, candidates, model.offsets, model.parents, joints)
     rows = [(name, m["skate_cm"], m["skate_ratio"], m["mpjpe_cm"]) for name, m in found.items()]
@@ -52,7 +55,7 @@ def main(argv=None):
     model = qtg_runtime.load_model(a.model)
     ds = dataset.load(a.data)
     speeds = [float(s) for s in a.speeds.split(",")]
-    print(f"model {model.path} (sha256 {model.sha256[:16]}...), val split of {a.data}; default speed {feet.SPEED_CM:g}")
+    print(f"model {model.path} (sha256 {model.sha256[:16]}...), val split of {a.data}; default speeds by length {feet.SPEED_BY_LENGTH}")
     for n in (int(x) for x in a.lengths.split(",")):
         rows = sweep(model, ds, n, speeds, a.windows)
         base = rows[1][3]

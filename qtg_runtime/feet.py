@@ -49,12 +49,27 @@ import numpy as np
 from . import metrics
 
 HEIGHT_CM = metrics.CONTACT_HEIGHT_CM  # a foot joint below floor + this is low
-# ... and one slower than this (cm per frame, horizontal) is planted. Chosen on the val split
-# (benchmarks/feet_sweep.py): the largest of 2-6 that raises no length's MPJPE by more than 2%;
-# generated feet that should rest often creep at 2-5 cm/frame, where the truth's rest below 1.
-SPEED_CM = 5.0
+# ... and one slower than this (cm per frame, horizontal) is planted, by transition length
+# (frames, cm per frame; linear in between, constant beyond the ends: contact_speed). Chosen
+# on the val split with the shipped model (benchmarks/feet_sweep.py,
+# benchmarks/results/2026-12-16-feet-sweep-by-length.txt): per length, the smallest of 4-8
+# whose foot skate is at most the truth's, none raising the MPJPE by more than 2%. Generated
+# feet that should rest creep at 2-6 cm/frame (more in long transitions, where the gate
+# leaves more of interpolation's sliding), where the truth's rest below 1.
+SPEED_BY_LENGTH = ((10, 4.0), (30, 5.0), (60, 6.0))
 BLEND = 3  # frames over which a correction fades in and out around a contact
 EPS = 1e-6
+
+
+@functools.lru_cache(maxsize=None)
+def contact_speed(length):
+    """The contact speed threshold (cm per frame) of a transition of ``length`` frames:
+    :data:`SPEED_BY_LENGTH`, linear in between, constant beyond its ends."""
+    lengths, speeds = zip(*SPEED_BY_LENGTH)
+    return float(np.interp(length, lengths, speeds))
+
+
+SPEED_CM = contact_speed(30)  # the default of the functions that see frames, not a transition
 
 
 class Leg(NamedTuple):
@@ -756,7 +771,7 @@ def _small_layout(joints, leg_joints, J, B, P, T, K):
 
 
 def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm=HEIGHT_CM,
-          speed_cm=SPEED_CM, blend=BLEND, pin="mean"):
+          speed_cm=None, blend=BLEND, pin="mean"):
     """Pin the planted feet of generated frames: returns ``(root, rot)``, new arrays of
     the input shapes and dtype.
 
@@ -772,8 +787,8 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
 
     Contacts: :func:`foot_contacts` of the ankles and toes (floor ``(..., 2, 2)``,
     the rest heights of (left ankle, left toe), (right ankle, right toe); None: their
-    lowest height over the window), thresholds ``height_cm``, ``speed_cm``.
-    Displacements: :func:`pin_offsets` (``blend`` frames of fade; ``pin="mean"``: a
+    lowest height over the window), thresholds ``height_cm``, ``speed_cm`` (None:
+    :func:`contact_speed` of the ``T`` frames). Displacements: :func:`pin_offsets` (``blend`` frames of fade; ``pin="mean"``: a
     contact away from the context is pinned at the foot's mean place over the contact,
     which moves the foot least, ``"start"``: where it touched down; on the shipped
     model's locomotion windows "start" raised the MPJPE by 5%, "mean" by under 1%). Each displaced
@@ -794,6 +809,7 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     if rig.num_joints != J:
         raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
+    speed_cm = contact_speed(T) if speed_cm is None else speed_cm
     R, original, put, P, K = _window(root, rot, context, rig, J)
     q = original
     if not np.abs(q).max() < 1e150:  # quaternions of any scale: keep their squares finite

@@ -1,7 +1,8 @@
 """The previous, slower implementation of :func:`qtg_runtime.feet.plant` (commit 3992d39,
 qtg_runtime/feet.py), kept verbatim as a reference: tests/test_feet.py checks that the
 fast ``plant`` gives the same frames. Not part of the package; no tests of its own. Its
-one change since: the contact speed threshold is the runtime's (a setting, not the algorithm).
+one change since: the contact speed threshold is the runtime's at 30 frames (a setting, not
+the algorithm; the tests compare 30-frame windows).
 """
 
 import numpy as np

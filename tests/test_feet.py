@@ -107,7 +107,8 @@ def test_find_feet_override():
 
 def test_foot_contacts_hand_case():
     # One joint resting at 4 cm: 3 frames still, 2 sliding fast, 2 still, 2 lifted.
-    x = np.array([0, 0, 0, 5, 10, 10, 10, 10, 10], float)
+    fast = feet.SPEED_CM + 1.0  # faster than the default threshold too
+    x = np.array([0, 0, 0, 1, 2, 2, 2, 2, 2], float) * fast
     y = np.array([4, 4, 4, 4, 4, 4, 4, 20, 20], float)
     pos = np.stack([x, y, np.zeros(9)], axis=-1)[:, None, :]
     c = feet.foot_contacts(pos, floor=[4.0], height_cm=2.0, speed_cm=3.0)
@@ -337,6 +338,34 @@ def test_plant_batch_dims_and_dtype(sample_clips, model, legs):
     r32, q32 = feet.plant(root.astype(np.float32), rot.astype(np.float32), model.offsets, model.parents, legs)
     assert r32.dtype == q32.dtype == np.float32
     np.testing.assert_allclose(q32, feet.plant(root, rot, model.offsets, model.parents, legs)[1], atol=1e-4)
+
+
+def test_contact_speed_by_length():
+    """The table's values at its lengths, linear in between, constant beyond its ends."""
+    (n0, s0), (n1, s1) = feet.SPEED_BY_LENGTH[0], feet.SPEED_BY_LENGTH[1]
+    assert feet.contact_speed(n0) == s0 and feet.contact_speed(n1) == s1
+    assert feet.contact_speed((n0 + n1) / 2) == pytest.approx((s0 + s1) / 2)
+    assert feet.contact_speed(1) == s0
+    assert feet.contact_speed(10_000) == feet.SPEED_BY_LENGTH[-1][1]
+    assert feet.SPEED_CM == feet.contact_speed(30)
+    lengths = [n for n, _ in feet.SPEED_BY_LENGTH]
+    assert lengths == sorted(set(lengths))  # np.interp needs increasing lengths
+
+
+@pytest.mark.parametrize("T", [8, 45])
+def test_plant_takes_the_contact_speed_of_its_length(model, legs, T):
+    """The default threshold is contact_speed(T): feet sliding just under it at T frames are
+    pinned, just over it left alone, and the default gives what the explicit value gives."""
+    J = model.num_joints
+    rot = quat.identity((T, J))
+    s = feet.contact_speed(T)
+    for speed, pinned in ((s - 0.3, True), (s + 0.3, False)):
+        root = np.zeros((T, 3)) + [0.0, 90.0, 0.0]
+        root[:, 0] = speed * np.arange(T)
+        _, default = feet.plant(root, rot, model.offsets, model.parents, legs)
+        _, explicit = feet.plant(root, rot, model.offsets, model.parents, legs, speed_cm=s)
+        np.testing.assert_array_equal(default, explicit)
+        assert (np.abs(default - rot).max() > 1e-3) == pinned
 
 
 def test_plant_finite_on_degenerate_input(model, legs):
