@@ -64,7 +64,8 @@ EPS = 1e-6
 @functools.lru_cache(maxsize=None)
 def contact_speed(length):
     """The contact speed threshold (cm per frame) of a transition of ``length`` frames:
-    :data:`SPEED_BY_LENGTH`, linear in between, constant beyond its ends."""
+    :data:`SPEED_BY_LENGTH`, linear in between, constant beyond its ends (cached: the
+    table is a constant; to plant with another threshold, pass :func:`plant` a ``speed_cm``)."""
     lengths, speeds = zip(*SPEED_BY_LENGTH)
     return float(np.interp(length, lengths, speeds))
 
@@ -788,10 +789,11 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     Contacts: :func:`foot_contacts` of the ankles and toes (floor ``(..., 2, 2)``,
     the rest heights of (left ankle, left toe), (right ankle, right toe); None: their
     lowest height over the window), thresholds ``height_cm``, ``speed_cm`` (None:
-    :func:`contact_speed` of the ``T`` frames). Displacements: :func:`pin_offsets` (``blend`` frames of fade; ``pin="mean"``: a
-    contact away from the context is pinned at the foot's mean place over the contact,
-    which moves the foot least, ``"start"``: where it touched down; on the shipped
-    model's locomotion windows "start" raised the MPJPE by 5%, "mean" by under 1%). Each displaced
+    :func:`contact_speed` of the ``T`` frames). Displacements: :func:`pin_offsets`
+    (``blend`` frames of fade; ``pin="mean"``: a contact away from the context is pinned
+    at the foot's mean place over the contact, which moves the foot least, ``"start"``:
+    where it touched down; on the shipped model's locomotion windows "start" raised the
+    MPJPE by 5%, "mean" by under 1%). Each displaced
     ankle is brought to its pin by :func:`leg_ik`, changing the hip's and knee's
     local rotations, and the ankle's so that the foot keeps its global orientation;
     the root, the other joints and the frames without a displacement are untouched.
