@@ -16,9 +16,10 @@ holdout splits), then compared on the TEST split with the checkpoint's own gate 
 gate: per kind, the ratio of mean MPJPE to interpolation's and the share of windows worse
 than interpolation. Torch, no foot clean-up. A research script: nothing ships from it.
 
-Run on the shipped model's network (2026-12-16, ``runs/long/gated.pt``):
-``benchmarks/results/2026-12-16-part-gate.txt``. The per-part gate did not separate the
-held-out wave: ``wave-right-hand`` 0.87x at 30 frames with either gate.
+Run on two networks of 2026-12-16: the model before the shipped one (``runs/long/gated.pt``,
+``benchmarks/results/2026-12-16-part-gate.txt``) and the shipped one (``runs/long2/gated.pt``,
+``benchmarks/results/2026-12-16-part-gate-shipped.txt``). On neither did the per-part gate
+separate the held-out wave: ``wave-right-hand`` 0.85-0.87x at 30 frames with either gate.
 """
 
 import argparse
