@@ -37,8 +37,7 @@ def sweep(model, ds, length, speeds, windows, seed=0):
                                                          context=context, speed_cm=s)
     candidates[f"default: {feet.contact_speed(length):g} cm/frame"] = feet.plant(
         root, rot, model.offsets, model.parents, model.feet, context=context)
-    joints = feet.find_feet(model.joint_names, model.parents).foot_joints()
-    found = metrics.feet_in_windows(R, Q, candidates, model.offsets, model.parents, joints)
+    found = metrics.feet_in_windows(R, Q, candidates, model.offsets, model.parents, model.feet.feet.foot_joints())
     rows = [(name, m["skate_cm"], m["skate_ratio"], m["mpjpe_cm"]) for name, m in found.items()]
     return rows
 

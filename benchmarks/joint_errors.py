@@ -14,26 +14,17 @@ import numpy as np
 import torch
 
 from qtg_export import calibration, checkpoint, dataset
-from qtg_export.model import global_positions, normalize_quats
-from qtg_export.train import interpolate_pose
-from qtg_runtime import space
 
 
 def joint_errors(model, ds, split, n, rng):
     """``(kinds (W,), network (W, J), interpolation (W, J))``: per window, each joint's mean
-    position error (cm) over the transition."""
+    position error (cm) over the transition (interpolation: the gate at 0)."""
     cases = calibration.Cases(model, ds, split, n, 10, 10 ** 9, rng)
     parents = [int(p) for p in ds.parents]
     with torch.no_grad():
-        pred = normalize_quats(model.norm.inverse(cases.blend + cases.window * cases.correction))
-        net = (global_positions(pred, cases.offsets, parents)
-               - global_positions(cases.truth, cases.offsets, parents)).norm(dim=-1).mean(dim=1).numpy()
-    index = ds.window_index(split, 10, n)  # the windows Cases took: all of them, in order
-    w = ds.windows(index=index, length=n).astype(np.float64)
-    offsets = ds.clip_offsets[index[:, 0]][:, None]
-    interp = space.global_positions(*space.unpack(interpolate_pose(w[:, :2], w[:, -2:], n)), offsets, parents)
-    truth = space.global_positions(*space.unpack(w[:, 2:-2]), offsets, parents)
-    return cases.kinds, net, np.linalg.norm(interp - truth, axis=-1).mean(axis=1)
+        net, interp = (calibration.gated_joint_errors(model, cases, parents, g).mean(dim=1).numpy()
+                       for g in (None, torch.zeros(len(cases))))
+    return cases.kinds, net, interp
 
 
 def main(argv=None):

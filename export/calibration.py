@@ -83,16 +83,22 @@ class Cases:
         return len(self.kinds)
 
 
-def gated_error(model, cases, parents, gate=None):
-    """``(N,)`` per-window MPJPE (cm) of the gated transitions; ``gate`` ``(N,)``, or
-    ``(N, D)`` (one weight per pose channel), or None (ungated)."""
+def gated_joint_errors(model, cases, parents, gate=None):
+    """``(N, n, J)`` per-window, frame and joint position errors (cm) of the gated
+    transitions; ``gate`` ``(N,)``, or ``(N, D)`` (one weight per pose channel), or None
+    (ungated). A gate of 0 is interpolation (the line)."""
     g = torch.ones(len(cases.truth)) if gate is None else gate
     g = g[:, None, None] if g.dim() == 1 else g[:, None, :]
     y = cases.line + g * (cases.blend + cases.window * cases.correction - cases.line)
     pred = normalize_quats(model.norm.inverse(y))
     gp = global_positions(pred, cases.offsets, parents)
     gt = global_positions(cases.truth, cases.offsets, parents)
-    return (gp - gt).norm(dim=-1).mean(dim=(1, 2))
+    return (gp - gt).norm(dim=-1)
+
+
+def gated_error(model, cases, parents, gate=None):
+    """``(N,)`` per-window MPJPE (cm) of the gated transitions (:func:`gated_joint_errors`)."""
+    return gated_joint_errors(model, cases, parents, gate).mean(dim=(1, 2))
 
 
 def gate_of(model, cases, weight, bias):
