@@ -110,9 +110,9 @@ def test_splits_are_the_datasets_and_gestures_come_from_the_test_split(sample_di
 
 
 def test_every_sample_clip_alone_gives_the_shipped_models_joints(model, sample_clips):
-    """``qtg prepare`` takes the default model joints from its first clip (every joint
-    that moves): each sample clip must move all 21, or a cache of the sample (whose first
-    clip by name is a standing gesture) would not fit the shipped model."""
+    """``qtg prepare`` takes the default model joints from the clips it is given (every
+    joint that moves in any of them): each sample clip moves all 21, so a cache of any
+    one of them, or of a few, fits the shipped model."""
     from qtg_runtime import rig
 
     for path in sample_clips:
