@@ -52,7 +52,7 @@ windows (context plus generated frames) are relativised to their first frame
 hugely in scale (a 1.7 cm gesture error beside a 12 cm run error), so every method
 is also compared with interpolation on the same windows, per kind and per source
 (``vs_interpolation``: both errors, their ratio, the share of windows where the
-method is worse, the same for the first three frames, and the mean of the per-kind
+method is worse, and more than 10% worse, the same for the first three frames, and the mean of the per-kind
 ratios). A model whose ``generate_transition`` takes ``return_confidence`` has its
 confidence (the safety gate's weight on the learned correction) summarised too.
 
@@ -77,13 +77,14 @@ from qtg_runtime import baselines, feet, metrics, quat, skeleton, space
 
 from . import dataset
 
-RESULTS_VERSION = 2
+RESULTS_VERSION = 3
 DEFAULT_METHODS = ("qtg", "qtg_no_feet", "interpolation", "inertialization", "zero_velocity")
 # The model's own methods: as generate_transition runs by default (feet planted), and without the foot clean-up.
 MODEL_METHODS = {"qtg": {}, "qtg_no_feet": {"plant_feet": False}}
 SPLITS = ("test", "val", "holdout", "train", "all")
 KIND_ORDER = ("walk", "walk-turn-left", "walk-turn-right", "run")
 FIRST_FRAMES = 3
+CLEARLY_WORSE = 1.1  # windows_worse_10pct: a window's error above 1.1x interpolation's
 MAX_LENGTH = 600
 CHUNK = 512
 DIGITS = 6
@@ -92,7 +93,7 @@ SEAM_KEYS = ("seam_velocity_jump_cm", "seam_velocity_jump_start_cm", "seam_veloc
 FOOT_KEYS = ("foot_skate_cm", "foot_skate_ratio", "foot_contact_share")
 ERROR_KEYS = ("mpjpe_cm", "mpjpe_cm_first3", "mae", "l2p", "l2q", "npss", "foot_contact_accuracy")
 PER_FRAME_KEYS = ("mpjpe_cm_per_frame", "mae_per_frame")
-COMPARE_KEYS = ("windows", "mpjpe_cm", "interpolation_mpjpe_cm", "ratio", "windows_worse", "first3_cm",
+COMPARE_KEYS = ("windows", "mpjpe_cm", "interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct", "first3_cm",
                 "interpolation_first3_cm", "first3_ratio", "worst_frame_ratio")
 CONFIDENCE_KEYS = ("windows", "mean", "min", "q25", "median", "q75", "max")
 
@@ -491,7 +492,9 @@ def summarise(m, sel, settings, ground_truth=False):
 def compare(e, b):
     """A method's per-window, per-frame errors ``e`` ``(n, T)`` against interpolation's
     ``b`` on the same windows: both mean errors and their ratio, the share of windows
-    where the method's mean error is higher, the same over the first three frames, and
+    where the method's mean error is higher (``windows_worse``) and where it is more than
+    10% higher (``windows_worse_10pct``, :data:`CLEARLY_WORSE`: the worse windows that are
+    not a near tie), the same over the first three frames, and
     the largest ratio of the two methods' mean errors on one frame."""
     e_w, b_w = e.mean(axis=1), b.mean(axis=1)
     first, b_first = e[:, :FIRST_FRAMES].mean(), b[:, :FIRST_FRAMES].mean()
@@ -501,6 +504,7 @@ def compare(e, b):
 
     return {"windows": int(len(e)), "mpjpe_cm": _r(e_w.mean()), "interpolation_mpjpe_cm": _r(b_w.mean()),
             "ratio": ratio(e_w.mean(), b_w.mean()), "windows_worse": _r(np.mean(e_w > b_w)),
+            "windows_worse_10pct": _r(np.mean(e_w > CLEARLY_WORSE * b_w)),
             "first3_cm": _r(first), "interpolation_first3_cm": _r(b_first), "first3_ratio": ratio(first, b_first),
             "worst_frame_ratio": _r(np.max(e.mean(axis=0) / np.maximum(b.mean(axis=0), 1e-9)))}
 

@@ -20,8 +20,8 @@ LABELS = {"qtg": "QTG", "qtg_no_feet": "QTG without the foot clean-up", "interpo
           "inertialization_spring": "Inertialization (spring)", "zero_velocity": "Zero velocity",
           "ground_truth": "Ground truth"}
 CSV_COLUMNS = (("length", "method", "group", "name", "windows") + ERROR_KEYS + FOOT_KEYS + SEAM_KEYS
-               + ("interpolation_mpjpe_cm", "ratio", "windows_worse", "interpolation_first3_cm", "first3_ratio",
-                  "confidence_mean", "confidence_median"))
+               + ("interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct", "interpolation_first3_cm",
+                  "first3_ratio", "confidence_mean", "confidence_median"))
 
 
 def label(name):
@@ -86,11 +86,13 @@ def across_lengths(results):
         r = results["by_length"][str(n)]
         for m in _compared(r):
             v = r["vs_interpolation"][m]
-            rows.setdefault(m, {})[n] = f"{_fmt(v['mean_kind_ratio'])}× · {_pct(v['windows_worse'])} worse"
+            rows.setdefault(m, {})[n] = (f"{_fmt(v['mean_kind_ratio'])}× · {_pct(v['windows_worse'])} worse "
+                                         f"({_pct(v['windows_worse_10pct'])} by over 10%)")
     if not rows:
         return []
     out = ["", "## Every length at a glance", "",
-           "Mean of the per-kind ratios to interpolation, and the share of all windows where the method is worse:", ""]
+           "Mean of the per-kind ratios to interpolation, and the share of all windows where the method is worse "
+           "(in brackets: more than 10% worse, the worse windows that are not a near tie):", ""]
     out += _header(["Method"] + [f"{n} frames" for n in results["lengths"]])
     for m, cells in rows.items():
         out.append(_row([label(m)] + [cells.get(n, "not evaluated") for n in results["lengths"]]))
@@ -230,7 +232,7 @@ def csv_rows(results):
             for group, name, s, v, c in groups:
                 row = dict(s, length=n, method=m, group=group, name=name)
                 if v:
-                    row.update({k: v[k] for k in ("interpolation_mpjpe_cm", "ratio", "windows_worse",
+                    row.update({k: v[k] for k in ("interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct",
                                                   "interpolation_first3_cm", "first3_ratio")})
                 if c:
                     row.update(confidence_mean=c["mean"], confidence_median=c["median"])

@@ -222,6 +222,14 @@ def test_a_fixed_length_model_is_evaluated_at_its_length_only(tmp_path, monkeypa
     assert "Not evaluated at 10 frames: QTG: generates 30 frames only" in (tmp_path / "results.md").read_text()
 
 
+def test_compare_counts_near_ties_apart():
+    # window means against interpolation's 1.0: 1.05 (worse, a near tie), 1.2 (worse by 20%), 0.5
+    e, b = np.array([[1.0, 1.1], [1.2, 1.2], [0.5, 0.5]]), np.ones((3, 2))
+    c = evaluate.compare(e, b)
+    assert c["windows_worse"] == pytest.approx(2 / 3)
+    assert c["windows_worse_10pct"] == pytest.approx(1 / 3)
+
+
 def test_compare_with_interpolation_by_hand():
     interp = np.array([[1.0, 2.0], [1.0, 2.0], [4.0, 4.0]])
     other = np.array([[0.5, 1.0], [2.0, 2.0], [1.0, 1.0]])  # worse on window 1 only
@@ -250,7 +258,7 @@ def test_sample_cache_outputs_schema_and_determinism(sample_cache, sample_clips,
         assert (a / name).read_text().replace(str(a), str(b)) == (b / name).read_text()
     r = load(a)
     jsonschema.validate(r, evaluate.RESULTS_SCHEMA)
-    assert r["version"] == 2 and r["lengths"] == [30] and r["clips"] == len(sample_clips)
+    assert r["version"] == 3 and r["lengths"] == [30] and r["clips"] == len(sample_clips)
     part = r["by_length"]["30"]
     assert set(part["methods"]) == {"interpolation", "inertialization", "zero_velocity", "ground_truth"}
     assert part["windows"] > 0 and sum(k["windows"] for k in part["by_kind"].values()) == part["windows"]

@@ -142,7 +142,7 @@ def test_script_errors_name_the_file(tmp_path, capsys):
     assert "results/none/results.json: no such file" in capsys.readouterr().err
     bad = tmp_path / "r.json"
     bad.write_text(json.dumps({"version": 1}))
-    with pytest.raises(ValueError, match="r.json: not a qtg evaluate results.json of version 2"):
+    with pytest.raises(ValueError, match=f"r.json: not a qtg evaluate results.json of version {tables.RESULTS_VERSION}"):
         tables.build(README.read_text(), {"results": [bad.name]}, root=tmp_path)
     readme.write_text("no markers\n")
     assert tables.main(["--readme", str(readme)]) == 2

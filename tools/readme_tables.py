@@ -40,7 +40,7 @@ README = ROOT / "README.md"
 BLOCKS = ("model", "results", "bench")
 MARKER = re.compile(r"<!-- (?P<name>model|results|bench):begin(?P<files>[^>]*?)-->\n(?P<body>.*?)<!-- (?P=name):end -->\n",
                     re.S)
-RESULTS_VERSION = 2
+RESULTS_VERSION = 3
 MAIN_LENGTH = 30  # per-kind rows at this length when evaluated (else at the first length)
 BUDGET_US = 330.0
 COMPARED = ("qtg", "inertialization")

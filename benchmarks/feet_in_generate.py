@@ -1,0 +1,55 @@
+"""Where the foot clean-up's time goes inside ``generate_transition``, at batch 1, one thread.
+
+    .venv/bin/python benchmarks/feet_in_generate.py [--rounds 300] [--repeat 7]
+
+On the first window of the shipped sample clips (the window ``qtg bench`` times at batch
+1), best of ``--repeat`` ``timeit`` loops of ``--rounds`` calls each, µs per call:
+``generate_transition`` with and without the clean-up; :func:`qtg_runtime.feet.plant`
+alone on the same frames; and the call without the clean-up followed by ``plant``, in
+turns in one loop (the same work as the call with it). ``plant`` costs more inside the
+call than alone when the last two figures agree and exceed the sum of the first two.
+"""
+
+import argparse
+import timeit
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import qtg_runtime
+from qtg_export import bench
+from qtg_runtime import feet
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--rounds", type=int, default=300)
+    p.add_argument("--repeat", type=int, default=7)
+    a = p.parse_args()
+    model = qtg_runtime.load_model()
+    b = bench.load_inputs(1, data="sample").batch(1)
+    args = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
+    unit = [q / np.linalg.norm(q.astype(np.float64), axis=-1, keepdims=True) for q in (args[1], args[3])]
+    context = (args[0], unit[0], args[2], unit[1])
+    frames = model.generate_transition(*args, plant_feet=False)
+
+    def alone():
+        return feet.plant(*frames, model.offsets, model.parents, model.feet, context=context)
+
+    def in_turns():
+        model.generate_transition(*args, plant_feet=False)
+        alone()
+
+    calls = {"generate_transition": lambda: model.generate_transition(*args),
+             "generate_transition, plant_feet=False": lambda: model.generate_transition(*args, plant_feet=False),
+             "feet.plant alone": alone,
+             "plant_feet=False, then feet.plant, in turns": in_turns}
+    with threadpool_limits(1):
+        for name, fn in calls.items():
+            fn()
+            best = min(timeit.repeat(fn, number=a.rounds, repeat=a.repeat)) / a.rounds
+            print(f"{name:45s} {best * 1e6:7.1f} us")
+
+
+if __name__ == "__main__":
+    main()
