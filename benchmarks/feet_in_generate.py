@@ -18,13 +18,14 @@ from threadpoolctl import threadpool_limits
 
 import qtg_runtime
 from qtg_export import bench
+from qtg_export.cli import positive_int
 from qtg_runtime import feet
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--rounds", type=int, default=300)
-    p.add_argument("--repeat", type=int, default=7)
+    p.add_argument("--rounds", type=positive_int, default=300, help="calls per timeit loop (default 300)")
+    p.add_argument("--repeat", type=positive_int, default=7, help="timeit loops; the best is kept (default 7)")
     a = p.parse_args()
     model = qtg_runtime.load_model()
     b = bench.load_inputs(1, data="sample").batch(1)
