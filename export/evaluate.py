@@ -52,8 +52,8 @@ windows (context plus generated frames) are relativised to their first frame
 hugely in scale (a 1.7 cm gesture error beside a 12 cm run error), so every method
 is also compared with interpolation on the same windows, per kind and per source
 (``vs_interpolation``: both errors, their ratio, the share of windows where the
-method is worse, and more than 10% worse, the same for the first three frames, and the mean of the per-kind
-ratios). A model whose ``generate_transition`` takes ``return_confidence`` has its
+method is worse, and more than 10% worse, the same for the first three frames, and
+the mean of the per-kind ratios). A model whose ``generate_transition`` takes ``return_confidence`` has its
 confidence (the safety gate's weight on the learned correction) summarised too.
 
 The output is the same for the same inputs; the time taken is printed, not written.
@@ -93,8 +93,8 @@ SEAM_KEYS = ("seam_velocity_jump_cm", "seam_velocity_jump_start_cm", "seam_veloc
 FOOT_KEYS = ("foot_skate_cm", "foot_skate_ratio", "foot_contact_share")
 ERROR_KEYS = ("mpjpe_cm", "mpjpe_cm_first3", "mae", "l2p", "l2q", "npss", "foot_contact_accuracy")
 PER_FRAME_KEYS = ("mpjpe_cm_per_frame", "mae_per_frame")
-COMPARE_KEYS = ("windows", "mpjpe_cm", "interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct", "first3_cm",
-                "interpolation_first3_cm", "first3_ratio", "worst_frame_ratio")
+COMPARE_KEYS = ("windows", "mpjpe_cm", "interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct",
+                "first3_cm", "interpolation_first3_cm", "first3_ratio", "worst_frame_ratio")
 CONFIDENCE_KEYS = ("windows", "mean", "min", "q25", "median", "q75", "max")
 
 
