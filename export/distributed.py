@@ -73,13 +73,27 @@ def init(world, device):
 
 
 def finish(world):
-    """Leave the process group (after a barrier, so that no rank leaves while another still
-    writes)."""
+    """Wait for every rank (a barrier, so that no rank leaves while another still writes).
+
+    The process group is left alive, and a process of several ranks ends by
+    :func:`exit_now`: tearing a gloo group down can deadlock. Its destructor joins the
+    group's worker thread while holding the GIL, and that thread may still be freeing a
+    finished collective's tensors, which needs the GIL (seen here: a rank of ``qtg train
+    --nproc 2`` hung in ``~ProcessGroupGloo`` when ``train`` returned and freed the DDP
+    model, after ``destroy_process_group``; pytorch/pytorch#75097)."""
     import torch.distributed as dist
 
     if world.size > 1 and dist.is_initialized():
         dist.barrier()
-        dist.destroy_process_group()
+
+
+def exit_now(code):
+    """End this process with exit status ``code`` at once, after flushing stdout and
+    stderr, without the interpreter's clean-up (where a live gloo group would be torn
+    down: see :func:`finish`)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def any_true(world, flag, device="cpu"):
@@ -124,7 +138,8 @@ def _worker(local_rank, nproc, port, fn, args, kwargs, errors):
         fn(*args, **kwargs)
     except (ValueError, FileNotFoundError, KeyError) as e:
         errors.put((local_rank, str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)))
-        sys.exit(2)
+        exit_now(2)
+    exit_now(0)
 
 
 def launch(nproc, fn, *args, **kwargs):

@@ -10,6 +10,7 @@ refused here under torchrun.
 """
 
 import argparse
+import os
 import sys
 
 
@@ -35,4 +36,9 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if os.environ.get("WORLD_SIZE", "1") != "1":  # one rank of several: leave the gloo group alive
+        from .distributed import exit_now  # (see distributed.finish)
+
+        exit_now(code)
+    sys.exit(code)

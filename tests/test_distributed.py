@@ -114,7 +114,14 @@ def test_sigterm_to_the_launcher_stops_every_process_with_a_checkpoint(sample_ca
         time.sleep(0.05)
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
-    stdout, _ = proc.communicate(timeout=120)
+    try:  # wait, not communicate: the thread above reads stderr, and a read racing it could block past any timeout
+        proc.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        subprocess.run(["pkill", "-KILL", "-P", str(proc.pid)])  # the ranks, then their launcher
+        proc.kill()
+        proc.wait()
+        pytest.fail("qtg train --nproc 2 did not stop within 120 s of SIGTERM: " + "".join(err)[-3000:])
+    stdout = proc.stdout.read()
     assert proc.returncode == 0, "".join(err)[-3000:]
     assert f"stopped by signal {int(signal.SIGTERM)}" in stdout and stdout.count("stopped by signal") == 1
     ckpt = train.load_checkpoint(out / "last.pt")
