@@ -53,8 +53,9 @@ hugely in scale (a 1.7 cm gesture error beside a 12 cm run error), so every meth
 is also compared with interpolation on the same windows, per kind and per source
 (``vs_interpolation``: both errors, their ratio, the share of windows where the
 method is worse, and more than 10% worse, the same for the first three frames, and
-the mean of the per-kind ratios). A model whose ``generate_transition`` takes ``return_confidence`` has its
-confidence (the safety gate's weight on the learned correction) summarised too.
+the mean of the per-kind ratios). A model whose ``generate_transition`` takes
+``return_confidence`` has its confidence (the safety gate's weight on the learned
+correction) summarised too.
 
 The output is the same for the same inputs; the time taken is printed, not written.
 Top-level imports: numpy, the standard library, qtg_runtime and :mod:`qtg_export.dataset`

@@ -345,8 +345,8 @@ def pose_difference(a, b, root_std, root_mean=0.0):
     it in), and divided by ``max(1, |value|)``. Random test windows put the root far from
     the training data (a normalised height of -12: the root at 62 cm, 28 cm below the mean
     height, whose std is 2.3 cm), where float32 rounds it to about 1e-6 and the Hermite
-    blend's tangents, ``n + 1`` times the context's velocities, magnify that. Returns ``(pose, root_cm)``: that
-    difference, and the root's largest absolute one in cm."""
+    blend's tangents, ``n + 1`` times the context's velocities, magnify that. Returns
+    ``(pose, root_cm)``: that difference, and the root's largest absolute one in cm."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     d = np.abs(a - b)
     root_cm = float(d[..., :3].max(initial=0.0))

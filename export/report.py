@@ -19,9 +19,11 @@ from .evaluate import ERROR_KEYS, FOOT_KEYS, SEAM_KEYS, method_names
 LABELS = {"qtg": "QTG", "qtg_no_feet": "QTG without the foot clean-up", "interpolation": "Interpolation", "inertialization": "Inertialization (quintic)",
           "inertialization_spring": "Inertialization (spring)", "zero_velocity": "Zero velocity",
           "ground_truth": "Ground truth"}
-CSV_COLUMNS = (("length", "method", "group", "name", "windows") + ERROR_KEYS + FOOT_KEYS + SEAM_KEYS
-               + ("interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct", "interpolation_first3_cm",
-                  "first3_ratio", "confidence_mean", "confidence_median"))
+# The CSV's columns from a method's comparison with interpolation (evaluate.compare).
+VS_COLUMNS = ("interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct", "interpolation_first3_cm",
+              "first3_ratio")
+CSV_COLUMNS = (("length", "method", "group", "name", "windows") + ERROR_KEYS + FOOT_KEYS + SEAM_KEYS + VS_COLUMNS
+               + ("confidence_mean", "confidence_median"))
 
 
 def label(name):
@@ -232,8 +234,7 @@ def csv_rows(results):
             for group, name, s, v, c in groups:
                 row = dict(s, length=n, method=m, group=group, name=name)
                 if v:
-                    row.update({k: v[k] for k in ("interpolation_mpjpe_cm", "ratio", "windows_worse", "windows_worse_10pct",
-                                                  "interpolation_first3_cm", "first3_ratio")})
+                    row.update({k: v[k] for k in VS_COLUMNS})
                 if c:
                     row.update(confidence_mean=c["mean"], confidence_median=c["median"])
                 yield row

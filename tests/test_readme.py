@@ -135,6 +135,13 @@ def test_check_fails_on_a_stale_readme_and_the_script_repairs_it(tmp_path, capsy
     assert tables.main(["--check", "--readme", str(readme)]) == 0
 
 
+def test_the_script_reads_the_results_version_evaluate_writes():
+    """tools/readme_tables.py keeps its own copy (it imports nothing of qtg_export)."""
+    from qtg_export import evaluate
+
+    assert tables.RESULTS_VERSION == evaluate.RESULTS_VERSION
+
+
 def test_script_errors_name_the_file(tmp_path, capsys):
     readme = tmp_path / "README.md"
     shutil.copy(README, readme)
