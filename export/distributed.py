@@ -13,6 +13,7 @@ global batch and lets rank 0 alone validate and write files.
 """
 
 import dataclasses
+import logging
 import os
 import signal
 import socket
@@ -146,7 +147,8 @@ def launch(nproc, fn, *args, **kwargs):
     """Run ``fn(*args, **kwargs)`` in ``nproc`` new processes on this machine, as
     ``torchrun --nproc-per-node nproc`` would. SIGINT and SIGTERM received here are passed
     on to the processes (which checkpoint and stop); a user error in any of them is raised
-    here as a ValueError with its message."""
+    here as a ValueError with its message (torch's own warning that it is terminating the
+    other processes is silenced: the message says what went wrong)."""
     import torch.multiprocessing as mp
 
     ctx = mp.get_context("spawn")
@@ -160,6 +162,9 @@ def launch(nproc, fn, *args, **kwargs):
                 os.kill(p.pid, signum)
 
     old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
+    spawn_log = logging.getLogger("torch.multiprocessing.spawn")
+    level = spawn_log.level
+    spawn_log.setLevel(logging.ERROR)
     try:
         while True:
             try:
@@ -171,5 +176,6 @@ def launch(nproc, fn, *args, **kwargs):
                     raise ValueError(message) from None
                 raise
     finally:
+        spawn_log.setLevel(level)
         for s, h in old.items():
             signal.signal(s, h)
