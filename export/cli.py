@@ -184,6 +184,11 @@ def add_train_arguments(s):
     s.add_argument("--w-pos", dest="w_pos", type=non_negative_float, help="weight of the global position term (m)")
     s.add_argument("--w-vel", dest="w_vel", type=non_negative_float, help="weight of the global velocity (seam) term")
     s.add_argument("--w-recon", dest="w_recon", type=non_negative_float, help="weight of the auto-encoder term (paper form)")
+    s.add_argument("--w-safe", dest="w_safe", type=non_negative_float,
+                   help="weight of the hinge on windows not clearly better than interpolation (default 0: off)")
+    s.add_argument("--safe-margin", dest="safe_margin", type=unit_interval_open,
+                   help="the hinge acts on windows above (1 - margin) x interpolation's error (default 0.1)")
+    s.add_argument("--init", help="fine-tune: start from this checkpoint's weights and settings (a new run in OUT)")
     s.add_argument("--latent", type=positive_int)
     s.add_argument("--hidden", type=positive_int)
     s.add_argument("--gru", type=positive_int)

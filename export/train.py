@@ -18,6 +18,11 @@ Loss (each weight is configuration):
   the first target frame: this is the seam term, it makes the first and last
   generated frames continue the context's motion instead of jumping;
 - ``w_recon``: auto-encoder reconstruction of the context poses (paper form only);
+- ``w_safe`` (default 0: off): a hinge on being no better than interpolation, per window:
+  ``relu(e / e_interp - (1 - safe_margin))`` of the window's mean per-joint position error
+  ``e`` over interpolation's ``e_interp`` (:func:`qtg_runtime.baselines.interpolation`, the
+  blend the safety gate falls back to) on the same window; a ratio, so that a 1 cm gesture
+  counts like a 12 cm run. It pushes the model to leave alone what it cannot improve on;
 - ``length_power`` ``P`` (default 0): the step's whole loss times ``(time_scale / N) ** P``, so
   that the long transitions' larger errors need not outweigh the short ones' (the errors grow
   about as ``N ** 0.66`` here).
@@ -29,6 +34,10 @@ model's MPJPE over interpolation's on the same windows, so a 1 cm gesture error 
 
 Defaults are the paper's optimiser: Adam, betas (0.5, 0.9), lr 1e-4, batch 32,
 1000 epochs (an epoch: as many steps as the 30-frame windows at ``--stride`` fill).
+``--init CKPT`` fine-tunes: the run starts from that checkpoint's weights and settings (its
+model sizes, lengths, loss weights, ...; the options given now override them), with a fresh
+optimiser and schedule, epoch 0, in a new run folder; its ``args["init"]`` names the checkpoint.
+
 Checkpoints are written atomically after every epoch (``last.pt``), whenever the score
 improves (``best.pt``), and on SIGINT/SIGTERM; ``--resume`` continues from ``last.pt``
 exactly (weights, optimiser, epoch, step in the epoch, random state), and may extend
@@ -69,15 +78,16 @@ VAL_LENGTHS = (10, 30, 60)
 # Options a resumed run takes from the command line; every other option is the run's own.
 SITTING = ("max_minutes", "max_steps", "progress", "threads", "device")
 EXTENDABLE = ("epochs", "lr_decay_epochs")
+SAFE_FLOOR_M = 1e-3  # interpolation's error below this (1 mm: a still pose) counts as this in w_safe's ratio
 
 
 def default_args():
     return dict(model="qtg", epochs=1000, batch=32, lr=1e-4, beta1=0.5, beta2=0.9, weight_decay=0.0,
-                stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0,
+                stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0, w_safe=0.0, safe_margin=0.1,
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
                 progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30, length_power=0.0,
                 augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, tempo="0.8-1.25",
-                device="cpu")
+                device="cpu", init=None)
 
 
 def parse_range(text, what, cast=int):
@@ -304,6 +314,11 @@ class Losses:
         terms["pos"] = (gp[:, 1:-1] - gt[:, 1:-1]).norm(dim=-1).mean()
         terms["vel"] = ((gp[:, 1:] - gp[:, :-1]) - (gt[:, 1:] - gt[:, :-1])).norm(dim=-1).mean()
         weights = {"pose": self.args["w_pose"], "pos": self.args["w_pos"], "vel": self.args["w_vel"]}
+        if self.args.get("w_safe"):
+            error = (gp[:, 1:-1] - gt[:, 1:-1]).norm(dim=-1).mean(dim=(1, 2))  # (B,) metres
+            terms["safe"] = torch.relu(error / self._interpolation_error(past, target, gt[:, 1:-1], off)
+                                       - (1.0 - self.args["safe_margin"])).mean()
+            weights["safe"] = self.args["w_safe"]
         if getattr(self.model, "base", None) == "none" and self.args["w_recon"] > 0:
             ctx = norm(torch.cat([past, target], dim=1))
             terms["recon"] = (self.model.reconstruct(ctx) - ctx).abs().mean()
@@ -312,6 +327,15 @@ class Losses:
         if self.args.get("length_power"):
             total = total * (self.args["time_scale"] / truth.shape[1]) ** self.args["length_power"]
         return total, {k: float(v.detach()) for k, v in terms.items()}
+
+    @torch.no_grad()
+    def _interpolation_error(self, past, target, truth_pos, offsets):
+        """``(B,)`` interpolation's mean per-joint position error (metres, at least
+        :data:`SAFE_FLOOR_M`) on windows with global positions ``truth_pos (B, n, J, 3)``."""
+        n = truth_pos.shape[1]
+        interp = interpolate_pose(past.cpu().numpy(), target.cpu().numpy(), n)
+        gi = global_positions(torch.as_tensor(interp, dtype=past.dtype, device=past.device), offsets, self.parents) / 100.0
+        return (gi - truth_pos).norm(dim=-1).mean(dim=(1, 2)).clamp_min(SAFE_FLOOR_M)
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -418,6 +442,20 @@ def _prepare_run(out, resume, force, given, args):
     return args, None
 
 
+def _init_args(init, given):
+    """``(args, weights)`` of a fine-tune from the checkpoint ``init`` (``--init``): its
+    settings with the options ``given`` now, and its model's weights."""
+    if not os.path.exists(init):
+        raise FileNotFoundError(f"--init {init}: no such checkpoint")
+    ckpt = load_checkpoint(init)
+    args = dict(default_args(), **ckpt["args"])
+    args.update({k: v for k, v in given.items() if k not in ("init",)})
+    args["init"] = f"{os.path.abspath(init)} (epoch {ckpt['epoch']}, step {ckpt['global_step']})"
+    for k in ("max_minutes", "max_steps"):
+        args[k] = given.get(k)
+    return args, ckpt
+
+
 def train(data, out, resume=False, force=False, **overrides):
     """Train a model; returns the path of the best checkpoint. See the module docstring.
 
@@ -434,6 +472,9 @@ def train(data, out, resume=False, force=False, **overrides):
     last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
     world = distributed.from_environment()
     args, ckpt = _prepare_run(out, resume, force, given, args)
+    init = None
+    if ckpt is None and given.get("init"):
+        args, init = _init_args(given["init"], given)
     _check_args(args)
     part = world.share(args["batch"])
     device = torch_device(args["device"])
@@ -468,6 +509,11 @@ def train(data, out, resume=False, force=False, **overrides):
         epoch, step_in_epoch, global_step, best = ckpt["epoch"], ckpt["step_in_epoch"], ckpt["global_step"], ckpt["best"]
         rng.bit_generator.state = ckpt["rng_state"]
         torch.set_rng_state(ckpt["torch_rng"])
+    elif init is not None:
+        if init["model_config"] != model.config:
+            raise ValueError(f"--init: the model of {args['init']} ({init['model_config']}) does not fit the data in "
+                             f"{data} ({model.config}): fine-tune on the cache it was trained on")
+        model.load_state_dict(init["model"])
     distributed.init(world, device)
     net = model
     if world.size > 1:

@@ -142,6 +142,52 @@ def test_length_power_scales_a_steps_loss_by_the_length(sample_cache, n):
     assert terms == same_terms  # the logged terms stay unweighted
 
 
+class _Fixed(torch.nn.Module):
+    """A "model" whose transition is a given one (for the loss terms)."""
+
+    def __init__(self, frames):
+        super().__init__()
+        self.frames, self.norm, self.base = frames, (lambda x: x), "hermite"
+
+    def forward(self, past, target, length):
+        return self.frames
+
+
+def test_safety_hinge_is_zero_on_the_truth_and_the_margin_on_interpolation(sample_cache):
+    """--w-safe: relu(error / interpolation's error - (1 - margin)) per window: 0 where the
+    transition is the truth, the margin where it is interpolation itself, and
+    (ratio - 1 + margin) for a transition with twice interpolation's offset from the truth."""
+    ds = dataset.load(sample_cache)
+    windows = torch.as_tensor(ds.windows("train", stride=10)[:8])
+    past, truth, target = train.split_context(windows)
+    interp = torch.as_tensor(train.interpolate_pose(past.numpy(), target.numpy(), truth.shape[1]))
+    args = dict(train.default_args(), w_safe=1.0, safe_margin=0.25)
+    safe = {}
+    for name, frames in (("truth", truth), ("interpolation", interp)):
+        _, terms = train.Losses(_Fixed(frames), ds.parents, args)(windows, ds.offsets)
+        safe[name] = terms["safe"]
+    assert safe["truth"] == 0.0
+    assert safe["interpolation"] == pytest.approx(0.25, rel=1e-4)
+    _, off = train.Losses(_Fixed(interp), ds.parents, dict(args, w_safe=0.0))(windows, ds.offsets)
+    assert "safe" not in off  # off by default: no term, no cost
+
+
+def test_init_fine_tunes_from_a_checkpoint(sample_cache, tmp_path):
+    """--init: the new run starts from the checkpoint's weights and settings, at epoch 0,
+    with the options given now; lr 0 leaves the weights as they were."""
+    train.train(sample_cache, tmp_path / "base", max_steps=2, **SMALL)
+    base, _ = _weights(tmp_path / "base")
+    train.train(sample_cache, tmp_path / "tuned", init=str(tmp_path / "base" / "last.pt"), max_steps=1,
+                lr=1e-12, w_safe=0.5, progress=False)
+    tuned, ckpt = _weights(tmp_path / "tuned")
+    assert ckpt["global_step"] == 1 and ckpt["args"]["w_safe"] == 0.5 and ckpt["args"]["latent"] == 16
+    assert ckpt["args"]["init"].startswith(str(tmp_path / "base" / "last.pt")) and "step 2" in ckpt["args"]["init"]
+    for k in base:
+        assert torch.allclose(base[k], tuned[k], atol=1e-6), k
+    with pytest.raises(FileNotFoundError, match="--init .*no such checkpoint"):
+        train.train(sample_cache, tmp_path / "other", init=str(tmp_path / "missing.pt"), progress=False)
+
+
 def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
     out = tmp_path / "run"
     opts = dict(SMALL, epochs=1)
