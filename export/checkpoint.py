@@ -7,6 +7,7 @@ epoch, step in the epoch, random state, configuration, skeleton, licence), versi
 
 import io
 import os
+import re
 import shutil
 import tempfile
 import zipfile
@@ -54,6 +55,19 @@ def _damaged_entry(path):
         return None  # torch.load reports it
 
 
+def _load_error(e, path):
+    """Why the safe load of ``path`` failed, in one line: torch's reason, not its advice
+    (to load with ``weights_only=False``, which would run what the file holds)."""
+    if not zipfile.is_zipfile(path):
+        return "not a zip-format torch file"
+    text = str(e)
+    if text.startswith("Weights only load failed"):
+        detail = re.search(r"WeightsUnpickler error:\s*(.*?)(?:\s*Please use|\n\n|$)", text, re.S)
+        detail = " ".join(detail.group(1).split()).rstrip(".") if detail else ""
+        return "it holds objects a safe (weights-only) load refuses" + (f": {detail}" if detail else "")
+    return text.splitlines()[0] if text else type(e).__name__
+
+
 def load(path, kind=None):
     """A checkpoint dict, loaded safely, or a ValueError naming the file and what is
     wrong (damaged, not a checkpoint, another version, another model kind). The file is
@@ -75,8 +89,7 @@ def load(path, kind=None):
             with torch.serialization.safe_globals(_safe_globals()):
                 ckpt = torch.load(copy, map_location="cpu", weights_only=True)
         except Exception as e:  # a damaged file fails in many ways (OSError, RuntimeError, UnpicklingError, ...)
-            first = str(e).splitlines()[0] if str(e) else type(e).__name__
-            raise ValueError(f"{path}: not a readable QTG checkpoint ({first})") from None
+            raise ValueError(f"{path}: not a readable QTG checkpoint ({_load_error(e, copy)})") from None
     if not isinstance(ckpt, dict):
         raise ValueError(f"{path}: not a QTG checkpoint (a {type(ckpt).__name__}, expected a dict)")
     if ckpt.get("version") != VERSION:

@@ -78,7 +78,7 @@ VAL_LENGTHS = (10, 30, 60)
 # Options a resumed run takes from the command line; every other option is the run's own.
 SITTING = ("max_minutes", "max_steps", "progress", "threads", "device")
 EXTENDABLE = ("epochs", "lr_decay_epochs")
-SAFE_FLOOR_M = 1e-3  # interpolation's error below this (1 mm: a still pose) counts as this in w_safe's ratio
+SAFE_FLOOR_M = 2e-3  # interpolation's error below this (2 mm: a still pose) counts as this in w_safe's ratio
 
 
 def default_args():

@@ -170,8 +170,18 @@ def test_export_errors(ds, tmp_path, capsys):
     assert "checkpoint version 99" in capsys.readouterr().err
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert cli.main(["export", str(tmp_path / "junk.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
-    assert "junk.pt: not a readable QTG checkpoint" in capsys.readouterr().err
+    assert "junk.pt: not a readable QTG checkpoint (not a zip-format torch file)" in capsys.readouterr().err
+    torch.save(dict(ckpt, extra=_Unsafe()), tmp_path / "unsafe.pt")  # a class a safe load must not build
+    assert cli.main(["export", str(tmp_path / "unsafe.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "unsafe.pt: not a readable QTG checkpoint (it holds objects a safe (weights-only) load refuses: " \
+           "Unsupported global: GLOBAL test_export._Unsafe was not an allowed global by default)" in err, err
+    assert "weights_only` set to `False`" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.npz").exists()
+
+
+class _Unsafe:
+    """An object a weights-only load refuses to build."""
 
 
 def test_shipped_files_are_small_and_paired():
