@@ -27,8 +27,8 @@ def run_calibrate(a):
     cal = calibrate(a.checkpoint, a.data, a.out, hard=a.hard, steps=a.steps, max_windows=a.max_windows,
                     progress=not a.quiet, worse_weight=a.worse_weight)
     print(f"wrote {a.out}: {cal['kind']} gate, weights {dict(zip(cal['features'], cal['weight']))}, bias {cal['bias']}")
-    print(f"{'split/kind':34s} {'windows':>7s} {'interp':>7s} {'ungated':>8s} {'gated':>7s} {'gate':>5s} {'worse':>6s}")
+    print(f"{'split/kind':34s} {'windows':>7s} {'interp':>7s} {'ungated':>8s} {'gated':>7s} {'gate':>5s} {'worse':>6s} {'ungated worse':>13s}")
     for name, r in cal["per_kind"].items():
         print(f"{name:34s} {r['windows']:7d} {r['interpolation']:7.2f} {r['ungated']:8.2f} {r['gated']:7.2f} "
-              f"{r['gate']:5.2f} {r['worse']:6.1%}")
+              f"{r['gate']:5.2f} {r['worse']:6.1%} {r['ungated_worse']:13.1%}")
     return 0

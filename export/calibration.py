@@ -113,7 +113,8 @@ def loss_of(errors, interp, worse_weight=1.0):
 
 
 def summarise(model, sets, parents, weight=None, bias=None):
-    """Per (split, kind): MPJPE ungated and gated, interpolation's, share of windows worse."""
+    """Per (split, kind): MPJPE ungated and gated, interpolation's, share of windows worse
+    than interpolation gated (``worse``) and ungated (``ungated_worse``)."""
     rows = {}
     for cases in sets:
         g = gate_of(model, cases, weight, bias)[0] if weight is not None else None
@@ -122,18 +123,21 @@ def summarise(model, sets, parents, weight=None, bias=None):
             e1 = gated_error(model, cases, parents, g).numpy() if g is not None else e0
         for k in np.unique(cases.kinds):
             sel = cases.kinds == k
-            r = rows.setdefault(f"{cases.split}/{k}", dict(windows=0, ungated=0.0, gated=0.0, interpolation=0.0, worse=0, gate=0.0))
+            r = rows.setdefault(f"{cases.split}/{k}", dict(windows=0, ungated=0.0, gated=0.0, interpolation=0.0, worse=0,
+                                                              ungated_worse=0, gate=0.0))
             r["windows"] += int(sel.sum())
             r["ungated"] += float(e0[sel].sum())
             r["gated"] += float(e1[sel].sum())
             r["interpolation"] += float(cases.interp.numpy()[sel].sum())
             r["worse"] += int((e1[sel] > cases.interp.numpy()[sel]).sum())
+            r["ungated_worse"] += int((e0[sel] > cases.interp.numpy()[sel]).sum())
             r["gate"] += float(g.detach().numpy()[sel].sum()) if g is not None else float(sel.sum())
     for r in rows.values():
         n = r["windows"]
         for key in ("ungated", "gated", "interpolation", "gate"):
             r[key] = round(r[key] / n, 4)
-        r["worse"] = round(r["worse"] / n, 4)
+        for key in ("worse", "ungated_worse"):
+            r[key] = round(r[key] / n, 4)
     return rows
 
 

@@ -1,4 +1,4 @@
-"""The safety gate's calibration loss (qtg_export.calibration.loss_of)."""
+"""The safety gate's calibration (qtg_export.calibration): its loss, gated errors and per-kind summary."""
 
 import pytest
 
@@ -69,3 +69,38 @@ def test_body_parts_of_the_part_gate_experiment():
     assert channels.sum(1).tolist() == [1.0] * (3 + 4 * 8)  # every channel in one part
     assert channels[:7, 0].tolist() == [1.0] * 7  # the root translation and the root's quaternion
     assert channels[3 + 4 * 7:, 4].tolist() == [1.0] * 4  # joint 7's quaternion
+
+
+def test_summary_counts_the_windows_worse_than_interpolation_gated_and_ungated(monkeypatch):
+    """summarise: per (split, kind), the share of windows worse than interpolation with the
+    gate (``worse``) and without it (``ungated_worse``), each from its own errors."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from qtg_export.model import QTG, normalize_quats
+
+    J, B, n = 3, 4, 5
+    D = 3 + 4 * J
+    model = QTG(D, latent=4, hidden=8, gru=4)
+    gen = torch.Generator().manual_seed(1)
+    poses = [torch.randn(B, n, D, generator=gen) for _ in range(4)]
+    cases = SimpleNamespace(line=poses[0], blend=poses[1], correction=poses[2], window=torch.rand(n, 1, generator=gen),
+                            truth=normalize_quats(poses[3]), offsets=torch.randn(B, 1, J, 3, generator=gen),
+                            split="val", kinds=np.array(["a", "a", "b", "b"]))
+    parents = [-1, 0, 1]
+    closed = torch.zeros(B)  # the gate shut: the transition is the line
+    monkeypatch.setattr(calibration, "gate_of", lambda *a: (closed, None))
+    with torch.no_grad():
+        ungated = calibration.gated_error(model, cases, parents)
+        gated = calibration.gated_error(model, cases, parents, closed)
+    lo, hi = torch.minimum(ungated, gated), torch.maximum(ungated, gated)
+    # window 0: both better; 1: both worse; 2: only the worse of the two is worse; 3: both better
+    cases.interp = torch.stack([hi[0] + 1, lo[1] / 2, (lo[2] + hi[2]) / 2, hi[3] + 1])
+    rows = calibration.summarise(model, [cases], parents, weight=torch.zeros(1), bias=torch.zeros(1))
+    ungated_is_worse = bool(ungated[2] > gated[2])
+    assert rows["val/a"]["worse"] == rows["val/a"]["ungated_worse"] == 0.5
+    assert rows["val/b"]["ungated_worse"] == (0.5 if ungated_is_worse else 0.0)
+    assert rows["val/b"]["worse"] == (0.0 if ungated_is_worse else 0.5)
+    assert rows["val/b"]["windows"] == 2 and rows["val/a"]["gate"] == 0.0
+    assert rows["val/a"]["ungated"] == pytest.approx(float(ungated[:2].mean()), rel=1e-4)
