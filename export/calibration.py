@@ -13,7 +13,10 @@ that hurt on unseen motion, and to leave the model alone where it helps.
 Loss, per window: the gated transition's mean per-joint position error over
 interpolation's on the same window (so every kind counts alike, whatever its scale),
 plus ``worse_weight`` (default 1) times the same ratio's excess over 1 (being worse than
-interpolation costs twice; ``--worse-weight`` buys fewer worse windows with accuracy).
+interpolation costs twice; ``--worse-weight`` buys fewer worse windows with accuracy), plus
+``count_weight`` (default 0) times a smooth count of the windows worse at all
+(``sigmoid((ratio - 1) / COUNT_WIDTH)``: a near tie costs as much as a clear loss, as the
+"windows worse" figures count them).
 
 ``--hard`` instead makes the hard gate the issue compared against: 0 (the blend) where
 the context's latent novelty is above its 99th percentile on the training windows, 1
@@ -37,6 +40,7 @@ from .train import interpolate_pose, joint_errors, split_context
 LENGTHS = (5, 10, 20, 30, 45, 60)
 HARD_SLOPE = 50.0
 HARD_PERCENTILE = 99.0
+COUNT_WIDTH = 0.05  # the smooth count's step: a window 5% worse than interpolation counts 0.73, 5% better 0.27
 
 
 def code_statistics(model, ds, rng, windows=4096, lengths=(10, 30, 60)):
@@ -106,10 +110,13 @@ def gate_of(model, cases, weight, bias):
     return torch.sigmoid(feats @ weight + bias), feats
 
 
-def loss_of(errors, interp, worse_weight=1.0):
+def loss_of(errors, interp, worse_weight=1.0, count_weight=0.0):
     """The calibration loss of per-window errors ``(N,)`` against interpolation's."""
     ratio = errors / interp.clamp_min(1e-3)
-    return ratio.mean() + worse_weight * torch.relu(ratio - 1.0).mean()
+    loss = ratio.mean() + worse_weight * torch.relu(ratio - 1.0).mean()
+    if count_weight:
+        loss = loss + count_weight * torch.sigmoid((ratio - 1.0) / COUNT_WIDTH).mean()
+    return loss
 
 
 def summarise(model, sets, parents, weight=None, bias=None):
@@ -142,7 +149,7 @@ def summarise(model, sets, parents, weight=None, bias=None):
 
 
 def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400, stride=10, seed=0, progress=True,
-              worse_weight=1.0):
+              worse_weight=1.0, count_weight=0.0):
     """Fit the gate (see the module docstring); writes the checkpoint ``out`` with the gate
     on and returns its ``calibration`` summary."""
     t0 = time.perf_counter()
@@ -185,7 +192,8 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
             total = 0.0
             for cases in sets:
                 g, _ = gate_of(model, cases, weight, bias)
-                total = total + loss_of(gated_error(model, cases, parents, g), cases.interp, worse_weight) / len(sets)
+                total = total + loss_of(gated_error(model, cases, parents, g), cases.interp, worse_weight,
+                                        count_weight) / len(sets)
             total = total + 1e-3 * (weight ** 2).sum()
             opt.zero_grad()
             total.backward()
@@ -202,7 +210,7 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
                        data=os.path.basename(os.fspath(data)), splits=["holdout", "val"], lengths=list(LENGTHS),
                        holdout_kinds=list(ds.holdout_kinds), windows=int(sum(len(s) for s in sets)),
                        history=history, per_kind=summary, seconds=round(time.perf_counter() - t0, 1),
-                       worse_weight=float(worse_weight))
+                       worse_weight=float(worse_weight), count_weight=float(count_weight))
     if hard:
         calibration.update(percentile=HARD_PERCENTILE, slope=HARD_SLOPE)
     config = dict(model.config, gate=True)

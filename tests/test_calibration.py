@@ -14,6 +14,14 @@ def test_loss_is_the_mean_ratio_plus_the_weighted_excess_over_interpolation():
     assert float(calibration.loss_of(errors, interp, worse_weight=0.0)) == pytest.approx(1.0)
 
 
+def test_count_weight_adds_a_smooth_count_of_the_windows_worse():
+    errors, interp = torch.tensor([1.0, 3.0, 2.0]), torch.tensor([2.0, 2.0, 2.0])  # ratios 0.5, 1.5, 1.0
+    w = calibration.COUNT_WIDTH
+    step = torch.sigmoid(torch.tensor([-0.5 / w, 0.5 / w, 0.0])).mean()  # about (0 + 1 + 0.5) / 3
+    assert float(step) == pytest.approx(0.5, abs=1e-3)
+    assert float(calibration.loss_of(errors, interp, count_weight=2.0)) == pytest.approx(1.0 + 0.5 / 3 + 2.0 * float(step))
+
+
 def test_a_window_where_interpolation_is_exact_does_not_divide_by_zero():
     loss = calibration.loss_of(torch.tensor([0.002]), torch.tensor([0.0]))
     assert float(loss) == pytest.approx(2.0 + 1.0)  # the ratio over the 1e-3 floor, and its excess
