@@ -67,7 +67,7 @@ def weights_and_meta(ckpt, source=None):
     skel = ckpt["skeleton"]
     stats = ckpt["stats"]
     args = ckpt.get("args") or {}
-    training = {k: ckpt.get(k) for k in ("epoch", "global_step", "best", "data") if ckpt.get(k) is not None}
+    training = {k: ckpt.get(k) for k in ("epoch", "global_step", "best", "data", "init") if ckpt.get(k) is not None}
     training["best_metric"] = ckpt.get("best_metric", "mean of val and holdout MPJPE (cm)")
     if ckpt.get("calibration"):
         training["calibration"] = ckpt["calibration"]

@@ -36,7 +36,8 @@ Defaults are the paper's optimiser: Adam, betas (0.5, 0.9), lr 1e-4, batch 32,
 1000 epochs (an epoch: as many steps as the 30-frame windows at ``--stride`` fill).
 ``--init CKPT`` fine-tunes: the run starts from that checkpoint's weights and settings (its
 model sizes, lengths, loss weights, ...; the options given now override them), with a fresh
-optimiser and schedule, epoch 0, in a new run folder; its ``args["init"]`` names the checkpoint.
+optimiser and schedule, epoch 0, in a new run folder; its checkpoints' ``init`` records where it
+started (``checkpoint``, ``epoch``, ``global_step``: the steps before the fine-tune's own).
 
 Checkpoints are written atomically after every epoch (``last.pt``), whenever the score
 improves (``best.pt``), and on SIGINT/SIGTERM; ``--resume`` continues from ``last.pt``
@@ -450,7 +451,7 @@ def _init_args(init, given):
     ckpt = load_checkpoint(init)
     args = dict(default_args(), **ckpt["args"])
     args.update({k: v for k, v in given.items() if k not in ("init",)})
-    args["init"] = f"{os.path.abspath(init)} (epoch {ckpt['epoch']}, step {ckpt['global_step']})"
+    args["init"] = init
     for k in ("max_minutes", "max_steps"):
         args[k] = given.get(k)
     return args, ckpt
@@ -472,9 +473,10 @@ def train(data, out, resume=False, force=False, **overrides):
     last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
     world = distributed.from_environment()
     args, ckpt = _prepare_run(out, resume, force, given, args)
-    init = None
+    init, started = None, (ckpt or {}).get("init")
     if ckpt is None and given.get("init"):
         args, init = _init_args(given["init"], given)
+        started = {"checkpoint": args["init"], "epoch": init["epoch"], "global_step": init["global_step"]}
     _check_args(args)
     part = world.share(args["batch"])
     device = torch_device(args["device"])
@@ -542,6 +544,7 @@ def train(data, out, resume=False, force=False, **overrides):
             "skeleton": {"names": ds.joint_names, "parents": ds.parents.tolist(), "offsets": ds.offsets.tolist()},
             "fps": ds.fps, "data": os.path.basename(str(data)), "license": ds.license, "attribution": ds.attribution,
             "holdout_kinds": list(ds.holdout_kinds), "world_size": world.size,
+            **({"init": started} if started else {}),
         }, path)
 
     steps_per_epoch = int(np.ceil(n_train / args["batch"]))

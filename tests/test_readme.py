@@ -183,3 +183,10 @@ def test_docs_links_resolve():
     for doc in [README] + DOCS:
         for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", doc.read_text()):
             assert (doc.parent / target).exists(), f"{doc.name}: link to {target}"
+
+
+def test_model_card_says_where_a_fine_tuned_model_started():
+    init = {"checkpoint": "runs/a/best.pt", "epoch": 620, "global_step": 51460}
+    assert tables._started({"init": init}) == "fine-tuned from `runs/a/best.pt` (epoch 620, step 51460), then its own "
+    assert tables._started({}) == ""
+    assert "--w-safe 0.05 --init runs/a/best.pt" in tables.train_command({"args": {"w_safe": 0.05, "init": "runs/a/best.pt"}})

@@ -181,7 +181,8 @@ def test_init_fine_tunes_from_a_checkpoint(sample_cache, tmp_path):
                 lr=1e-12, w_safe=0.5, progress=False)
     tuned, ckpt = _weights(tmp_path / "tuned")
     assert ckpt["global_step"] == 1 and ckpt["args"]["w_safe"] == 0.5 and ckpt["args"]["latent"] == 16
-    assert ckpt["args"]["init"].startswith(str(tmp_path / "base" / "last.pt")) and "step 2" in ckpt["args"]["init"]
+    assert ckpt["args"]["init"] == str(tmp_path / "base" / "last.pt")
+    assert ckpt["init"] == {"checkpoint": str(tmp_path / "base" / "last.pt"), "epoch": 0, "global_step": 2}
     for k in base:
         assert torch.allclose(base[k], tuned[k], atol=1e-6), k
     with pytest.raises(FileNotFoundError, match="--init .*no such checkpoint"):

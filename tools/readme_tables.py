@@ -254,7 +254,7 @@ def bench_table(path, doc):
 # ----------------------------------------------------------------------------- model card
 
 TRAIN_OPTIONS = ("model", "latent", "hidden", "gru", "base", "window", "batch", "lr", "epochs", "lr_decay_epochs",
-                 "lengths", "augment", "tempo", "stride", "seed", "threads")
+                 "lengths", "augment", "tempo", "stride", "seed", "threads", "w_safe", "init")
 
 
 def train_command(training):
@@ -268,6 +268,15 @@ def train_command(training):
         v = ",".join(map(str, v)) if isinstance(v, (list, tuple)) else (f"{v:g}" if isinstance(v, float) else v)
         parts.append(f"--{k.replace('_', '-')} {v}")
     return " ".join(parts)
+
+
+def _started(training):
+    """Where a fine-tuned model started (its metadata's ``init``), or nothing."""
+    init = training.get("init")
+    if not isinstance(init, dict):
+        return ""
+    return (f"fine-tuned from `{init.get('checkpoint', '?')}` (epoch {init.get('epoch', '?')}, step "
+            f"{init.get('global_step', '?')}), then its own ")
 
 
 def model_table(path, root=ROOT):
@@ -289,7 +298,7 @@ def model_table(path, root=ROOT):
             ("safety gate", gate),
             ("data", f"`{t.get('data', '?')}`: {m.attribution}"),
             ("licence", m.license),
-            ("training", f"epoch {t.get('epoch', '?')}, step {t.get('global_step', '?')}; checkpoint "
+            ("training", _started(t) + f"epoch {t.get('epoch', '?')}, step {t.get('global_step', '?')}; checkpoint "
                          f"`{t.get('checkpoint', '?')}` chosen on the {t.get('best_metric', '?')}"
                          + (f" ({best:.2f})" if isinstance(best, (int, float)) else "")),
             ("recipe", f"`{train_command(t)}`")]
