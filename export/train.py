@@ -512,6 +512,9 @@ def train(data, out, resume=False, force=False, **overrides):
         rng.bit_generator.state = ckpt["rng_state"]
         torch.set_rng_state(ckpt["torch_rng"])
     elif init is not None:
+        if init["model_config"].get("gate") and not model.config.get("gate"):
+            raise ValueError(f"--init {args['init']}: a calibrated checkpoint (its safety gate on); fine-tune the "
+                             "checkpoint it was calibrated from, then calibrate the result again")
         if init["model_config"] != model.config:
             raise ValueError(f"--init: the model of {args['init']} ({init['model_config']}) does not fit the data in "
                              f"{data} ({model.config}): fine-tune on the cache it was trained on")

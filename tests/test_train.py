@@ -185,6 +185,10 @@ def test_init_fine_tunes_from_a_checkpoint(sample_cache, tmp_path):
     assert ckpt["init"] == {"checkpoint": str(tmp_path / "base" / "last.pt"), "epoch": 0, "global_step": 2}
     for k in base:
         assert torch.allclose(base[k], tuned[k], atol=1e-6), k
+    gated = dict(ckpt, model_config=dict(ckpt["model_config"], gate=True))
+    train.ckpt_mod.save(gated, tmp_path / "gated.pt")
+    with pytest.raises(ValueError, match="--init .*gated.pt: a calibrated checkpoint"):
+        train.train(sample_cache, tmp_path / "again", init=str(tmp_path / "gated.pt"), progress=False)
     with pytest.raises(FileNotFoundError, match="--init .*no such checkpoint"):
         train.train(sample_cache, tmp_path / "other", init=str(tmp_path / "missing.pt"), progress=False)
 
