@@ -128,6 +128,7 @@ def summarise(model, sets, parents, weight=None, bias=None):
         with torch.no_grad():
             e0 = gated_error(model, cases, parents).numpy()
             e1 = gated_error(model, cases, parents, g).numpy() if g is not None else e0
+        interp = cases.interp.numpy()
         for k in np.unique(cases.kinds):
             sel = cases.kinds == k
             r = rows.setdefault(f"{cases.split}/{k}", dict(windows=0, ungated=0.0, gated=0.0, interpolation=0.0, worse=0,
@@ -135,9 +136,9 @@ def summarise(model, sets, parents, weight=None, bias=None):
             r["windows"] += int(sel.sum())
             r["ungated"] += float(e0[sel].sum())
             r["gated"] += float(e1[sel].sum())
-            r["interpolation"] += float(cases.interp.numpy()[sel].sum())
-            r["worse"] += int((e1[sel] > cases.interp.numpy()[sel]).sum())
-            r["ungated_worse"] += int((e0[sel] > cases.interp.numpy()[sel]).sum())
+            r["interpolation"] += float(interp[sel].sum())
+            r["worse"] += int((e1[sel] > interp[sel]).sum())
+            r["ungated_worse"] += int((e0[sel] > interp[sel]).sum())
             r["gate"] += float(g.detach().numpy()[sel].sum()) if g is not None else float(sel.sum())
     for r in rows.values():
         n = r["windows"]

@@ -312,11 +312,12 @@ class Losses:
         full_true = torch.cat([past[:, -1:], truth, target[:, :1]], dim=1)
         gp = global_positions(full_pred, off, self.parents) / 100.0
         gt = global_positions(full_true, off, self.parents) / 100.0
-        terms["pos"] = (gp[:, 1:-1] - gt[:, 1:-1]).norm(dim=-1).mean()
+        distance = (gp[:, 1:-1] - gt[:, 1:-1]).norm(dim=-1)  # (B, n, J) metres
+        terms["pos"] = distance.mean()
         terms["vel"] = ((gp[:, 1:] - gp[:, :-1]) - (gt[:, 1:] - gt[:, :-1])).norm(dim=-1).mean()
         weights = {"pose": self.args["w_pose"], "pos": self.args["w_pos"], "vel": self.args["w_vel"]}
         if self.args.get("w_safe"):
-            error = (gp[:, 1:-1] - gt[:, 1:-1]).norm(dim=-1).mean(dim=(1, 2))  # (B,) metres
+            error = distance.mean(dim=(1, 2))  # (B,)
             terms["safe"] = torch.relu(error / self._interpolation_error(past, target, gt[:, 1:-1], off)
                                        - (1.0 - self.args["safe_margin"])).mean()
             weights["safe"] = self.args["w_safe"]
@@ -450,8 +451,7 @@ def _init_args(init, given):
         raise FileNotFoundError(f"--init {init}: no such checkpoint")
     ckpt = load_checkpoint(init)
     args = dict(default_args(), **ckpt["args"])
-    args.update({k: v for k, v in given.items() if k not in ("init",)})
-    args["init"] = init
+    args.update(given)  # args["init"] included
     for k in ("max_minutes", "max_steps"):
         args[k] = given.get(k)
     return args, ckpt

@@ -155,8 +155,7 @@ class _Fixed(torch.nn.Module):
 
 def test_safety_hinge_is_zero_on_the_truth_and_the_margin_on_interpolation(sample_cache):
     """--w-safe: relu(error / interpolation's error - (1 - margin)) per window: 0 where the
-    transition is the truth, the margin where it is interpolation itself, and
-    (ratio - 1 + margin) for a transition with twice interpolation's offset from the truth."""
+    transition is the truth, the margin where it is interpolation itself."""
     ds = dataset.load(sample_cache)
     windows = torch.as_tensor(ds.windows("train", stride=10)[:8])
     past, truth, target = train.split_context(windows)
@@ -174,7 +173,7 @@ def test_safety_hinge_is_zero_on_the_truth_and_the_margin_on_interpolation(sampl
 
 def test_init_fine_tunes_from_a_checkpoint(sample_cache, tmp_path):
     """--init: the new run starts from the checkpoint's weights and settings, at epoch 0,
-    with the options given now; lr 0 leaves the weights as they were."""
+    with the options given now; a learning rate of 1e-12 leaves the weights as they were."""
     train.train(sample_cache, tmp_path / "base", max_steps=2, **SMALL)
     base, _ = _weights(tmp_path / "base")
     train.train(sample_cache, tmp_path / "tuned", init=str(tmp_path / "base" / "last.pt"), max_steps=1,
