@@ -1,4 +1,5 @@
-"""Training augmentation on world-space clips: left/right mirroring, time reversal, tempo.
+"""Training augmentation on world-space clips: left/right mirroring, time reversal, tempo,
+and limb splicing.
 
 Clips are ``root_pos (..., F, 3)`` and ``rot (..., F, J, 4)`` as the dataset stores them
 (the root's rotation global, the others local; quaternions (w, x, y, z)).
@@ -10,6 +11,11 @@ onto their twins' (:func:`mirror_planes`): the mirrored global rotation of joint
 is ``M G_s(j) R_j`` (``M`` the world reflection, ``s(j)`` the twin, ``R_j`` the joint's
 own reflection), a proper rotation, and the mirrored skeleton's offsets are
 ``R_p(c) o_s(c)``. For a symmetric rig those are the rig's own offsets.
+
+Splicing gives one limb of a window the motion of the same limb in another window: the
+limb's local rotations are copied, so it moves as it did there, carried by this body.
+The limbs are the small subtrees that branch off the body (arms, the head), never the
+legs, whose motion must stay that of the root and the ground (:func:`limbs`).
 """
 
 import re
@@ -115,3 +121,37 @@ def retime(root_pos, rot, times):
     pos = take(root_pos, i0) * (1 - a) + take(root_pos, i0 + 1) * a
     r0, r1 = take(rot, i0), take(rot, i0 + 1)
     return pos, quat.slerp(r0, r1, np.broadcast_to(a, r0.shape[:-1]))
+
+
+def _subtree(parents, j):
+    """``(J,)`` bool: joint ``j`` and every joint below it (parents first)."""
+    inside = np.zeros(len(parents), bool)
+    inside[j] = True
+    for c in range(j + 1, len(parents)):
+        inside[c] = parents[c] >= 0 and inside[parents[c]]
+    return inside
+
+
+def limbs(parents, legs=(), max_share=1 / 3):
+    """``(n, J)`` bool masks of the rig's limbs that :func:`splice` may exchange: each
+    subtree that hangs off a joint with several children and holds at most ``max_share``
+    of the joints (an arm, the neck and head; not the spine that carries them), leaving
+    out any that holds a joint of ``legs`` (e.g. the ankles). ``parents (J,)``, parents
+    first. ``(0, J)`` when the rig has none."""
+    parents = [int(p) for p in np.asarray(parents).reshape(-1)]
+    J = len(parents)
+    counts = np.bincount([p for p in parents if p >= 0], minlength=J)
+    masks = []
+    for c in range(1, J):
+        if counts[parents[c]] < 2:
+            continue
+        inside = _subtree(parents, c)
+        if inside.sum() <= max_share * J and not inside[list(legs)].any():
+            masks.append(inside)
+    return np.array(masks, bool).reshape(-1, J)
+
+
+def splice(rot, donor_rot, joints):
+    """``rot (..., F, J, 4)`` with the local rotations of ``joints (..., J)`` bool taken
+    from ``donor_rot`` (the same shape): a new array."""
+    return np.where(np.asarray(joints)[..., None, :, None], donor_rot, rot)

@@ -3,10 +3,13 @@
 Each step draws a batch of windows of one transition length ``N`` (uniform in
 ``--lengths``, default 5-60 frames) from the training clips, cut on the fly: a clip and
 a first frame drawn uniformly over every window that fits, optionally augmented
-(:mod:`qtg_export.augment`: the clip's left/right mirror image, played backwards, or at
-another tempo), then relativised to its first frame (:mod:`qtg_runtime.space`).
+(:mod:`qtg_export.augment`: the clip's left/right mirror image, played backwards, at
+another tempo, or with one arm or the head moving as in another window of the batch),
+then relativised to its first frame (:mod:`qtg_runtime.space`).
 A mirrored clip counts as the mirrored kind (``wave-left-hand`` -> ``wave-right-hand``)
-and is never drawn when that kind is held out.
+and is never drawn when that kind is held out. A spliced window has no kind of its own:
+its limb may come from any training clip (a both-hands wave's right arm on a body that
+stands still moves much as a right-hand wave does).
 
 Loss (each weight is configuration):
 - ``w_pose``: the paper's mean absolute error of the pose vectors of the N
@@ -67,6 +70,7 @@ import numpy as np
 import torch
 
 from qtg_runtime import baselines, quat, space
+from qtg_runtime.feet import find_feet
 
 from . import augment
 from . import checkpoint as ckpt_mod
@@ -87,7 +91,7 @@ def default_args():
                 stride=5, val_stride=10, seed=0, w_pose=1.0, w_pos=1.0, w_vel=1.0, w_recon=1.0, w_safe=0.0, safe_margin=0.1,
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
                 progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30, length_power=0.0,
-                augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, tempo="0.8-1.25",
+                augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, p_splice=0.3, tempo="0.8-1.25",
                 device="cpu", init=None)
 
 
@@ -106,9 +110,9 @@ def parse_range(text, what, cast=int):
 def augmentations(args):
     """The set of augmentations named in ``args['augment']``."""
     names = {a for a in str(args["augment"] or "").split(",") if a and a != "none"}
-    unknown = names - {"mirror", "reverse", "tempo"}
+    unknown = names - {"mirror", "reverse", "tempo", "splice"}
     if unknown:
-        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo or none")
+        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo, splice or none")
     return names
 
 
@@ -145,6 +149,7 @@ class Sampler:
             raise ValueError(f"split {split!r} has no clips")
         self.aug = augmentations(args)
         self.p_mirror, self.p_reverse, self.p_tempo = args["p_mirror"], args["p_reverse"], args["p_tempo"]
+        self.p_splice = args["p_splice"]
         self.tempo = parse_range(args["tempo"], "--tempo", float)
         self.pos, self.rot = ds.data["root_pos"], ds.data["rot"]  # (F, 3), (F, J, 4), maybe memory-mapped
         self.offsets = ds.clip_offsets[None]  # (variants, C, J, 3)
@@ -156,10 +161,20 @@ class Sampler:
                                                                              self.planes)])
             held = set(ds.holdout_kinds)
             self.mirrorable = np.array([dataset_mod.mirror_kind(k) not in held for k in ds.kinds])
+        self.limbs = np.zeros((0, len(ds.parents)), bool)
+        if "splice" in self.aug:
+            legs = find_feet(ds.joint_names, ds.parents)
+            self.limbs = augment.limbs(ds.parents, [leg.ankle for leg in legs or ()])
+            if not len(self.limbs):
+                raise ValueError("--augment splice: the rig has no limb to splice (an arm or a head that branches "
+                                 "off the body and holds no foot)")
 
     def draw(self, rng, n, batch):
         """The random choices of one batch: ``(rate, clip (B,), first (B,), mirrored (B,) bool,
-        reversed (B,) bool)``; the stream is consumed in this order."""
+        reversed (B,) bool, splice)``, ``splice`` None or ``(donor (B,), joints (B, J) bool)``:
+        each window takes the local rotations of ``joints`` (one limb, or none) from the
+        window ``donor`` of the batch, before it is mirrored or reversed. The stream is
+        consumed in this order."""
         L = space.PAST + n + space.TARGET
         rate = 1.0
         if "tempo" in self.aug and rng.random() < self.p_tempo:
@@ -179,7 +194,12 @@ class Sampler:
         backwards = np.zeros(batch, bool)
         if "reverse" in self.aug:
             backwards = rng.random(batch) < self.p_reverse
-        return rate, clip, first, mirrored, backwards
+        splice = None
+        if "splice" in self.aug:
+            donor = rng.integers(batch, size=batch)
+            limb = rng.integers(len(self.limbs), size=batch)
+            splice = donor, self.limbs[limb] & (rng.random(batch) < self.p_splice)[:, None]
+        return rate, clip, first, mirrored, backwards, splice
 
     def cut(self, clip, first, L, rate):
         """World-space ``(root_pos (b, L, 3), rot (b, L, J, 4))`` float64 of the windows of
@@ -202,9 +222,16 @@ class Sampler:
 
     def sample(self, rng, n, batch, part=slice(None)):
         L = space.PAST + n + space.TARGET
-        rate, clip, first, mirrored, backwards = self.draw(rng, n, batch)
+        rate, clip, first, mirrored, backwards, splice = self.draw(rng, n, batch)
+        donor_clip, donor_first = clip, first
         clip, first, mirrored, backwards = clip[part], first[part], mirrored[part], backwards[part]
         pos, rot = self.cut(clip, first, L, rate)
+        if splice is not None:
+            donor, joints = splice[0][part], splice[1][part]
+            some = joints.any(axis=1)
+            if some.any():
+                _, donor_rot = self.cut(donor_clip[donor[some]], donor_first[donor[some]], L, rate)
+                rot[some] = augment.splice(rot[some], donor_rot, joints[some])
         if mirrored.any():
             pos[mirrored], rot[mirrored] = augment.mirror(pos[mirrored], rot[mirrored], self.ds.parents, self.twin,
                                                           self.planes)

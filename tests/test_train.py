@@ -10,7 +10,7 @@ torch = pytest.importorskip("torch")
 from qtg_export import dataset, train  # noqa: E402
 from qtg_export.model import QTG, RTN, global_positions  # noqa: E402
 from qtg_runtime.form import blend_matrix  # noqa: E402
-from qtg_runtime import space  # noqa: E402
+from qtg_runtime import feet as feet_mod, space  # noqa: E402
 
 
 @pytest.mark.parametrize("kind", ["lerp", "hermite"])
@@ -217,8 +217,8 @@ def _old_sampler_windows(ds, args, rng, n, batch):
     from qtg_export import augment
 
     sampler = train.Sampler(ds, "train", args)
-    rate, clip, first, mirrored, backwards = sampler.draw(rng, n, batch)
-    assert rate == 1.0
+    rate, clip, first, mirrored, backwards, splice = sampler.draw(rng, n, batch)
+    assert rate == 1.0 and splice is None
     pos, rot = np.asarray(ds.data["root_pos"], np.float64), np.asarray(ds.data["rot"], np.float64)
     twin = augment.mirror_pairs(ds.joint_names)
     planes = augment.mirror_planes(ds.offsets, ds.parents, twin)
@@ -244,8 +244,8 @@ def test_sampler_mirrors_drawn_windows_as_mirroring_whole_clips_does(sample_cach
 
 def test_sampler_part_is_that_slice_of_the_whole_batch(sample_cache):
     ds = dataset.load(sample_cache)
-    sampler = train.Sampler(ds, "train", train.default_args())
-    for seed in range(4):  # tempo, mirror and reverse all drawn in some of these
+    sampler = train.Sampler(ds, "train", dict(train.default_args(), augment="mirror,reverse,tempo,splice"))
+    for seed in range(4):  # tempo, mirror, reverse and splices (donors outside the part) drawn in some of these
         whole, off = sampler.sample(np.random.default_rng(seed), 12, 8)
         rng = np.random.default_rng(seed)
         half, off_half = sampler.sample(rng, 12, 8, slice(4, 8))
@@ -253,6 +253,41 @@ def test_sampler_part_is_that_slice_of_the_whole_batch(sample_cache):
         rest = np.random.default_rng(seed)
         sampler.draw(rest, 12, 8)
         assert rng.random() == rest.random(), "a part must consume the stream as the whole batch does"
+
+
+def test_limbs_are_the_arms_and_the_head_never_the_legs(sample_cache):
+    from qtg_export import augment
+
+    ds = dataset.load(sample_cache)
+    names = list(ds.joint_names)
+    legs = feet_mod.find_feet(names, ds.parents)
+    got = {tuple(n for n, m in zip(names, mask) if m)
+           for mask in augment.limbs(ds.parents, [leg.ankle for leg in legs])}
+    assert got == {("Neck", "Head"), ("Shoulder_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
+                   ("Shoulder_R", "UpperArm_R", "LowerArm_R", "Hand_R")}
+    # Without the legs left out they count too (each holds at most a third of the joints).
+    assert len(augment.limbs(ds.parents)) == 5
+    assert augment.limbs([-1, 0, 1, 2]).shape == (0, 4)  # a chain branches nowhere
+
+
+def test_sampler_splices_a_limb_from_the_donor_window(sample_cache):
+    ds = dataset.load(sample_cache)
+    args = dict(train.default_args(), augment="splice", p_splice=1.0)
+    sampler = train.Sampler(ds, "train", args)
+    n, batch = 12, 16
+    got, _ = sampler.sample(np.random.default_rng(5), n, batch)
+    rate, clip, first, _, _, (donor, joints) = sampler.draw(np.random.default_rng(5), n, batch)
+    assert rate == 1.0 and joints.any(axis=1).all()  # p 1: every window takes a limb
+    assert {tuple(m) for m in joints} <= {tuple(m) for m in sampler.limbs}
+    _, own = sampler.cut(clip, first, n + 4, rate)
+    _, theirs = sampler.cut(clip[donor], first[donor], n + 4, rate)
+    rot = space.unpack(got.astype(np.float64))[1]  # (B, F, J, 4); local rotations below the root unchanged
+    want = np.where(joints[:, None, :, None], theirs, own)
+    assert np.abs(np.abs(np.sum(rot[:, :, 1:] * want[:, :, 1:], axis=-1)) - 1).max() < 1e-5
+    assert not np.allclose(own[:, :, 1:], want[:, :, 1:])  # the splice changed something
+    none, _ = train.Sampler(ds, "train", dict(args, p_splice=0.0)).sample(np.random.default_rng(5), n, batch)
+    plain = space.unpack(none.astype(np.float64))[1]
+    assert np.abs(np.abs(np.sum(plain[:, :, 1:] * own[:, :, 1:], axis=-1)) - 1).max() < 1e-5
 
 
 def test_count_windows_is_the_window_index_length(sample_cache):
