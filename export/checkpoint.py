@@ -103,6 +103,46 @@ def load(path, kind=None):
     return ckpt
 
 
+GATE_BUFFERS = ("gate_weight", "gate_bias", "code_mean", "code_std")
+
+
+def _default_gate(latent, features):
+    """The gate's buffers as an uncalibrated QTG holds them."""
+    import torch
+
+    return {"gate_weight": torch.zeros(features), "gate_bias": torch.zeros(1), "code_mean": torch.zeros(latent),
+            "code_std": torch.ones(latent)}
+
+
+def from_weight_file(path):
+    """What ``qtg train --init`` needs of a checkpoint, from a QTG weight file
+    (``.npz``, :func:`qtg_runtime.model.read`): its network's weights, model
+    configuration, normalisation, skeleton and training settings, and the epoch and step
+    it was trained to. The safety gate is left out (off, its buffers as an uncalibrated model's):
+    a fine-tune changes what it was calibrated on, so calibrate the result again. There is
+    no optimiser state: a fine-tune starts a fresh one."""
+    import torch
+
+    from qtg_runtime import model as weight_files
+
+    weights, meta = weight_files.read(path)
+    if meta.get("kind") != "qtg":
+        raise ValueError(f"{path}: a {meta.get('kind')!r} weight file; only QTG weight files can start a fine-tune")
+    training = meta.get("training") or {}
+    if not isinstance(training.get("args"), dict):
+        raise ValueError(f"{path}: its metadata has no training settings (meta['training']['args']) to fine-tune with")
+    norm = meta["normalisation"]
+    return {
+        "version": VERSION, "kind": "qtg", "model_config": dict(meta["model_config"], gate=False),
+        "model": {k: torch.from_numpy(np.array(v)) for k, v in weights.items() if k not in GATE_BUFFERS}
+        | _default_gate(meta["model_config"]["latent"], len(weights["gate_weight"])),
+        "args": training["args"], "epoch": int(training.get("epoch") or 0),
+        "global_step": int(training.get("global_step") or 0),
+        "stats": {"root_mean": list(norm["root_mean"]), "root_std": list(norm["root_std"])},
+        "skeleton": meta.get("skeleton"),
+    }
+
+
 def build_model(ckpt, path="checkpoint"):
     """The model (QTG or RTN) of a checkpoint, in eval mode. Buffers in :data:`DERIVED`
     may be missing (made from the configuration) or extra (ignored)."""

@@ -188,7 +188,8 @@ def add_train_arguments(s):
                    help="weight of the hinge on windows not clearly better than interpolation (default 0: off)")
     s.add_argument("--safe-margin", dest="safe_margin", type=unit_interval_open,
                    help="the hinge acts on windows above (1 - margin) x interpolation's error (default 0.1)")
-    s.add_argument("--init", help="fine-tune: start from this checkpoint's weights and settings (a new run in OUT)")
+    s.add_argument("--init", help="fine-tune: start from this checkpoint's (or weight file's, .npz) weights and settings "
+                                  "(a new run in OUT)")
     s.add_argument("--latent", type=positive_int)
     s.add_argument("--hidden", type=positive_int)
     s.add_argument("--gru", type=positive_int)

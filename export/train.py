@@ -38,7 +38,9 @@ model's MPJPE over interpolation's on the same windows, so a 1 cm gesture error 
 Defaults are the paper's optimiser: Adam, betas (0.5, 0.9), lr 1e-4, batch 32,
 1000 epochs (an epoch: as many steps as the 30-frame windows at ``--stride`` fill).
 ``--init CKPT`` fine-tunes: the run starts from that checkpoint's weights and settings (its
-model sizes, lengths, loss weights, ...; the options given now override them), with a fresh
+model sizes, lengths, loss weights, ...; the options given now override them), or from a
+weight file's (``--init qtg.npz``: the network without its gate, the settings it records;
+:func:`qtg_export.checkpoint.from_weight_file`), with a fresh
 optimiser and schedule, epoch 0, in a new run folder; its checkpoints' ``init`` records where it
 started (``checkpoint``, ``epoch``, ``global_step``: the steps before the fine-tune's own).
 
@@ -476,7 +478,7 @@ def _init_args(init, given):
     settings with the options ``given`` now, and its model's weights."""
     if not os.path.exists(init):
         raise FileNotFoundError(f"--init {init}: no such checkpoint")
-    ckpt = load_checkpoint(init)
+    ckpt = ckpt_mod.from_weight_file(init) if str(init).endswith(".npz") else load_checkpoint(init)
     args = dict(default_args(), **ckpt["args"])
     args.update(given)  # args["init"] included
     for k in ("max_minutes", "max_steps"):

@@ -192,6 +192,29 @@ def test_init_fine_tunes_from_a_checkpoint(sample_cache, tmp_path):
         train.train(sample_cache, tmp_path / "other", init=str(tmp_path / "missing.pt"), progress=False)
 
 
+def test_init_fine_tunes_from_a_weight_file_without_its_gate(sample_cache, tmp_path):
+    """--init qtg.npz: the network's weights and the settings the file records; the gate
+    of a calibrated file is left out (off, buffers as an uncalibrated model's)."""
+    from qtg_export import exporter
+
+    train.train(sample_cache, tmp_path / "base", max_steps=2, **SMALL)
+    base, ckpt = _weights(tmp_path / "base")
+    calibrated = dict(ckpt, model_config=dict(ckpt["model_config"], gate=True),
+                      model=dict(ckpt["model"], gate_bias=torch.tensor([2.5]), code_std=torch.full((16,), 3.0)))
+    npz = tmp_path / "calibrated.npz"
+    exporter.export_npz(calibrated, npz)
+    train.train(sample_cache, tmp_path / "tuned", init=str(npz), max_steps=1, lr=1e-12, progress=False)
+    tuned, got = _weights(tmp_path / "tuned")
+    assert got["model_config"]["gate"] is False and got["args"]["latent"] == 16 and got["args"]["init"] == str(npz)
+    assert got["init"] == {"checkpoint": str(npz), "epoch": 0, "global_step": 2}
+    for k in base:
+        assert torch.allclose(base[k], tuned[k], atol=1e-6), k  # base's gate buffers are the defaults
+    with pytest.raises(ValueError, match="not a QTG weight file"):
+        bad = tmp_path / "bad.npz"
+        np.savez(bad, x=np.zeros(3))
+        train.train(sample_cache, tmp_path / "bad", init=str(bad), progress=False)
+
+
 def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
     out = tmp_path / "run"
     opts = dict(SMALL, epochs=1)
