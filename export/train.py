@@ -166,7 +166,10 @@ class Sampler:
         self.limbs = np.zeros((0, len(ds.parents)), bool)
         if "splice" in self.aug:
             legs = find_feet(ds.joint_names, ds.parents)
-            self.limbs = augment.limbs(ds.parents, [leg.ankle for leg in legs or ()])
+            if legs is None:
+                raise ValueError("--augment splice: the joint names show no feet (qtg_runtime.feet.find_feet), "
+                                 "and splicing must leave the legs alone")
+            self.limbs = augment.limbs(ds.parents, [leg.ankle for leg in legs])
             if not len(self.limbs):
                 raise ValueError("--augment splice: the rig has no limb to splice (an arm or a head that branches "
                                  "off the body and holds no foot)")

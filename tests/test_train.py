@@ -313,6 +313,13 @@ def test_sampler_splices_a_limb_from_the_donor_window(sample_cache):
     assert np.abs(np.abs(np.sum(plain[:, :, 1:] * own[:, :, 1:], axis=-1)) - 1).max() < 1e-5
 
 
+def test_splice_is_refused_on_a_rig_whose_feet_are_not_found(sample_cache):
+    ds = dataset.load(sample_cache)
+    ds.joint_names = [f"joint{j}" for j in range(len(ds.joint_names))]  # no name says foot or ankle
+    with pytest.raises(ValueError, match="--augment splice: the joint names show no feet"):
+        train.Sampler(ds, "train", dict(train.default_args(), augment="splice"))
+
+
 def test_count_windows_is_the_window_index_length(sample_cache):
     ds = dataset.load(sample_cache)
     for stride in (1, 5, 30):
