@@ -30,9 +30,10 @@ from qtg_export.model import global_positions
 LOCOMOTION = ("walk", "walk-turn-left", "walk-turn-right", "run")
 
 
-def window_errors(pred, truth, offsets, parents):
-    """``(B,)`` mean per-joint position error (cm) of pose vectors ``(B, n, D)``."""
-    return (global_positions(pred, offsets, parents) - global_positions(truth, offsets, parents)).norm(dim=-1).mean(dim=(1, 2)).numpy()
+def window_errors(pred, truth_pos, offsets, parents):
+    """``(B,)`` mean per-joint position error (cm) of pose vectors ``pred (B, n, D)`` against
+    global joint positions ``truth_pos (B, n, J, 3)``."""
+    return (global_positions(pred, offsets, parents) - truth_pos).norm(dim=-1).mean(dim=(1, 2)).numpy()
 
 
 def main():
@@ -52,14 +53,15 @@ def main():
         index = ds.window_index("test", 10, n)
         past, truth, target = train.split_context(torch.as_tensor(ds.windows(index=index, length=n)))
         offsets = torch.as_tensor(ds.clip_offsets[index[:, 0]], dtype=torch.float32)[:, None]
+        truth_pos = global_positions(truth, offsets, ds.parents)
         interp = torch.as_tensor(train.interpolate_pose(past.numpy(), target.numpy(), n))
-        e_interp = window_errors(interp, truth, offsets, ds.parents)
+        e_interp = window_errors(interp, truth_pos, offsets, ds.parents)
         kinds = np.array([ds.kinds[c] for c in index[:, 0]])
         for c in (float(x) for x in a.scales.split(",")):
             torch.sigmoid = lambda x, c=c: torch.clamp(sigmoid(x) * c, max=1.0)  # the model's gate is torch.sigmoid
             try:
                 with torch.no_grad():
-                    e = window_errors(model(past, target, length=n), truth, offsets, ds.parents)
+                    e = window_errors(model(past, target, length=n), truth_pos, offsets, ds.parents)
             finally:
                 torch.sigmoid = sigmoid
             ratios = {k: e[kinds == k].mean() / e_interp[kinds == k].mean() for k in sorted(set(kinds))}
