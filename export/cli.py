@@ -191,7 +191,8 @@ def add_train_arguments(s):
     s.add_argument("--init", help="fine-tune: start from this checkpoint's (or weight file's, .npz) weights and settings "
                                   "(a new run in OUT)")
     s.add_argument("--latent", type=positive_int)
-    s.add_argument("--hidden", type=positive_int)
+    s.add_argument("--hidden", type=positive_int,
+                   help="hidden units of the encoder and decoder; with --init, a larger value widens the model first")
     s.add_argument("--gru", type=positive_int)
     s.add_argument("--base", choices=["hermite", "lerp", "none"], help="blend the QTG corrects ('none': the paper's form)")
     s.add_argument("--window", choices=["none", "sine"], help="seam window on the QTG correction (default sine, as shipped)")

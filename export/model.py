@@ -255,6 +255,28 @@ def build(kind, **kw):
     raise ValueError(f"unknown model {kind!r}: use 'qtg' or 'rtn'")
 
 
+def widen_hidden(state, hidden, seed=0):
+    """A QTG state dict with its encoder's and decoder's hidden layers widened to
+    ``hidden`` units, computing the same function: each new unit gets the incoming
+    weights and bias a fresh layer would (``nn.Linear``'s initialisation, from ``seed``)
+    and zero outgoing weights, so the model's outputs do not change until training
+    moves them (Net2Net's idea, with zeros instead of copies). ``state``: the
+    ``encoder.*`` and ``decoder.*`` tensors of ``mlp([D, H, L])`` and ``mlp([L, H, D])``;
+    the other entries are kept as they are."""
+    old = state["encoder.0.weight"].shape[0]
+    if hidden < old:
+        raise ValueError(f"widen_hidden: the model has {old} hidden units; it can be widened, not narrowed to {hidden}")
+    torch.manual_seed(seed)
+    out = dict(state)
+    for net in ("encoder", "decoder"):
+        fresh = nn.Linear(state[f"{net}.0.weight"].shape[1], hidden - old)
+        out[f"{net}.0.weight"] = torch.cat([state[f"{net}.0.weight"], fresh.weight.detach()])
+        out[f"{net}.0.bias"] = torch.cat([state[f"{net}.0.bias"], fresh.bias.detach()])
+        w = state[f"{net}.2.weight"]
+        out[f"{net}.2.weight"] = torch.cat([w, w.new_zeros(w.shape[0], hidden - old)], dim=1)
+    return out
+
+
 # --- differentiable forward kinematics for the position loss -------------------
 
 def quat_mul(a, b):

@@ -43,6 +43,8 @@ weight file's (``--init qtg.npz``: the network without its gate, the settings it
 :func:`qtg_export.checkpoint.from_weight_file`), with a fresh
 optimiser and schedule, epoch 0, in a new run folder; its checkpoints' ``init`` records where it
 started (``checkpoint``, ``epoch``, ``global_step``: the steps before the fine-tune's own).
+A larger ``--hidden`` with ``--init`` first widens the QTG's encoder and decoder to that many
+hidden units without changing what the model computes (:func:`qtg_export.model.widen_hidden`).
 
 Checkpoints are written atomically after every epoch (``last.pt``), whenever the score
 improves (``best.pt``), and on SIGINT/SIGTERM; ``--resume`` continues from ``last.pt``
@@ -78,7 +80,7 @@ from . import augment
 from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
 from . import distributed
-from .model import build, global_positions
+from .model import build, global_positions, widen_hidden
 
 CHECKPOINT_VERSION = ckpt_mod.VERSION
 VAL_LENGTHS = (10, 30, 60)
@@ -486,6 +488,13 @@ def _init_args(init, given):
     args.update(given)  # args["init"] included
     for k in ("max_minutes", "max_steps"):
         args[k] = given.get(k)
+    config = ckpt["model_config"]
+    if ckpt["kind"] == "qtg" and args["hidden"] != config["hidden"]:  # --hidden H: grow the network first
+        if args["hidden"] < config["hidden"]:
+            raise ValueError(f"--init {init}: its model has {config['hidden']} hidden units; --hidden "
+                             f"{args['hidden']} would narrow it (only widening keeps what it learnt)")
+        ckpt = dict(ckpt, model=widen_hidden(ckpt["model"], args["hidden"], args["seed"]),
+                    model_config=dict(config, hidden=args["hidden"]))
     return args, ckpt
 
 

@@ -215,6 +215,35 @@ def test_init_fine_tunes_from_a_weight_file_without_its_gate(sample_cache, tmp_p
         train.train(sample_cache, tmp_path / "bad", init=str(bad), progress=False)
 
 
+def test_init_with_a_larger_hidden_widens_the_model_without_changing_it(sample_cache, tmp_path):
+    """--init with --hidden H larger than the checkpoint's: the encoder and decoder get H
+    hidden units, the new ones with zero outgoing weights, so before training moves them
+    the model gives the same transitions; narrowing is refused."""
+    from qtg_export.checkpoint import build_model
+
+    train.train(sample_cache, tmp_path / "base", max_steps=2, **SMALL)
+    base, ckpt = _weights(tmp_path / "base")
+    train.train(sample_cache, tmp_path / "wide", init=str(tmp_path / "base" / "last.pt"), hidden=40, max_steps=1,
+                lr=1e-12, progress=False)
+    wide, got = _weights(tmp_path / "wide")
+    assert got["model_config"]["hidden"] == 40 and got["args"]["hidden"] == 40
+    assert wide["encoder.0.weight"].shape == (40, base["encoder.0.weight"].shape[1])
+    assert wide["decoder.2.weight"].shape == (base["decoder.2.weight"].shape[0], 40)
+    assert torch.allclose(wide["decoder.0.weight"][:32], base["decoder.0.weight"], atol=1e-6)
+    assert wide["encoder.0.weight"][32:].abs().max() > 0  # the new units are live, only their outputs start at zero
+    ds = dataset.load(sample_cache)
+    windows = torch.as_tensor(ds.windows("test", stride=10)[:4])
+    past, _, target = train.split_context(windows)
+    with torch.no_grad():
+        a = build_model(ckpt)(past, target, length=13)
+        b = build_model(got)(past, target, length=13)
+    assert a.shape == b.shape == (4, 13, past.shape[-1])
+    assert torch.allclose(a, b, atol=1e-5)
+    with pytest.raises(ValueError, match="--hidden 24 would narrow it"):
+        train.train(sample_cache, tmp_path / "narrow", init=str(tmp_path / "base" / "last.pt"), hidden=24,
+                    progress=False)
+
+
 def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
     out = tmp_path / "run"
     opts = dict(SMALL, epochs=1)
