@@ -106,48 +106,58 @@ def load(path, kind=None):
 GATE_BUFFERS = ("gate_weight", "gate_bias", "code_mean", "code_std")
 
 
-def _default_gate(latent, features):
-    """The gate's buffers as an uncalibrated QTG holds them."""
-    import torch
+def from_weight_file(path, gate=False):
+    """A checkpoint of a QTG weight file (``.npz``, :func:`qtg_runtime.model.read`):
+    its network's weights, model configuration, normalisation, skeleton, training
+    settings, and the epoch and step it was trained to; no optimiser state.
 
-    return {"gate_weight": torch.zeros(features), "gate_bias": torch.zeros(1), "code_mean": torch.zeros(latent),
-            "code_std": torch.ones(latent)}
-
-
-def from_weight_file(path):
-    """What ``qtg train --init`` needs of a checkpoint, from a QTG weight file
-    (``.npz``, :func:`qtg_runtime.model.read`): its network's weights, model
-    configuration, normalisation, skeleton and training settings, and the epoch and step
-    it was trained to. The safety gate is left out (off, its buffers as an uncalibrated model's):
-    a fine-tune changes what it was calibrated on, so calibrate the result again. There is
-    no optimiser state: a fine-tune starts a fresh one."""
+    ``gate=False`` (what ``qtg train --init`` needs): the safety gate is left out (off,
+    its buffers as an uncalibrated model's): a fine-tune changes what it was calibrated
+    on, so calibrate the result again; the file must record its training settings.
+    ``gate=True``: the model as exported, gate included (:func:`build_model` of it is
+    the torch twin of the NumPy runtime's model)."""
     import torch
 
     from qtg_runtime import model as weight_files
 
     weights, meta = weight_files.read(path)
     if meta.get("kind") != "qtg":
-        raise ValueError(f"{path}: a {meta.get('kind')!r} weight file; only QTG weight files can start a fine-tune")
+        raise ValueError(f"{path}: a {meta.get('kind')!r} weight file; only QTG weight files can be read into a "
+                         "torch model")
     training = meta.get("training") or {}
-    if not isinstance(training.get("args"), dict):
+    if not gate and not isinstance(training.get("args"), dict):
         raise ValueError(f"{path}: its metadata has no training settings (meta['training']['args']) to fine-tune with")
     norm = meta["normalisation"]
+    config = dict(meta["model_config"])
+    if not gate:
+        config["gate"] = False
     return {
-        "version": VERSION, "kind": "qtg", "model_config": dict(meta["model_config"], gate=False),
-        "model": {k: torch.from_numpy(np.array(v)) for k, v in weights.items() if k not in GATE_BUFFERS}
-        | _default_gate(meta["model_config"]["latent"], len(weights["gate_weight"])),
-        "args": training["args"], "epoch": int(training.get("epoch") or 0),
+        "version": VERSION, "kind": "qtg", "model_config": config,
+        "model": {k: torch.from_numpy(np.array(v)) for k, v in weights.items() if gate or k not in GATE_BUFFERS},
+        "args": training.get("args"), "epoch": int(training.get("epoch") or 0),
         "global_step": int(training.get("global_step") or 0),
         "stats": {"root_mean": list(norm["root_mean"]), "root_std": list(norm["root_std"])},
         "skeleton": meta.get("skeleton"),
     }
 
 
-def build_model(ckpt, path="checkpoint"):
-    """The model (QTG or RTN) of a checkpoint, in eval mode. Buffers in :data:`DERIVED`
-    may be missing (made from the configuration) or extra (ignored)."""
+def load_weights(model, state, path="checkpoint"):
+    """Load a checkpoint's ``state`` (its ``model`` dict) into ``model``. Buffers in
+    :data:`DERIVED` may be missing (the model's own, made from its configuration, stay)
+    or extra (ignored); anything else that does not fit is an error naming ``path``."""
     import torch
 
+    state = {k: torch.as_tensor(v) for k, v in state.items() if k not in ("blend", "window")}
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    bad = set(missing) - DERIVED
+    if unexpected or bad:
+        raise ValueError(f"{path}: its weights do not fit a {model.kind} model: missing {sorted(bad)}, "
+                         f"unexpected {sorted(unexpected)}")
+    return model
+
+
+def build_model(ckpt, path="checkpoint"):
+    """The model (QTG or RTN) of a checkpoint, in eval mode (:func:`load_weights`)."""
     from .model import build
 
     kw = dict(ckpt["model_config"])
@@ -158,13 +168,7 @@ def build_model(ckpt, path="checkpoint"):
         model = build(ckpt["kind"], **kw, root_mean=np.array(stats["root_mean"]), root_std=np.array(stats["root_std"]))
     except TypeError as e:
         raise ValueError(f"{path}: its model_config does not fit a {ckpt['kind']} model ({e})") from None
-    state = {k: torch.as_tensor(v) for k, v in ckpt["model"].items() if k not in ("blend", "window")}
-    missing, unexpected = model.load_state_dict(state, strict=False)
-    bad = set(missing) - DERIVED
-    if unexpected or bad:
-        raise ValueError(f"{path}: its weights do not fit a {ckpt['kind']} model: missing {sorted(bad)}, "
-                         f"unexpected {sorted(unexpected)}")
-    return model.eval()
+    return load_weights(model, ckpt["model"], path).eval()
 
 
 def load_model(path, kind=None):

@@ -99,17 +99,10 @@ def _jsonable(x):
 
 
 def torch_from_npz(path):
-    """The torch QTG (eval mode) holding the weights of an exported ``.npz``."""
-    import torch
+    """The torch QTG (eval mode) holding the weights of an exported ``.npz``, gate included."""
+    from . import checkpoint
 
-    from .model import QTG
-
-    weights, meta = runtime_model.read(path)
-    cfg = meta["model_config"]
-    norm = meta["normalisation"]
-    model = QTG(**cfg, root_mean=np.array(norm["root_mean"]), root_std=np.array(norm["root_std"]))
-    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.items()})
-    return model.eval()
+    return checkpoint.build_model(checkpoint.from_weight_file(path, gate=True), path)
 
 
 # ----------------------------------------------------------------------------- export

@@ -559,7 +559,7 @@ def train(data, out, resume=False, force=False, **overrides):
         if init["model_config"] != model.config:
             raise ValueError(f"--init: the model of {args['init']} ({init['model_config']}) does not fit the data in "
                              f"{data} ({model.config}): fine-tune on the cache it was trained on")
-        model.load_state_dict(init["model"])
+        ckpt_mod.load_weights(model, init["model"], args["init"])
     distributed.init(world, device)
     net = model
     if world.size > 1:
