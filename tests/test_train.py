@@ -244,6 +244,20 @@ def test_init_with_a_larger_hidden_widens_the_model_without_changing_it(sample_c
                     progress=False)
 
 
+def test_init_refuses_weights_that_do_not_fit_the_model(sample_cache, tmp_path):
+    """A fine-tune's weights are loaded strictly but for the buffers the model derives
+    itself: a missing or extra weight is an error naming the file, not a half-loaded model."""
+    train.train(sample_cache, tmp_path / "base", max_steps=1, **SMALL)
+    _, ckpt = _weights(tmp_path / "base")
+    for name, state in (("missing", {k: v for k, v in ckpt["model"].items() if k != "out.bias"}),
+                        ("extra", dict(ckpt["model"], **{"spare.weight": torch.zeros(2)}))):
+        train.ckpt_mod.save(dict(ckpt, model=state), tmp_path / f"{name}.pt")
+        with pytest.raises(ValueError, match=f"{name}.pt: its weights do not fit a qtg model: .*"
+                                             + ("out.bias" if name == "missing" else "spare.weight")):
+            train.train(sample_cache, tmp_path / f"from-{name}", init=str(tmp_path / f"{name}.pt"), max_steps=1,
+                        progress=False)
+
+
 def test_training_writes_log_and_checkpoints(sample_cache, tmp_path):
     out = tmp_path / "run"
     opts = dict(SMALL, epochs=1)
