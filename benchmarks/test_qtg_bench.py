@@ -179,6 +179,21 @@ def test_size_sweep_sizes_and_json(tmp_path, capsys):
     assert "    8     16    8" in capsys.readouterr().out
 
 
+def test_pair_models_script(tmp_path, capsys):
+    """benchmarks/pair_models.py: two weight files timed in turns; a missing file is refused."""
+    import pair_models
+
+    from qtg_runtime import model as runtime_model
+
+    shipped = runtime_model.default_path()
+    assert pair_models.main([str(shipped), str(shipped), "--rounds", "2", "--turns", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("generate, no feet") == 2 and out.count(" us over 1 turns") == 6
+    with pytest.raises(SystemExit):
+        pair_models.main([str(tmp_path / "missing.npz")])
+    assert "missing.npz: no such weight file" in capsys.readouterr().err
+
+
 def test_swing_script(tmp_path, capsys):
     """benchmarks/swing.py: a short continuous series and a pause comparison."""
     import swing

@@ -406,11 +406,13 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
         kinds.append("real")
     else:
         skipped["real windows"] = "the bundled sample is not of this model's skeleton; give --data with clips of it"
+    windows = {}
     for kind in kinds:
         if kind == "real":
             past_all, target_all = sample_windows(max(batches), seed, data, model.joint_names)
         else:
             past_all, target_all = random_windows(max(batches), D, seed, **norm)
+        windows[kind] = past_all, target_all
         for B in batches:
             past, target = np.ascontiguousarray(past_all[:B]), np.ascontiguousarray(target_all[:B])
             results = {k: f(past, target) for k, f in engines.items()}
@@ -422,13 +424,19 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
             for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"]).items():
                 rows.append((f"{kind} B={B}", pair) + diffs)
     if "torch" in engines:  # ONNX graphs have one length; the runtime and torch take any
-        past, target = random_windows(4, D, seed, **norm)
+        # Other lengths on real windows where there are any, beside the runtime's float64
+        # reference: on random contexts, far from anything a trained recurrence has seen,
+        # float32 rounding can grow over a long transition in either engine alike (the
+        # model card's release notes), which says nothing about either implementation.
+        kind = "real" if "real" in windows else "random"
+        past, target = (np.ascontiguousarray(a[:4]) for a in windows[kind])
         for n in CHECK_LENGTHS:
             with torch.inference_mode():
                 ref = tm(torch.from_numpy(past), torch.from_numpy(target), length=n).numpy()
-            outs = {"numpy": model.run(past, target, length=n), "torch": ref}
+            outs = {"numpy": model.run(past, target, length=n), "torch": ref,
+                    "float64": model.run_reference(past, target, length=n)}
             for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"]).items():
-                rows.append((f"random B=4 N={n}", pair) + diffs)
+                rows.append((f"{kind} B={len(past)} N={n}", pair) + diffs)
     if len(engines) < 2:
         skipped["comparison"] = "only one engine available: nothing to compare"
     ok = len(engines) >= 2 and all(dp <= POSE_TOL and dg <= POS_TOL_CM for _, _, dp, _, dg in rows)
