@@ -15,8 +15,9 @@ and the three-way comparison of an exported pair.
 ``qtg check MODEL.npz MODEL.onnx [--checkpoint CKPT]`` runs the NumPy runtime,
 onnxruntime and (when a checkpoint is given, or torch is there to rebuild the model
 from the .npz) torch on the same inputs, random and real windows of the sample
-clips, batch 1 and 64, and prints the largest differences of the pose vectors and
-of the global joint positions after forward kinematics.
+clips, batch 1 and 64, then NumPy, torch and the runtime's float64 reference at 1, 10 and 60
+frames on real windows, and prints the largest differences of the pose vectors and of the
+global joint positions after forward kinematics.
 
 The top level imports only numpy, the standard library and ``qtg_runtime``.
 """

@@ -137,7 +137,24 @@ def test_qtg_check_command(random_pair, capsys):
     assert cli.main(["check", npz, onnx_path]) == 0
     out = capsys.readouterr().out
     assert "numpy vs onnxruntime" in out and "numpy vs torch" in out and "real B=64" in out
+    # Other lengths: on the real windows, NumPy and torch each against the float64 reference.
+    for n in exporter.CHECK_LENGTHS:
+        for pair in ("numpy vs torch", "numpy vs float64", "torch vs float64"):
+            assert f"real B=4 N={n}" in out and any(line.startswith(f"real B=4 N={n}") and pair in line
+                                                    for line in out.splitlines()), (n, pair)
+    assert "random B=4" not in out
     assert out.strip().splitlines()[-1].startswith("OK")
+
+
+def test_check_lengths_fall_back_to_random_windows_without_real_ones(random_pair, monkeypatch):
+    """A model whose skeleton the bundled sample does not fit, checked without --data: the
+    other lengths run on random windows (the only ones there are)."""
+    npz, onnx_path = random_pair
+    monkeypatch.setattr(exporter, "_sample_fits", lambda model: False)
+    report = exporter.crosscheck(npz, onnx_path)
+    cases = {case for case, *_ in report["rows"]}
+    assert {f"random B=4 N={n}" for n in exporter.CHECK_LENGTHS} <= cases
+    assert not any(case.startswith("real") for case in cases) and "real windows" in report["skipped"]
 
 
 def test_qtg_check_catches_a_mismatched_pair(random_pair, capsys):
