@@ -433,8 +433,8 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
         past, target = (np.ascontiguousarray(a[:4]) for a in windows[kind])
         for n in CHECK_LENGTHS:
             with torch.inference_mode():
-                ref = tm(torch.from_numpy(past), torch.from_numpy(target), length=n).numpy()
-            outs = {"numpy": model.run(past, target, length=n), "torch": ref,
+                out_torch = tm(torch.from_numpy(past), torch.from_numpy(target), length=n).numpy()
+            outs = {"numpy": model.run(past, target, length=n), "torch": out_torch,
                     "float64": model.run_reference(past, target, length=n)}
             for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"]).items():
                 rows.append((f"{kind} B={len(past)} N={n}", pair) + diffs)

@@ -266,14 +266,15 @@ def widen_hidden(state, hidden, seed=0):
     old = state["encoder.0.weight"].shape[0]
     if hidden < old:
         raise ValueError(f"widen_hidden: the model has {old} hidden units; it can be widened, not narrowed to {hidden}")
-    torch.manual_seed(seed)
     out = dict(state)
-    for net in ("encoder", "decoder"):
-        fresh = nn.Linear(state[f"{net}.0.weight"].shape[1], hidden - old)
-        out[f"{net}.0.weight"] = torch.cat([state[f"{net}.0.weight"], fresh.weight.detach()])
-        out[f"{net}.0.bias"] = torch.cat([state[f"{net}.0.bias"], fresh.bias.detach()])
-        w = state[f"{net}.2.weight"]
-        out[f"{net}.2.weight"] = torch.cat([w, w.new_zeros(w.shape[0], hidden - old)], dim=1)
+    with torch.random.fork_rng(devices=[]):  # the caller's random state is left as it was
+        torch.manual_seed(seed)
+        for net in ("encoder", "decoder"):
+            fresh = nn.Linear(state[f"{net}.0.weight"].shape[1], hidden - old)
+            out[f"{net}.0.weight"] = torch.cat([state[f"{net}.0.weight"], fresh.weight.detach()])
+            out[f"{net}.0.bias"] = torch.cat([state[f"{net}.0.bias"], fresh.bias.detach()])
+            w = state[f"{net}.2.weight"]
+            out[f"{net}.2.weight"] = torch.cat([w, w.new_zeros(w.shape[0], hidden - old)], dim=1)
     return out
 
 
