@@ -28,10 +28,14 @@ def main(argv=None):
     p.add_argument("--rounds", type=positive_int, default=200, help="calls per timeit loop (default 200)")
     p.add_argument("--turns", type=positive_int, default=7, help="turns over all models (default 7)")
     a = p.parse_args(argv)
+    models = []  # a file given twice is timed twice (an A/A check)
     for path in a.models:
         if not os.path.isfile(path):
             p.error(f"{path}: no such weight file")
-    models = [qtg_runtime.load_model(path) for path in a.models]  # a file given twice is timed twice (an A/A check)
+        try:
+            models.append(qtg_runtime.load_model(path))
+        except ValueError as e:  # the loader's message names the file and what is wrong
+            p.error(str(e))
     b = bench.load_inputs(1, data="sample").batch(1)
     world = (b["past_root"], b["past_rot"], b["target_root"], b["target_rot"])
     past, target = b["past"], b["target"]

@@ -192,6 +192,10 @@ def test_pair_models_script(tmp_path, capsys):
     with pytest.raises(SystemExit):
         pair_models.main([str(tmp_path / "missing.npz")])
     assert "missing.npz: no such weight file" in capsys.readouterr().err
+    (tmp_path / "bad.npz").write_text("not a model")
+    with pytest.raises(SystemExit):
+        pair_models.main([str(tmp_path / "bad.npz")])
+    assert "bad.npz: not a QTG weight file" in capsys.readouterr().err
 
 
 def test_swing_script(tmp_path, capsys):
