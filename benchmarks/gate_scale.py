@@ -24,16 +24,9 @@ import argparse
 import numpy as np
 import torch
 
-from qtg_export import checkpoint, dataset, train
-from qtg_export.model import global_positions
+from qtg_export import calibration, checkpoint, dataset
 
 LOCOMOTION = ("walk", "walk-turn-left", "walk-turn-right", "run")
-
-
-def window_errors(pred, truth_pos, offsets, parents):
-    """``(B,)`` mean per-joint position error (cm) of pose vectors ``pred (B, n, D)`` against
-    global joint positions ``truth_pos (B, n, J, 3)``."""
-    return (global_positions(pred, offsets, parents) - truth_pos).norm(dim=-1).mean(dim=(1, 2)).numpy()
 
 
 def main():
@@ -47,23 +40,17 @@ def main():
     model = checkpoint.load_model(a.checkpoint, kind="qtg")
     if not model.use_gate:
         p.error(f"{a.checkpoint}: no safety gate (calibrate it first)")
-    sigmoid = torch.sigmoid
+    parents = [int(x) for x in ds.parents]
     print(f"{a.checkpoint}, test split of {a.data}; torch, no foot clean-up; gate g -> min(1, c g)")
     for n in (int(x) for x in a.lengths.split(",")):
-        index = ds.window_index("test", 10, n)
-        past, truth, target = train.split_context(torch.as_tensor(ds.windows(index=index, length=n)))
-        offsets = torch.as_tensor(ds.clip_offsets[index[:, 0]], dtype=torch.float32)[:, None]
-        truth_pos = global_positions(truth, offsets, ds.parents)
-        interp = torch.as_tensor(train.interpolate_pose(past.numpy(), target.numpy(), n))
-        e_interp = window_errors(interp, truth_pos, offsets, ds.parents)
-        kinds = np.array([ds.kinds[c] for c in index[:, 0]])
+        # Every test window (stride 10): no window cap, so the random generator draws nothing.
+        cases = calibration.Cases(model, ds, "test", n, 10, max_windows=np.inf, rng=np.random.default_rng(0))
+        with torch.no_grad():
+            g, _ = calibration.gate_of(model, cases, model.gate_weight, model.gate_bias)
+        e_interp, kinds = cases.interp.numpy(), cases.kinds
         for c in (float(x) for x in a.scales.split(",")):
-            torch.sigmoid = lambda x, c=c: torch.clamp(sigmoid(x) * c, max=1.0)  # the model's gate is torch.sigmoid
-            try:
-                with torch.no_grad():
-                    e = window_errors(model(past, target, length=n), truth_pos, offsets, ds.parents)
-            finally:
-                torch.sigmoid = sigmoid
+            with torch.no_grad():
+                e = calibration.gated_error(model, cases, parents, torch.clamp(c * g, max=1.0)).numpy()
             ratios = {k: e[kinds == k].mean() / e_interp[kinds == k].mean() for k in sorted(set(kinds))}
             loc = np.isin(kinds, LOCOMOTION)
             print(f"{n:2d} frames, c {c:4.2f}: mean of per-kind ratios {np.mean(list(ratios.values())):.3f}, "
