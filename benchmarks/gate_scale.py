@@ -36,8 +36,11 @@ def main():
     p.add_argument("--lengths", default="10,30,60")
     p.add_argument("--scales", default="1,1.05,1.1,1.2")
     a = p.parse_args()
-    ds = dataset.load(a.data)
-    model = checkpoint.load_model(a.checkpoint, kind="qtg")
+    try:  # the loaders' messages name the file and what is wrong
+        ds = dataset.load(a.data)
+        model = checkpoint.load_model(a.checkpoint, kind="qtg")
+    except (OSError, ValueError) as e:
+        p.error(str(e))
     if not model.use_gate:
         p.error(f"{a.checkpoint}: no safety gate (calibrate it first)")
     parents = [int(x) for x in ds.parents]
