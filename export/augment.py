@@ -6,11 +6,13 @@ Clips are ``root_pos (..., F, 3)`` and ``rot (..., F, J, 4)`` as the dataset sto
 
 Mirroring reflects the motion in the world's YZ plane (``x -> -x``) and swaps each
 left joint with its right twin. A reflected rotation is not a rotation, so each joint's
-frame is reflected too, in the plane of its own frame that maps its children's offsets
-onto their twins' (:func:`mirror_planes`): the mirrored global rotation of joint ``j``
-is ``M G_s(j) R_j`` (``M`` the world reflection, ``s(j)`` the twin, ``R_j`` the joint's
-own reflection), a proper rotation, and the mirrored skeleton's offsets are
-``R_p(c) o_s(c)``. For a symmetric rig those are the rig's own offsets.
+frame is reflected too, by the reflection of its own frame that maps its children's
+offsets onto their twins' (:func:`mirror_planes`): the mirrored global rotation of joint
+``j`` is ``M G_s(j) R_j`` (``M`` the world reflection, ``s(j)`` the twin, ``R_j`` the
+joint's own reflection), a proper rotation; its local rotation ``R_p L_s(j) R_j``; and the
+mirrored skeleton's offsets are ``R_p(c) o_s(c)``. For a symmetric rig those are the rig's
+own offsets, and where the offsets leave a choice of ``R_j``, sample frames of the rig's
+motion make it, so that the mirrored local rotations are ones the rig makes.
 
 Splicing gives one limb of a window the motion of the same limb in another window: the
 limb's local rotations are copied, so it moves as it did there, carried by this body.
@@ -56,27 +58,73 @@ def _reflection(axis):
     return r
 
 
-def mirror_planes(offsets, parents, twin, tol=0.05):
-    """``(J, 3, 3)``: each joint's own reflection ``R_j``, the axis plane of its frame that
-    best maps its children's offsets ``o_c`` onto their twins' ``o_s(c)`` (a joint without
-    children takes its parent's). ``offsets`` ``(J, 3)``. Raises ValueError when no axis
-    plane fits a joint to within ``tol`` of its bones' lengths (an asymmetric rig)."""
+# A joint's own reflection is one of these improper diagonal matrices of its frame: an axis
+# plane, or the point reflection (a plane reflection and a half turn about that plane's axis).
+_FRAME_REFLECTIONS = np.stack([_reflection(0), _reflection(1), _reflection(2), -np.eye(3)])
+
+
+def mirror_planes(offsets, parents, twin, rot=None, tol=0.05):
+    """``(J, 3, 3)``: each joint's own reflection ``R_j`` (one of the improper diagonal
+    matrices of its frame: an axis plane, or ``-I``) that maps its children's offsets
+    ``o_c`` onto their twins' ``o_s(c)``. ``offsets`` ``(J, 3)``, ``parents`` ``(J,)``.
+
+    The offsets alone often leave a choice (a joint whose one child lies on an axis of its
+    frame is mapped by two of them), and the wrong one turns the mirrored joint's frame by
+    a half turn: the mirrored local rotations are then far from any the rig makes (on the
+    Bandai rig, the neck's from 5 to 177 degrees on average). ``rot`` ``(N, J, 4)``: sample
+    frames of the rig's motion (local rotations, the root's global); among the reflections
+    that fit the offsets, each joint takes, from the root down, the one whose mirrored
+    local rotations of those frames lie nearest the joint's own mean rotation (the root:
+    whose world up axis, in its frame, lies nearest the root's own). Without ``rot``, a
+    joint takes its parent's reflection where that fits, else the first that fits (a joint
+    without children fits every one). Raises ValueError when none fits a joint to within
+    ``tol`` of its bones' lengths (an asymmetric rig)."""
+    offsets = np.asarray(offsets, np.float64)
     J = len(parents)
+    frames = None
+    if rot is not None:
+        rot = quat.normalize(np.asarray(rot, np.float64).reshape(-1, J, 4))
+        frames = quat.to_matrix(rot)  # (N, J, 3, 3)
     planes = np.zeros((J, 3, 3))
     for j in range(J):
         children = [c for c in range(J) if parents[c] == j]
-        if not children:
-            planes[j] = planes[parents[j]] if j else _reflection(0)
-            continue
-        o, o_twin = offsets[children], offsets[twin[children]]
-        errors = [np.abs(o @ _reflection(a) - o_twin).max() for a in range(3)]
-        best = int(np.argmin(errors))
-        scale = max(np.linalg.norm(o, axis=-1).max(), 1e-9)
-        if errors[best] > tol * scale + 1e-6:
-            raise ValueError(f"joint {j}: no reflection of its frame maps its bones onto their left/right twins "
-                             f"(off by {errors[best]:.3g}): the rig is not mirror-symmetric")
-        planes[j] = _reflection(best)
+        fits = list(range(len(_FRAME_REFLECTIONS)))
+        if children:
+            o, o_twin = offsets[children], offsets[twin[children]]
+            errors = np.array([np.abs(o @ r - o_twin).max() for r in _FRAME_REFLECTIONS])
+            scale = max(np.linalg.norm(o, axis=-1).max(), 1e-9)
+            if errors.min() > tol * scale + 1e-6:
+                raise ValueError(f"joint {j}: no reflection of its frame maps its bones onto their left/right twins "
+                                 f"(off by {errors.min():.3g}): the rig is not mirror-symmetric")
+            fits = [k for k in fits if errors[k] <= errors.min() + 1e-3 * scale + 1e-6]
+        planes[j] = _FRAME_REFLECTIONS[_pick_reflection(fits, j, parents, twin, planes, frames)]
     return planes
+
+
+def _pick_reflection(fits, j, parents, twin, planes, frames):
+    """Which of the fitting reflections ``fits`` (indices of :data:`_FRAME_REFLECTIONS`)
+    joint ``j`` takes (see :func:`mirror_planes`; ``planes`` of its ancestors already set,
+    ``frames`` ``(N, J, 3, 3)`` or None)."""
+    if len(fits) == 1:
+        return fits[0]
+    if frames is None:
+        parent = planes[parents[j]] if j else None
+        same = [k for k in fits if parent is not None and np.array_equal(_FRAME_REFLECTIONS[k], parent)]
+        return (same or fits)[0]
+    if j == 0:  # the root's world up axis in its frame: G^T y, mirrored C G_s^T M y = C G_s^T y
+        up = frames[:, 0, 1, :]  # (N, 3): rows of G^T's column y = G's row y
+        own = up.mean(axis=0)
+        return max(fits, key=lambda k: float((up @ _FRAME_REFLECTIONS[k]).mean(axis=0) @ own))
+    # Mirrored local rotation R_p L_s(j) C against the joint's own mean rotation.
+    own = _mean_rotation(quat.from_matrix(frames[:, j]))
+    twin_local = planes[parents[j]] @ frames[:, twin[j]]  # (N, 3, 3)
+    return max(fits, key=lambda k: float(np.abs(quat.from_matrix(twin_local @ _FRAME_REFLECTIONS[k]) @ own).mean()))
+
+
+def _mean_rotation(q):
+    """The mean ``(4,)`` of unit quaternions ``q (N, 4)`` (sign-free: the principal
+    eigenvector of their outer products' sum)."""
+    return np.linalg.eigh(q.T @ q)[1][:, -1]
 
 
 def mirror_offsets(offsets, parents, twin, planes):

@@ -160,7 +160,7 @@ class Sampler:
         self.mirrorable = np.zeros(len(ds.names), bool)
         if "mirror" in self.aug:
             self.twin = augment.mirror_pairs(ds.joint_names)
-            self.planes = augment.mirror_planes(ds.offsets, ds.parents, self.twin)
+            self.planes = augment.mirror_planes(ds.offsets, ds.parents, self.twin, rot=self._sample_frames())
             self.offsets = np.stack([ds.clip_offsets, augment.mirror_offsets(ds.clip_offsets, ds.parents, self.twin,
                                                                              self.planes)])
             held = set(ds.holdout_kinds)
@@ -175,6 +175,14 @@ class Sampler:
             if not len(self.limbs):
                 raise ValueError("--augment splice: the rig has no limb to splice (an arm or a head that branches "
                                  "off the body and holds no foot)")
+
+    def _sample_frames(self, n=2000):
+        """Local rotations ``(n, J, 4)`` of frames spread evenly over the split's clips (at
+        most ``n``): what :func:`qtg_export.augment.mirror_planes` chooses the mirrored
+        joints' frames by."""
+        frames = np.concatenate([np.arange(self.ds.starts[c], self.ds.starts[c + 1]) for c in self.clips])
+        pick = frames[np.linspace(0, len(frames) - 1, min(n, len(frames))).astype(int)]
+        return np.asarray(self.rot[pick], np.float64)
 
     def draw(self, rng, n, batch):
         """The random choices of one batch: ``(rate, clip (B,), first (B,), mirrored (B,) bool,

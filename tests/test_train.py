@@ -286,9 +286,7 @@ def _old_sampler_windows(ds, args, rng, n, batch):
     rate, clip, first, mirrored, backwards, splice = sampler.draw(rng, n, batch)
     assert rate == 1.0 and splice is None
     pos, rot = np.asarray(ds.data["root_pos"], np.float64), np.asarray(ds.data["rot"], np.float64)
-    twin = augment.mirror_pairs(ds.joint_names)
-    planes = augment.mirror_planes(ds.offsets, ds.parents, twin)
-    m_pos, m_rot = augment.mirror(pos, rot, ds.parents, twin, planes)
+    m_pos, m_rot = augment.mirror(pos, rot, ds.parents, sampler.twin, sampler.planes)
     frames = ds.starts[clip][:, None] + first[:, None] + np.arange(n + 4)
     p = np.where(mirrored[:, None, None], m_pos[frames], pos[frames])
     r = np.where(mirrored[:, None, None, None], m_rot[frames], rot[frames])
