@@ -198,6 +198,31 @@ def test_pair_models_script(tmp_path, capsys):
     assert "bad.npz: not a QTG weight file" in capsys.readouterr().err
 
 
+def test_transformed_windows_script(tmp_path, capsys):
+    """benchmarks/transformed_windows.py: the shipped model on the sample clips' test windows,
+    each transformation a row; bad arguments are one-line errors."""
+    import transformed_windows
+
+    from qtg_export import dataset, exporter
+    from qtg_runtime import model as runtime_model
+
+    cache = tmp_path / "sample.npz"
+    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
+    shipped = str(runtime_model.default_path())
+    assert transformed_windows.main([shipped, "--data", str(cache), "--lengths", "10", "--windows", "8"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "| 10 |" in line]
+    assert [r.split(" | ")[0][2:] for r in rows] == list(transformed_windows.TRANSFORMS)
+    for row in rows:  # interpolation's cm, then the model's cm · ratio · worse
+        interp, cell = row.split(" | ")[2:4]
+        cm, ratio = float(cell.split(" · ")[0]), float(cell.split(" · ")[1].rstrip("×"))
+        assert float(interp) > 0 and abs(cm / float(interp) - ratio) < 0.01 + 0.01 * ratio
+    for args, message in (([str(tmp_path / "missing.npz"), "--data", str(cache)], "missing.npz: no such file"),
+                          ([shipped, "--data", str(cache), "--split", "nope"], "no clips in split 'nope'")):
+        with pytest.raises(SystemExit):
+            transformed_windows.main(args)
+        assert message in capsys.readouterr().err
+
+
 def test_swing_script(tmp_path, capsys):
     """benchmarks/swing.py: a short continuous series and a pause comparison."""
     import swing
