@@ -30,7 +30,7 @@ import time
 import numpy as np
 import torch
 
-from qtg_runtime import form
+from qtg_runtime import form, space
 
 from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
@@ -61,13 +61,18 @@ class Cases:
     """Calibration windows of one length: everything the gated output needs that does not
     depend on the gate (context, correction, blend), the truth, and interpolation's error."""
 
-    def __init__(self, model, ds, split, n, stride, max_windows, rng):
+    def __init__(self, model, ds, split, n, stride, max_windows, rng, reverse=False):
         index = ds.window_index(split, stride, n)
         if len(index) > max_windows:
             index = index[np.sort(rng.choice(len(index), size=max_windows, replace=False))]
         self.n, self.kinds = n, np.array([ds.kinds[i] for i in index[:, 0]])
-        self.split = split
-        w = ds.windows(index=index, length=n)
+        self.split = f"{split} reversed" if reverse else split
+        if reverse:  # the windows played backwards (augment.reverse), then put in model space
+            pos, rot = (a[:, ::-1] for a in ds.world_windows(index, n))
+            pos, rot, _, _ = space.relativise(pos, rot)
+            w = space.pack(pos, rot).astype(np.float32)
+        else:
+            w = ds.windows(index=index, length=n)
         self.offsets = torch.as_tensor(ds.clip_offsets[index[:, 0]], dtype=torch.float32)[:, None]
         past, truth, target = split_context(torch.as_tensor(w))
         self.truth = truth
@@ -150,9 +155,11 @@ def summarise(model, sets, parents, weight=None, bias=None):
 
 
 def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400, stride=10, seed=0, progress=True,
-              worse_weight=1.0, count_weight=0.0):
+              worse_weight=1.0, count_weight=0.0, reversed_holdout=False):
     """Fit the gate (see the module docstring); writes the checkpoint ``out`` with the gate
-    on and returns its ``calibration`` summary."""
+    on and returns its ``calibration`` summary. ``reversed_holdout``: the held-out kinds'
+    windows played backwards are calibrated on too (the split ``holdout reversed``): more
+    motion the network never saw, of another kind than its held-out clips."""
     t0 = time.perf_counter()
     ckpt = ckpt_mod.load(checkpoint_path, kind="qtg")
     model = ckpt_mod.build_model(ckpt, checkpoint_path)
@@ -165,7 +172,8 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
     mean, std = code_statistics(model, ds, rng)
     model.code_mean.copy_(mean)
     model.code_std.copy_(std)
-    sets = [Cases(model, ds, split, n, stride, max_windows, rng) for split in ("holdout", "val") for n in LENGTHS
+    splits = [("holdout", False), ("val", False)] + ([("holdout", True)] if reversed_holdout else [])
+    sets = [Cases(model, ds, split, n, stride, max_windows, rng, reverse) for split, reverse in splits for n in LENGTHS
             if len(ds.window_index(split, stride, n))]
     if not any(s.split == "holdout" for s in sets):
         raise ValueError(f"{data}: no windows of held-out kinds (holdout split) to calibrate on; "
@@ -208,7 +216,7 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
     summary = summarise(model, sets, parents, weight, bias)
     calibration = dict(kind="hard" if hard else "soft", features=list(form.GATE_FEATURES),
                        weight=[round(float(x), 6) for x in weight], bias=round(float(bias.reshape(-1)[0]), 6),
-                       data=os.path.basename(os.fspath(data)), splits=["holdout", "val"], lengths=list(LENGTHS),
+                       data=os.path.basename(os.fspath(data)), splits=sorted({s.split for s in sets}), lengths=list(LENGTHS),
                        holdout_kinds=list(ds.holdout_kinds), windows=int(sum(len(s) for s in sets)),
                        history=history, per_kind=summary, seconds=round(time.perf_counter() - t0, 1),
                        worse_weight=float(worse_weight), count_weight=float(count_weight))

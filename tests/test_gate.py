@@ -9,9 +9,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import qtg_runtime  # noqa: E402
-from qtg_export import calibration, checkpoint, exporter, train  # noqa: E402
+from qtg_export import calibration, checkpoint, dataset, exporter, train  # noqa: E402
 from qtg_export.model import QTG, interpolation_line  # noqa: E402
-from qtg_runtime import baselines, form  # noqa: E402
+from qtg_runtime import baselines, form, space  # noqa: E402
 from qtg_runtime import model as rm  # noqa: E402
 
 
@@ -194,6 +194,30 @@ def test_calibration_end_to_end(sample_cache, tmp_path):
         with torch.no_grad():
             _, ref = checkpoint.build_model(ckpt)(torch.from_numpy(past), torch.from_numpy(target), return_confidence=True)
         np.testing.assert_allclose(conf, ref.numpy(), atol=1e-5)
+
+
+def test_calibration_on_reversed_held_out_windows(sample_cache, tmp_path):
+    """--reversed-holdout: the held-out windows played backwards are cases too, and their
+    truth and interpolation are those of the reversed clips."""
+    run = tmp_path / "run"
+    best = train.train(sample_cache, run, max_steps=2, latent=16, hidden=32, gru=24, batch=16, stride=10,
+                       progress=False, val_max_windows=8)
+    model = checkpoint.load_model(best)
+    ds = dataset.load(sample_cache)
+    n = 10
+    rng = np.random.default_rng(0)
+    forward = calibration.Cases(model, ds, "holdout", n, 10, 64, rng)
+    backward = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0), reverse=True)
+    assert backward.split == "holdout reversed" and len(backward) == len(forward) > 0
+    index = ds.window_index("holdout", 10, n)
+    pos, rot = (a[:, ::-1] for a in ds.world_windows(index, n))
+    pos, rot, _, _ = space.relativise(pos, rot)
+    want = space.pack(pos, rot)[:, space.PAST:-space.TARGET]
+    np.testing.assert_allclose(backward.truth.numpy(), want, atol=1e-5)
+    assert not np.allclose(forward.truth.numpy(), want, atol=1e-2)
+    cal = calibration.calibrate(best, sample_cache, tmp_path / "gated.pt", steps=2, max_windows=16, progress=False,
+                                reversed_holdout=True)
+    assert "holdout reversed" in cal["splits"] and any(k.startswith("holdout reversed/") for k in cal["per_kind"])
 
 
 def test_the_gate_can_be_turned_off_at_load(tmp_path):
