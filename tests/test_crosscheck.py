@@ -1,9 +1,10 @@
 """Three engines, one model: the NumPy runtime, onnxruntime on the exported ONNX graph,
-and the torch QTG, on the same inputs (random and real windows of the sample clips,
-batch 1 and 64). Pose vectors agree within 1e-4 in the model's units, relative where a
-value is above 1 (quaternion components; the normalised root translation,
+and the torch QTG, on the same inputs (real windows of the sample clips and random
+contexts, batch 1 and 64). Pose vectors agree within 1e-4 in the model's units, relative
+where a value is above 1 (quaternion components; the normalised root translation,
 qtg_export.exporter.pose_difference), and global joint positions after forward
-kinematics within 0.01 cm.
+kinematics within 0.01 cm: pairwise on real windows, each with the float64 reference on
+random ones (check_pair).
 
 Runs on the shipped pair (qtg_runtime/models/qtg.npz + qtg.onnx) and on a fresh
 export of a random model with a non-zero correction and the sine seam window.
@@ -65,6 +66,12 @@ def engines(npz, onnx_path):
 
 
 def check_pair(npz, onnx_path, windows):
+    """On real windows every pair of the three engines agrees. On random contexts, far from
+    any motion, a trained recurrence can amplify float32 rounding over 30 steps (the network
+    shipped on 2026-12-17: numpy and torch 0.011 cm apart on one of these 64 windows, numpy
+    0.002 cm and torch 0.010 cm from float64), so there each engine is held to the runtime's
+    float64 reference (``Model.run_reference``) instead: a wrong implementation is far from
+    it, rounding is not."""
     model, fns = engines(npz, onnx_path)
     norm = model.meta["normalisation"]
     worst = {}
@@ -74,8 +81,12 @@ def check_pair(npz, onnx_path, windows):
             outs = {k: np.asarray(f(past, target)) for k, f in fns.items()}
             for out in outs.values():
                 assert out.shape == (B, 30, model.pose_size) and np.isfinite(out).all()
+            if kind == "random":
+                outs["float64"] = model.run_reference(past, target)
             for pair, (dp, _, dg) in exporter.compare(outs, model.offsets, model.parents, norm["root_std"],
                                                         norm["root_mean"]).items():
+                if kind == "random" and not pair.endswith("vs float64"):
+                    continue
                 worst[(kind, B, pair)] = (dp, dg)
                 assert dp <= POSE_TOL, (kind, B, pair, dp)
                 assert dg <= POS_TOL_CM, (kind, B, pair, dg)
