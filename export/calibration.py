@@ -32,6 +32,7 @@ import torch
 
 from qtg_runtime import form, space
 
+from . import augment
 from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
 from .model import global_positions, interpolation_line, normalize_quats
@@ -67,9 +68,8 @@ class Cases:
             index = index[np.sort(rng.choice(len(index), size=max_windows, replace=False))]
         self.n, self.kinds = n, np.array([ds.kinds[i] for i in index[:, 0]])
         self.split = f"{split} reversed" if reverse else split
-        if reverse:  # the windows played backwards (augment.reverse), then put in model space
-            pos, rot = (a[:, ::-1] for a in ds.world_windows(index, n))
-            pos, rot, _, _ = space.relativise(pos, rot)
+        if reverse:  # the windows played backwards, then put in model space
+            pos, rot, _, _ = space.relativise(*augment.reverse(*ds.world_windows(index, n)))
             w = space.pack(pos, rot).astype(np.float32)
         else:
             w = ds.windows(index=index, length=n)
