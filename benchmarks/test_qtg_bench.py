@@ -7,6 +7,7 @@ import pytest
 
 from benchutil import BATCHES  # noqa: F401  (the same module set-up as the benchmarks)
 from qtg_export import bench, cli
+from qtg_runtime import quat
 
 pytest.importorskip("torch")
 pytest.importorskip("onnxruntime")
@@ -220,6 +221,42 @@ def test_transformed_windows_script(tmp_path, capsys):
                           ([shipped, "--data", str(cache), "--split", "nope"], "no clips in split 'nope'")):
         with pytest.raises(SystemExit):
             transformed_windows.main(args)
+        assert message in capsys.readouterr().err
+
+
+def test_novel_motion_script(tmp_path, capsys):
+    """benchmarks/novel_motion.py: the shipped model on the sample clips' test windows, each
+    probe a row; a probe changes the windows (none does not); bad arguments are one-line errors."""
+    import novel_motion
+
+    from qtg_export import dataset, exporter
+    from qtg_runtime import model as runtime_model
+
+    cache = tmp_path / "sample.npz"
+    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
+    shipped = str(runtime_model.default_path())
+    assert novel_motion.main([shipped, "--data", str(cache), "--lengths", "10", "--windows", "8"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "| 10 |" in line]
+    assert [r.split(" | ")[0][2:] for r in rows] == list(novel_motion.PROBES)
+    for row in rows:  # interpolation's cm, then the model's ratio · worse · gate
+        interp, cell = row.split(" | ")[2:4]
+        ratio, worse, gate = cell.split(" · ")
+        assert float(interp) > 0 and float(ratio.rstrip("×")) > 0 and 0 <= float(worse.rstrip("%")) <= 100
+        assert 0 < float(gate.rstrip(" |")) <= 1
+    ds = dataset.load(cache)
+    rot = ds.world_windows(ds.window_index("test", 10, 10)[:3], 10)[1]
+    rng = np.random.default_rng(0)
+    assert np.array_equal(novel_motion.apply(rot, ds.joint_names, novel_motion.PROBES["none"], ds.fps, rng), rot)
+    bent = novel_motion.apply(rot, ds.joint_names, novel_motion.PROBES["hunched"], ds.fps, rng)
+    spine = ds.joint_names.index("Spine")
+    turn = quat.inv_mul(rot[..., spine, :], bent[..., spine, :])  # rot * q: the same q on every frame
+    assert np.allclose(np.abs(turn[..., 0]), np.cos(np.deg2rad(25) / 2)) and np.allclose(np.abs(turn[..., 1]), np.sin(np.deg2rad(25) / 2))
+    untouched = [j for j, n in enumerate(ds.joint_names) if n not in ("Spine", "Chest")]
+    assert np.array_equal(bent[..., untouched, :], rot[..., untouched, :])
+    for args, message in (([str(tmp_path / "missing.npz"), "--data", str(cache)], "missing.npz: no such file"),
+                          ([shipped, "--data", str(cache), "--split", "nope"], "no clips in split 'nope'")):
+        with pytest.raises(SystemExit):
+            novel_motion.main(args)
         assert message in capsys.readouterr().err
 
 

@@ -1,5 +1,5 @@
 """Training augmentation on world-space clips: left/right mirroring, time reversal, tempo,
-and limb splicing.
+limb splicing and posture offsets.
 
 Clips are ``root_pos (..., F, 3)`` and ``rot (..., F, J, 4)`` as the dataset stores them
 (the root's rotation global, the others local; quaternions (w, x, y, z)).
@@ -18,6 +18,12 @@ Splicing gives one limb of a window the motion of the same limb in another windo
 limb's local rotations are copied, so it moves as it did there, carried by this body.
 The limbs are the small subtrees that branch off the body (arms, the head), never the
 legs, whose motion must stay that of the root and the ground (:func:`limbs`).
+
+A posture offset turns some joints by a constant rotation over the whole window
+(:func:`posture`): a hunched or crouched walk, arms held out, a body that faces away from
+where it goes (walking sideways), or another rig's rest pose. The window's motion is
+otherwise the clip's, so the network learns to carry a pose it has never seen through
+the transition instead of pulling it back to the poses of the capture.
 """
 
 import re
@@ -203,3 +209,23 @@ def splice(rot, donor_rot, joints):
     """``rot (..., F, J, 4)`` with the local rotations of ``joints (..., J)`` bool taken
     from ``donor_rot`` (the same shape): a new array."""
     return np.where(np.asarray(joints)[..., None, :, None], donor_rot, rot)
+
+
+def random_rotations(rng, shape, max_angle, axis=None):
+    """``shape + (4,)`` rotations by angles uniform in ``[-max_angle, max_angle]`` (radians)
+    about ``axis`` ``(3,)``, or about axes uniform on the sphere (None)."""
+    angle = rng.uniform(-max_angle, max_angle, size=shape)
+    if axis is None:
+        axis = rng.normal(size=tuple(shape) + (3,))
+        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    return quat.from_angle_axis(angle, axis)
+
+
+def posture(rot, offsets, before):
+    """``rot (..., F, J, 4)`` with a constant rotation ``offsets (..., J, 4)`` on every
+    frame's rotation of each joint: ``offsets * rot`` where ``before (..., J)`` (in the
+    parent's frame, or the world's for the root: the joint bent, or the body turned),
+    ``rot * offsets`` elsewhere (in the joint's own frame: its children's rest pose
+    turned). Identity offsets leave a joint as it is. A new array."""
+    q = np.asarray(offsets)[..., None, :, :]  # the same on every frame
+    return np.where(np.asarray(before)[..., None, :, None], quat.mul(q, rot), quat.mul(rot, q))

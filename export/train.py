@@ -4,8 +4,8 @@ Each step draws a batch of windows of one transition length ``N`` (uniform in
 ``--lengths``, default 5-60 frames) from the training clips, cut on the fly: a clip and
 a first frame drawn uniformly over every window that fits, optionally augmented
 (:mod:`qtg_export.augment`: the clip's left/right mirror image, played backwards, at
-another tempo, or with one arm or the head moving as in another window of the batch),
-then relativised to its first frame (:mod:`qtg_runtime.space`).
+another tempo, with one arm or the head moving as in another window of the batch, or
+with a constant posture offset on some joints), then relativised to its first frame (:mod:`qtg_runtime.space`).
 A mirrored clip counts as the mirrored kind (``wave-left-hand`` -> ``wave-right-hand``)
 and is never drawn when that kind is held out. A spliced window has no kind of its own:
 its limb may come from any training clip (a both-hands wave's right arm on a body that
@@ -73,7 +73,7 @@ import time
 import numpy as np
 import torch
 
-from qtg_runtime import baselines, quat, space
+from qtg_runtime import baselines, quat, skeleton, space
 from qtg_runtime.feet import find_feet
 
 from . import augment
@@ -88,6 +88,8 @@ VAL_LENGTHS = (10, 30, 60)
 SITTING = ("max_minutes", "max_steps", "progress", "threads", "device")
 EXTENDABLE = ("epochs", "lr_decay_epochs")
 SAFE_FLOOR_M = 2e-3  # interpolation's error below this (2 mm: a still pose) counts as this in w_safe's ratio
+POSTURE_JOINTS = 0.25  # in a window with a posture offset, the share of joints offset
+POSTURE_ROOT_DEG = 90.0  # the root's offset: a turn about the up axis (the body faces away from where it goes)
 
 
 def default_args():
@@ -96,6 +98,7 @@ def default_args():
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
                 progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30, length_power=0.0,
                 augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, p_splice=0.3, tempo="0.8-1.25",
+                p_posture=0.3, posture_deg=40.0,
                 device="cpu", init=None)
 
 
@@ -114,9 +117,9 @@ def parse_range(text, what, cast=int):
 def augmentations(args):
     """The set of augmentations named in ``args['augment']``."""
     names = {a for a in str(args["augment"] or "").split(",") if a and a != "none"}
-    unknown = names - {"mirror", "reverse", "tempo", "splice"}
+    unknown = names - {"mirror", "reverse", "tempo", "splice", "posture"}
     if unknown:
-        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo, splice or none")
+        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo, splice, posture or none")
     return names
 
 
@@ -153,7 +156,8 @@ class Sampler:
             raise ValueError(f"split {split!r} has no clips")
         self.aug = augmentations(args)
         self.p_mirror, self.p_reverse, self.p_tempo = args["p_mirror"], args["p_reverse"], args["p_tempo"]
-        self.p_splice = args["p_splice"]
+        self.p_splice, self.p_posture = args["p_splice"], args["p_posture"]
+        self.posture_angle = np.deg2rad(args["posture_deg"])
         self.tempo = parse_range(args["tempo"], "--tempo", float)
         self.pos, self.rot = ds.data["root_pos"], ds.data["rot"]  # (F, 3), (F, J, 4), maybe memory-mapped
         self.offsets = ds.clip_offsets[None]  # (variants, C, J, 3)
@@ -216,6 +220,25 @@ class Sampler:
             splice = donor, self.limbs[limb] & (rng.random(batch) < self.p_splice)[:, None]
         return rate, clip, first, mirrored, backwards, splice
 
+    def draw_posture(self, rng, batch):
+        """The posture offsets of one batch (drawn after :meth:`draw`'s choices), or None
+        without ``posture``: ``(offsets (B, J, 4), before (B, J) bool)`` for
+        :func:`qtg_export.augment.posture`. A share ``p_posture`` of the windows get them,
+        on about :data:`POSTURE_JOINTS` of their joints: the root a turn of up to
+        :data:`POSTURE_ROOT_DEG` about the up axis in the world's frame (walking sideways),
+        every other joint a rotation of up to ``posture_deg`` about a random axis, in its
+        parent's frame or its own (identity for the joints left alone)."""
+        if "posture" not in self.aug:
+            return None
+        J = len(self.ds.parents)
+        chosen = (rng.random(batch) < self.p_posture)[:, None] & (rng.random((batch, J)) < POSTURE_JOINTS)
+        offsets = augment.random_rotations(rng, (batch, J), self.posture_angle)
+        offsets[:, 0] = augment.random_rotations(rng, (batch,), np.deg2rad(POSTURE_ROOT_DEG), axis=skeleton.UP)
+        before = rng.random((batch, J)) < 0.5
+        before[:, 0] = True
+        offsets[~chosen] = (1.0, 0.0, 0.0, 0.0)
+        return offsets, before
+
     def cut(self, clip, first, L, rate):
         """World-space ``(root_pos (b, L, 3), rot (b, L, J, 4))`` float64 of the windows of
         ``L`` frames from frame ``first`` of ``clip``, ``rate`` source frames apart
@@ -238,6 +261,7 @@ class Sampler:
     def sample(self, rng, n, batch, part=slice(None)):
         L = space.PAST + n + space.TARGET
         rate, clip, first, mirrored, backwards, splice = self.draw(rng, n, batch)
+        posture = self.draw_posture(rng, batch)
         donor_clip, donor_first = clip, first
         clip, first, mirrored, backwards = clip[part], first[part], mirrored[part], backwards[part]
         pos, rot = self.cut(clip, first, L, rate)
@@ -247,6 +271,10 @@ class Sampler:
             if some.any():
                 _, donor_rot = self.cut(donor_clip[donor[some]], donor_first[donor[some]], L, rate)
                 rot[some] = augment.splice(rot[some], donor_rot, joints[some])
+        if posture is not None:
+            offsets, before = posture[0][part], posture[1][part]
+            some = (offsets[..., 0] != 1.0).any(axis=1)
+            rot[some] = augment.posture(rot[some], offsets[some], before[some])
         if mirrored.any():
             pos[mirrored], rot[mirrored] = augment.mirror(pos[mirrored], rot[mirrored], self.ds.parents, self.twin,
                                                           self.planes)

@@ -98,3 +98,46 @@ def test_an_asymmetric_rig_is_refused():
     offsets[3] = [-2, -8, 5]  # the left hip off the plane of the right one
     with pytest.raises(ValueError, match="joint 0: no reflection of its frame"):
         augment.mirror_planes(offsets, PARENTS, augment.mirror_pairs(NAMES))
+
+
+def test_posture_turns_each_joint_by_its_constant_offset():
+    rng = np.random.default_rng(0)
+    rot = quat.normalize(rng.normal(size=(3, 7, 5, 4)))  # (N, F, J, 4)
+    offsets = augment.random_rotations(rng, (3, 5), np.deg2rad(40))
+    offsets[:, 2] = (1.0, 0.0, 0.0, 0.0)
+    before = rng.random((3, 5)) < 0.5
+    got = augment.posture(rot, offsets, before)
+    assert np.array_equal(got[:, :, 2], rot[:, :, 2])  # identity: untouched
+    for n in range(3):
+        for j in (0, 1, 3, 4):
+            q = quat.mul_inv(got[n, :, j], rot[n, :, j]) if before[n, j] else quat.inv_mul(rot[n, :, j], got[n, :, j])
+            assert np.allclose(q, offsets[n, j], atol=1e-12), (n, j)
+    angles = 2 * np.degrees(np.arccos(np.abs(offsets[..., 0])))
+    assert angles.max() <= 40 + 1e-9
+    turns = augment.random_rotations(rng, (1000,), np.pi / 2, axis=np.array([0.0, 1.0, 0.0]))
+    assert np.abs(turns[:, [1, 3]]).max() == 0 and 2 * np.degrees(np.arccos(np.abs(turns[:, 0]))).max() <= 90 + 1e-9
+
+
+def test_sampler_offsets_some_joints_of_some_windows_by_a_constant_rotation(sample_cache):
+    ds = dataset.load(sample_cache)
+    args = dict(train.default_args(), augment="posture", p_posture=1.0)
+    sampler = train.Sampler(ds, "train", args)
+    n, batch, J = 12, 64, len(ds.joint_names)
+    got, _ = sampler.sample(np.random.default_rng(4), n, batch)
+    plain, _ = train.Sampler(ds, "train", dict(args, augment="none")).sample(np.random.default_rng(4), n, batch)
+    rng = np.random.default_rng(4)
+    sampler.draw(rng, n, batch)
+    offsets, before = sampler.draw_posture(rng, batch)
+    moved = offsets[..., 0] != 1.0
+    assert 0.15 < moved.mean() < 0.35 and before[:, 0].all()  # about POSTURE_JOINTS of them; the root turned in the world
+    assert np.abs(offsets[:, 0, [1, 3]]).max() == 0  # the root's: about the up axis only
+    r_got, r_plain = (space.unpack(w.astype(np.float64))[1] for w in (got, plain))
+    for b in range(batch):
+        for j in range(1, J):  # below the root, local rotations: relativising leaves them alone
+            q = (quat.mul_inv(r_got[b, :, j], r_plain[b, :, j]) if before[b, j] else
+                 quat.inv_mul(r_plain[b, :, j], r_got[b, :, j]))
+            assert np.abs(np.abs(q @ offsets[b, j]) - 1).max() < 1e-5, (b, j)
+    none = train.Sampler(ds, "train", dict(args, p_posture=0.0))
+    rng = np.random.default_rng(4)
+    none.draw(rng, n, batch)
+    assert (none.draw_posture(rng, batch)[0][..., 0] == 1.0).all()
