@@ -33,6 +33,8 @@ import numpy as np
 from qtg_runtime import quat
 
 WORLD_MIRROR = np.diag([-1.0, 1.0, 1.0])
+POSTURE_JOINTS = 0.25  # in a window with a posture offset, the share of joints offset
+POSTURE_ROOT_DEG = 90.0  # the root's offset: a turn about the up axis (the body faces away from where it goes)
 # Spellings of a side in joint names, as (pattern, replacement) that turn one side's
 # name into the other's; tried in order.
 _SIDE = [("_L", "_R"), ("_l", "_r"), (".L", ".R"), (".l", ".r")]
@@ -219,6 +221,22 @@ def random_rotations(rng, shape, max_angle, axis=None):
         axis = rng.normal(size=tuple(shape) + (3,))
         axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
     return quat.from_angle_axis(angle, axis)
+
+
+def random_posture(rng, batch, joints, p, max_angle, up=(0.0, 1.0, 0.0)):
+    """Posture offsets of ``batch`` windows for :func:`posture`: ``(offsets (B, J, 4),
+    before (B, J) bool)``. A share ``p`` of the windows get them, on about
+    :data:`POSTURE_JOINTS` of their joints: the root (joint 0) a turn of up to
+    :data:`POSTURE_ROOT_DEG` about ``up`` in the world's frame (walking sideways), every
+    other joint a rotation of up to ``max_angle`` (radians) about a random axis, in its
+    parent's frame or its own; identity for the joints left alone."""
+    chosen = (rng.random(batch) < p)[:, None] & (rng.random((batch, joints)) < POSTURE_JOINTS)
+    offsets = random_rotations(rng, (batch, joints), max_angle)
+    offsets[:, 0] = random_rotations(rng, (batch,), np.deg2rad(POSTURE_ROOT_DEG), axis=np.asarray(up, float))
+    before = rng.random((batch, joints)) < 0.5
+    before[:, 0] = True
+    offsets[~chosen] = (1.0, 0.0, 0.0, 0.0)
+    return offsets, before
 
 
 def posture(rot, offsets, before):

@@ -20,6 +20,8 @@ def add_calibrate_arguments(p):
                    help="weight of a smooth count of the windows worse than interpolation at all (default 0)")
     p.add_argument("--reversed-holdout", dest="reversed_holdout", action="store_true",
                    help="also calibrate on the held-out kinds' windows played backwards (motion no clip holds)")
+    p.add_argument("--posture-holdout", dest="posture_holdout", action="store_true",
+                   help="also calibrate on the held-out kinds' windows with posture offsets (poses no clip holds)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -30,7 +32,7 @@ def run_calibrate(a):
 
     cal = calibrate(a.checkpoint, a.data, a.out, hard=a.hard, steps=a.steps, max_windows=a.max_windows,
                     progress=not a.quiet, worse_weight=a.worse_weight, count_weight=a.count_weight,
-                    reversed_holdout=a.reversed_holdout)
+                    reversed_holdout=a.reversed_holdout, posture_holdout=a.posture_holdout)
     print(f"wrote {a.out}: {cal['kind']} gate, weights {dict(zip(cal['features'], cal['weight']))}, bias {cal['bias']}")
     print(f"{'split/kind':34s} {'windows':>7s} {'interp':>7s} {'ungated':>8s} {'gated':>7s} {'gate':>5s} {'worse':>6s} {'ungated worse':>13s}")
     for name, r in cal["per_kind"].items():

@@ -30,7 +30,7 @@ import time
 import numpy as np
 import torch
 
-from qtg_runtime import form, space
+from qtg_runtime import form, skeleton, space
 
 from . import augment
 from . import checkpoint as ckpt_mod
@@ -41,6 +41,8 @@ from .train import interpolate_pose, joint_errors, split_context
 LENGTHS = (5, 10, 20, 30, 45, 60)
 HARD_SLOPE = 50.0
 HARD_PERCENTILE = 99.0
+POSTURE_DEG = 40.0  # the posture-offset cases' largest offset of a joint (the training augmentation's default)
+TRANSFORMS = {None: "", "reverse": "reversed", "posture": "with posture offsets"}  # Cases' transforms: split name suffixes
 COUNT_WIDTH = 0.05  # the smooth count's step: a window 5% worse than interpolation counts 0.73, 5% better 0.27
 
 
@@ -62,14 +64,21 @@ class Cases:
     """Calibration windows of one length: everything the gated output needs that does not
     depend on the gate (context, correction, blend), the truth, and interpolation's error."""
 
-    def __init__(self, model, ds, split, n, stride, max_windows, rng, reverse=False):
+    def __init__(self, model, ds, split, n, stride, max_windows, rng, transform=None):
+        if transform not in TRANSFORMS:
+            raise ValueError(f"calibration windows: transform {transform!r}, expected one of {list(TRANSFORMS)}")
         index = ds.window_index(split, stride, n)
         if len(index) > max_windows:
             index = index[np.sort(rng.choice(len(index), size=max_windows, replace=False))]
         self.n, self.kinds = n, np.array([ds.kinds[i] for i in index[:, 0]])
-        self.split = f"{split} reversed" if reverse else split
-        if reverse:  # the windows played backwards, then put in model space
+        self.split = f"{split} {TRANSFORMS[transform]}" if transform else split
+        if transform == "reverse":  # the windows played backwards, then put in model space
             pos, rot, _, _ = space.relativise(*augment.reverse(*ds.world_windows(index, n)))
+            w = space.pack(pos, rot).astype(np.float32)
+        elif transform == "posture":  # a posture offset on about a quarter of each window's joints
+            pos, rot = ds.world_windows(index, n)
+            offsets, before = augment.random_posture(rng, len(index), rot.shape[-2], 1.0, np.deg2rad(POSTURE_DEG), skeleton.UP)
+            pos, rot, _, _ = space.relativise(pos, augment.posture(rot, offsets, before))
             w = space.pack(pos, rot).astype(np.float32)
         else:
             w = ds.windows(index=index, length=n)
@@ -155,11 +164,14 @@ def summarise(model, sets, parents, weight=None, bias=None):
 
 
 def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400, stride=10, seed=0, progress=True,
-              worse_weight=1.0, count_weight=0.0, reversed_holdout=False):
+              worse_weight=1.0, count_weight=0.0, reversed_holdout=False, posture_holdout=False):
     """Fit the gate (see the module docstring); writes the checkpoint ``out`` with the gate
     on and returns its ``calibration`` summary. ``reversed_holdout``: the held-out kinds'
     windows played backwards are calibrated on too (the split ``holdout reversed``): more
-    motion the network never saw, of another kind than its held-out clips."""
+    motion the network never saw, of another kind than its held-out clips.
+    ``posture_holdout``: so are the held-out windows with posture offsets (the split
+    ``holdout with posture offsets``; :func:`qtg_export.augment.random_posture`, up to
+    :data:`POSTURE_DEG`): poses the capture never made."""
     t0 = time.perf_counter()
     ckpt = ckpt_mod.load(checkpoint_path, kind="qtg")
     model = ckpt_mod.build_model(ckpt, checkpoint_path)
@@ -172,8 +184,9 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
     mean, std = code_statistics(model, ds, rng)
     model.code_mean.copy_(mean)
     model.code_std.copy_(std)
-    splits = [("holdout", False), ("val", False)] + ([("holdout", True)] if reversed_holdout else [])
-    sets = [Cases(model, ds, split, n, stride, max_windows, rng, reverse) for split, reverse in splits for n in LENGTHS
+    splits = ([("holdout", None), ("val", None)] + ([("holdout", "reverse")] if reversed_holdout else [])
+              + ([("holdout", "posture")] if posture_holdout else []))
+    sets = [Cases(model, ds, split, n, stride, max_windows, rng, transform) for split, transform in splits for n in LENGTHS
             if len(ds.window_index(split, stride, n))]
     if not any(s.split == "holdout" for s in sets):
         raise ValueError(f"{data}: no windows of held-out kinds (holdout split) to calibrate on; "

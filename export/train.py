@@ -88,8 +88,6 @@ VAL_LENGTHS = (10, 30, 60)
 SITTING = ("max_minutes", "max_steps", "progress", "threads", "device")
 EXTENDABLE = ("epochs", "lr_decay_epochs")
 SAFE_FLOOR_M = 2e-3  # interpolation's error below this (2 mm: a still pose) counts as this in w_safe's ratio
-POSTURE_JOINTS = 0.25  # in a window with a posture offset, the share of joints offset
-POSTURE_ROOT_DEG = 90.0  # the root's offset: a turn about the up axis (the body faces away from where it goes)
 
 
 def default_args():
@@ -221,23 +219,12 @@ class Sampler:
         return rate, clip, first, mirrored, backwards, splice
 
     def draw_posture(self, rng, batch):
-        """The posture offsets of one batch (drawn after :meth:`draw`'s choices), or None
-        without ``posture``: ``(offsets (B, J, 4), before (B, J) bool)`` for
-        :func:`qtg_export.augment.posture`. A share ``p_posture`` of the windows get them,
-        on about :data:`POSTURE_JOINTS` of their joints: the root a turn of up to
-        :data:`POSTURE_ROOT_DEG` about the up axis in the world's frame (walking sideways),
-        every other joint a rotation of up to ``posture_deg`` about a random axis, in its
-        parent's frame or its own (identity for the joints left alone)."""
+        """The posture offsets of one batch (drawn after :meth:`draw`'s choices):
+        :func:`qtg_export.augment.random_posture` with ``p_posture`` and ``posture_deg``,
+        or None without ``posture``."""
         if "posture" not in self.aug:
             return None
-        J = len(self.ds.parents)
-        chosen = (rng.random(batch) < self.p_posture)[:, None] & (rng.random((batch, J)) < POSTURE_JOINTS)
-        offsets = augment.random_rotations(rng, (batch, J), self.posture_angle)
-        offsets[:, 0] = augment.random_rotations(rng, (batch,), np.deg2rad(POSTURE_ROOT_DEG), axis=skeleton.UP)
-        before = rng.random((batch, J)) < 0.5
-        before[:, 0] = True
-        offsets[~chosen] = (1.0, 0.0, 0.0, 0.0)
-        return offsets, before
+        return augment.random_posture(rng, batch, len(self.ds.parents), self.p_posture, self.posture_angle, skeleton.UP)
 
     def cut(self, clip, first, L, rate):
         """World-space ``(root_pos (b, L, 3), rot (b, L, J, 4))`` float64 of the windows of

@@ -129,7 +129,7 @@ def test_sampler_offsets_some_joints_of_some_windows_by_a_constant_rotation(samp
     sampler.draw(rng, n, batch)
     offsets, before = sampler.draw_posture(rng, batch)
     moved = offsets[..., 0] != 1.0
-    assert 0.15 < moved.mean() < 0.35 and before[:, 0].all()  # about POSTURE_JOINTS of them; the root turned in the world
+    assert 0.15 < moved.mean() < 0.35 and before[:, 0].all()  # about augment.POSTURE_JOINTS of them; the root turned in the world
     assert np.abs(offsets[:, 0, [1, 3]]).max() == 0  # the root's: about the up axis only
     r_got, r_plain = (space.unpack(w.astype(np.float64))[1] for w in (got, plain))
     for b in range(batch):

@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")
 import qtg_runtime  # noqa: E402
 from qtg_export import calibration, checkpoint, dataset, exporter, train  # noqa: E402
 from qtg_export.model import QTG, interpolation_line  # noqa: E402
-from qtg_runtime import baselines, form, space  # noqa: E402
+from qtg_runtime import baselines, form, quat, space  # noqa: E402
 from qtg_runtime import model as rm  # noqa: E402
 
 
@@ -207,7 +207,7 @@ def test_calibration_on_reversed_held_out_windows(sample_cache, tmp_path):
     n = 10
     rng = np.random.default_rng(0)
     forward = calibration.Cases(model, ds, "holdout", n, 10, 64, rng)
-    backward = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0), reverse=True)
+    backward = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0), transform="reverse")
     assert backward.split == "holdout reversed" and len(backward) == len(forward) > 0
     index = ds.window_index("holdout", 10, n)
     pos, rot = (a[:, ::-1] for a in ds.world_windows(index, n))
@@ -218,6 +218,33 @@ def test_calibration_on_reversed_held_out_windows(sample_cache, tmp_path):
     cal = calibration.calibrate(best, sample_cache, tmp_path / "gated.pt", steps=2, max_windows=16, progress=False,
                                 reversed_holdout=True)
     assert "holdout reversed" in cal["splits"] and any(k.startswith("holdout reversed/") for k in cal["per_kind"])
+
+
+def test_calibration_on_held_out_windows_with_posture_offsets(sample_cache, tmp_path):
+    """--posture-holdout: the held-out windows with posture offsets are cases too: the same
+    windows, some joints turned by a constant rotation over all their frames."""
+    run = tmp_path / "run"
+    best = train.train(sample_cache, run, max_steps=2, latent=16, hidden=32, gru=24, batch=16, stride=10,
+                       progress=False, val_max_windows=8)
+    model = checkpoint.load_model(best)
+    ds = dataset.load(sample_cache)
+    n = 10
+    plain = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0))
+    bent = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0), transform="posture")
+    assert bent.split == "holdout with posture offsets" and len(bent) == len(plain) > 0
+    a, b = (space.unpack(c.truth.double().numpy())[1] for c in (plain, bent))  # (N, n, J, 4)
+    turn = quat.mul_inv(b[:, :, 1:], a[:, :, 1:])
+    moved = np.abs(np.abs(np.sum(a[:, :, 1:] * b[:, :, 1:], axis=-1)) - 1).max(axis=1) > 1e-4  # (N, J - 1)
+    assert 0.1 < moved.mean() < 0.4
+    # Each moved joint's change is one rotation, the same on every frame (in its parent's frame or its own).
+    same = lambda q: np.abs(np.abs(np.sum(q * q[:, :1], axis=-1)) - 1).max(axis=1) < 1e-4  # noqa: E731
+    own = quat.inv_mul(a[:, :, 1:], b[:, :, 1:])
+    assert (same(turn) | same(own))[moved].all()
+    with pytest.raises(ValueError, match="transform 'sideways'"):
+        calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0), transform="sideways")
+    cal = calibration.calibrate(best, sample_cache, tmp_path / "gated.pt", steps=2, max_windows=16, progress=False,
+                                posture_holdout=True)
+    assert "holdout with posture offsets" in cal["splits"]
 
 
 def test_the_gate_can_be_turned_off_at_load(tmp_path):
