@@ -190,3 +190,10 @@ def test_model_card_says_where_a_fine_tuned_model_started():
     assert tables._started({"init": init}) == "fine-tuned from `runs/a/best.pt` (epoch 620, step 51460), then its own "
     assert tables._started({}) == ""
     assert "--w-safe 0.05 --init runs/a/best.pt" in tables.train_command({"args": {"w_safe": 0.05, "init": "runs/a/best.pt"}})
+
+
+def test_recipe_shows_an_augmentations_options_only_when_it_is_on():
+    args = {"augment": "mirror,posture", "p_mirror": 0.5, "p_reverse": 0.1, "p_posture": 0.3, "posture_deg": 40.0}
+    line = tables.train_command({"args": args})
+    assert "--augment mirror,posture --p-mirror 0.5 --p-posture 0.3 --posture-deg 40" in line
+    assert "--p-reverse" not in line

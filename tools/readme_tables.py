@@ -254,16 +254,21 @@ def bench_table(path, doc):
 # ----------------------------------------------------------------------------- model card
 
 TRAIN_OPTIONS = ("model", "latent", "hidden", "gru", "base", "window", "batch", "lr", "epochs", "lr_decay_epochs",
-                 "lengths", "augment", "tempo", "stride", "seed", "threads", "w_safe", "init")
+                 "lengths", "augment", "p_mirror", "p_reverse", "p_tempo", "tempo", "p_splice", "p_posture", "posture_deg",
+                 "stride", "seed", "threads", "w_safe", "init")
+# An augmentation's own options, shown only when it is on.
+AUGMENT_OPTIONS = {"p_mirror": "mirror", "p_reverse": "reverse", "p_tempo": "tempo", "tempo": "tempo",
+                   "p_splice": "splice", "p_posture": "posture", "posture_deg": "posture"}
 
 
 def train_command(training):
     """The ``qtg train`` options the model was trained with (from its metadata's ``args``)."""
     args = training.get("args", {})
     parts = ["qtg train", f"--data {training.get('data', 'CACHE')}"]
+    augment = set(str(args.get("augment") or "").split(","))
     for k in TRAIN_OPTIONS:
         v = args.get(k)
-        if v is None or v == "":
+        if v is None or v == "" or (k in AUGMENT_OPTIONS and AUGMENT_OPTIONS[k] not in augment):
             continue
         v = ",".join(map(str, v)) if isinstance(v, (list, tuple)) else (f"{v:g}" if isinstance(v, float) else v)
         parts.append(f"--{k.replace('_', '-')} {v}")
