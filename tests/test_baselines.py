@@ -370,6 +370,9 @@ def test_baselines_accept_and_refuse_exactly_what_the_model_does(data, shape, va
             np.testing.assert_allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-6)
 
 
+EXTREMES = [0.0, float(np.float32(1e30)), float(np.float32(-1e-30))]
+
+
 @st.composite
 def contexts(draw):
     """Four arrays of nearly the context's shapes (a few are off), of any float values
@@ -381,7 +384,8 @@ def contexts(draw):
     for tail in tails:
         shape = lead + tail if draw(st.integers(0, 9)) else draw(hnp.array_shapes(max_dims=4, max_side=4))
         dtype = draw(st.sampled_from([np.float64, np.float32]))
-        elements = st.floats(width=32, allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, 1e30, -1e-30])
+        # The extremes as float32 values (1e30 itself is not one: hypothesis refuses a value the dtype rounds).
+        elements = st.floats(width=32, allow_nan=True, allow_infinity=True) | st.sampled_from(EXTREMES)
         arrays.append(draw(hnp.arrays(dtype, shape, elements=elements)))
     return arrays
 
