@@ -20,15 +20,13 @@ included; a ``.npz`` weight file as exported), no foot clean-up. A research scri
 nothing ships from it.
 """
 
-import argparse
-
 import numpy as np
 import torch
 
 from qtg_export import dataset, train
 from qtg_runtime import quat, skeleton, space
 
-from transformed_windows import load
+from transformed_windows import parse
 
 # name: (joints, axis in the joint's frame, degrees, hertz (0: constant)); several parts add up.
 PROBES = {
@@ -61,25 +59,13 @@ def apply(rot, names, parts, fps, rng):
     return rot
 
 
+def _check_joints(ds):
+    parts = [part for parts in PROBES.values() for part in parts]
+    apply(np.zeros((1, 1, len(ds.joint_names), 4)), ds.joint_names, parts, ds.fps, np.random.default_rng(0))
+
+
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("models", nargs="+", help="calibrated checkpoints (.pt) or weight files (.npz)")
-    p.add_argument("--data", required=True, help="the prepared cache (.npz)")
-    p.add_argument("--lengths", default="10,30,60", help="transition lengths (default 10,30,60)")
-    p.add_argument("--windows", type=int, default=600, help="windows per probe and length, at most (default 600)")
-    p.add_argument("--split", default="test", help="the split whose windows are changed (default test; val to choose by)")
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args(argv)
-    try:  # the loaders' messages name the file and what is wrong
-        ds = dataset.load(a.data)
-        if not len(ds.clips(a.split)):
-            raise ValueError(f"{a.data}: no clips in split {a.split!r}")
-        models = [load(m) for m in a.models]
-        lengths = [int(x) for x in a.lengths.split(",")]
-        apply(np.zeros((1, 1, len(ds.joint_names), 4)), ds.joint_names, [part for parts in PROBES.values() for part in parts],
-              ds.fps, np.random.default_rng(0))
-    except (OSError, ValueError) as e:
-        p.error(str(e))
+    a, ds, models, lengths = parse(argv, __doc__.split("\n")[0], 600, "probe (at most)", check=_check_joints)
     torch.set_num_threads(1)
     parents = [int(j) for j in ds.parents]
     print(f"{a.split} split of {a.data}, at most {a.windows} windows per row (seed {a.seed}); torch, no foot clean-up")

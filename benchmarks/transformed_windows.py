@@ -51,12 +51,15 @@ def windows(ds, split, transform, n, count, seed):
     return np.concatenate([w for w, _ in parts]), np.concatenate([o for _, o in parts])
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def parse(argv, description, windows, what, check=None):
+    """The command line both experiments take (models, cache, lengths, windows, split,
+    seed): ``(args, dataset, models, lengths)``; a bad argument or file is a one-line
+    error (``check(ds)`` may raise one more ``ValueError``)."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("models", nargs="+", help="calibrated checkpoints (.pt) or weight files (.npz)")
     p.add_argument("--data", required=True, help="the prepared cache (.npz)")
     p.add_argument("--lengths", default="10,30,60", help="transition lengths (default 10,30,60)")
-    p.add_argument("--windows", type=int, default=1024, help="windows per transformation and length (default 1024)")
+    p.add_argument("--windows", type=int, default=windows, help=f"windows per {what} and length (default {windows})")
     p.add_argument("--split", default="test", help="the split whose clips are drawn (default test; val to choose by)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
@@ -66,8 +69,15 @@ def main(argv=None):
             raise ValueError(f"{a.data}: no clips in split {a.split!r}")
         models = [load(m) for m in a.models]
         lengths = [int(x) for x in a.lengths.split(",")]
+        if check is not None:
+            check(ds)
     except (OSError, ValueError) as e:
         p.error(str(e))
+    return a, ds, models, lengths
+
+
+def main(argv=None):
+    a, ds, models, lengths = parse(argv, __doc__.split("\n")[0], 1024, "transformation")
     torch.set_num_threads(1)
     parents = [int(j) for j in ds.parents]
     print(f"{a.split} split of {a.data}, {a.windows} windows per row (seed {a.seed}); torch, no foot clean-up")

@@ -196,14 +196,18 @@ def test_calibration_end_to_end(sample_cache, tmp_path):
         np.testing.assert_allclose(conf, ref.numpy(), atol=1e-5)
 
 
-def test_calibration_on_reversed_held_out_windows(sample_cache, tmp_path):
+@pytest.fixture(scope="module")
+def tiny_run(sample_cache, tmp_path_factory):
+    """A QTG trained two steps on the sample cache: its best.pt, model and dataset."""
+    best = train.train(sample_cache, tmp_path_factory.mktemp("run"), max_steps=2, latent=16, hidden=32, gru=24, batch=16,
+                       stride=10, progress=False, val_max_windows=8)
+    return best, checkpoint.load_model(best), dataset.load(sample_cache)
+
+
+def test_calibration_on_reversed_held_out_windows(sample_cache, tiny_run, tmp_path):
     """--reversed-holdout: the held-out windows played backwards are cases too, and their
     truth and interpolation are those of the reversed clips."""
-    run = tmp_path / "run"
-    best = train.train(sample_cache, run, max_steps=2, latent=16, hidden=32, gru=24, batch=16, stride=10,
-                       progress=False, val_max_windows=8)
-    model = checkpoint.load_model(best)
-    ds = dataset.load(sample_cache)
+    best, model, ds = tiny_run
     n = 10
     rng = np.random.default_rng(0)
     forward = calibration.Cases(model, ds, "holdout", n, 10, 64, rng)
@@ -220,14 +224,10 @@ def test_calibration_on_reversed_held_out_windows(sample_cache, tmp_path):
     assert "holdout reversed" in cal["splits"] and any(k.startswith("holdout reversed/") for k in cal["per_kind"])
 
 
-def test_calibration_on_held_out_windows_with_posture_offsets(sample_cache, tmp_path):
+def test_calibration_on_held_out_windows_with_posture_offsets(sample_cache, tiny_run, tmp_path):
     """--posture-holdout: the held-out windows with posture offsets are cases too: the same
     windows, some joints turned by a constant rotation over all their frames."""
-    run = tmp_path / "run"
-    best = train.train(sample_cache, run, max_steps=2, latent=16, hidden=32, gru=24, batch=16, stride=10,
-                       progress=False, val_max_windows=8)
-    model = checkpoint.load_model(best)
-    ds = dataset.load(sample_cache)
+    best, model, ds = tiny_run
     n = 10
     plain = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0))
     bent = calibration.Cases(model, ds, "holdout", n, 10, 64, np.random.default_rng(0), transform="posture")
