@@ -23,7 +23,7 @@ nothing ships from it.
 import numpy as np
 import torch
 
-from qtg_export import dataset, train
+from qtg_export import train
 from qtg_runtime import quat, skeleton, space
 
 from transformed_windows import parse
