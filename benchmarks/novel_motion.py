@@ -51,17 +51,23 @@ def apply(rot, names, parts, fps, rng):
             q = quat.from_angle_axis(np.deg2rad(degrees) * wave, skeleton.UP)
         else:
             q = quat.from_angle_axis(np.deg2rad(degrees) * wave, np.asarray(axis, float))
-        for name in joints:
-            if name not in names:
-                raise ValueError(f"the probes name joints of the Bandai Namco rig; this cache has no {name!r}")
-            j = names.index(name)
+        for j in (joint_index(names, name) for name in joints):
             rot[:, :, j] = quat.mul(q, rot[:, :, j]) if axis == "up" else quat.mul(rot[:, :, j], q)
     return rot
 
 
+def joint_index(names, name):
+    """The index of a probe's joint in ``names``; a ``ValueError`` when the rig has none of that name."""
+    if name not in names:
+        raise ValueError(f"the probes name joints of the Bandai Namco rig; this cache has no {name!r}")
+    return names.index(name)
+
+
 def _check_joints(ds):
-    parts = [part for parts in PROBES.values() for part in parts]
-    apply(np.zeros((1, 1, len(ds.joint_names), 4)), ds.joint_names, parts, ds.fps, np.random.default_rng(0))
+    for parts in PROBES.values():
+        for joints, *_ in parts:
+            for name in joints:
+                joint_index(ds.joint_names, name)
 
 
 def main(argv=None):

@@ -199,43 +199,54 @@ def test_pair_models_script(tmp_path, capsys):
     assert "bad.npz: not a QTG weight file" in capsys.readouterr().err
 
 
-def test_transformed_windows_script(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def sample_cache(tmp_path_factory):
+    """A dataset cache of the shipped sample clips, prepared once for the experiment scripts."""
+    from qtg_export import dataset, exporter
+
+    cache = tmp_path_factory.mktemp("sample") / "sample.npz"
+    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
+    return cache
+
+
+def check_one_line_errors(main, shipped, cache, tmp_path, capsys):
+    """An experiment script (transformed_windows.parse's command line) refuses a missing model
+    and an empty split with one-line errors."""
+    for args, message in (([str(tmp_path / "missing.npz"), "--data", str(cache)], "missing.npz: no such file"),
+                          ([shipped, "--data", str(cache), "--split", "nope"], "no clips in split 'nope'")):
+        with pytest.raises(SystemExit):
+            main(args)
+        assert message in capsys.readouterr().err
+
+
+def test_transformed_windows_script(sample_cache, tmp_path, capsys):
     """benchmarks/transformed_windows.py: the shipped model on the sample clips' test windows,
     each transformation a row; bad arguments are one-line errors."""
     import transformed_windows
 
-    from qtg_export import dataset, exporter
     from qtg_runtime import model as runtime_model
 
-    cache = tmp_path / "sample.npz"
-    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
     shipped = str(runtime_model.default_path())
-    assert transformed_windows.main([shipped, "--data", str(cache), "--lengths", "10", "--windows", "8"]) == 0
+    assert transformed_windows.main([shipped, "--data", str(sample_cache), "--lengths", "10", "--windows", "8"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "| 10 |" in line]
     assert [r.split(" | ")[0][2:] for r in rows] == list(transformed_windows.TRANSFORMS)
     for row in rows:  # interpolation's cm, then the model's cm · ratio · worse
         interp, cell = row.split(" | ")[2:4]
         cm, ratio = float(cell.split(" · ")[0]), float(cell.split(" · ")[1].rstrip("×"))
         assert float(interp) > 0 and abs(cm / float(interp) - ratio) < 0.01 + 0.01 * ratio
-    for args, message in (([str(tmp_path / "missing.npz"), "--data", str(cache)], "missing.npz: no such file"),
-                          ([shipped, "--data", str(cache), "--split", "nope"], "no clips in split 'nope'")):
-        with pytest.raises(SystemExit):
-            transformed_windows.main(args)
-        assert message in capsys.readouterr().err
+    check_one_line_errors(transformed_windows.main, shipped, sample_cache, tmp_path, capsys)
 
 
-def test_novel_motion_script(tmp_path, capsys):
+def test_novel_motion_script(sample_cache, tmp_path, capsys):
     """benchmarks/novel_motion.py: the shipped model on the sample clips' test windows, each
     probe a row; a probe changes the windows (none does not); bad arguments are one-line errors."""
     import novel_motion
 
-    from qtg_export import dataset, exporter
+    from qtg_export import dataset
     from qtg_runtime import model as runtime_model
 
-    cache = tmp_path / "sample.npz"
-    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
     shipped = str(runtime_model.default_path())
-    assert novel_motion.main([shipped, "--data", str(cache), "--lengths", "10", "--windows", "8"]) == 0
+    assert novel_motion.main([shipped, "--data", str(sample_cache), "--lengths", "10", "--windows", "8"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "| 10 |" in line]
     assert [r.split(" | ")[0][2:] for r in rows] == list(novel_motion.PROBES)
     for row in rows:  # interpolation's cm, then the model's ratio · worse · gate
@@ -243,7 +254,7 @@ def test_novel_motion_script(tmp_path, capsys):
         ratio, worse, gate = cell.split(" · ")
         assert float(interp) > 0 and float(ratio.rstrip("×")) > 0 and 0 <= float(worse.rstrip("%")) <= 100
         assert 0 < float(gate.rstrip(" |")) <= 1
-    ds = dataset.load(cache)
+    ds = dataset.load(sample_cache)
     rot = ds.world_windows(ds.window_index("test", 10, 10)[:3], 10)[1]
     rng = np.random.default_rng(0)
     assert np.array_equal(novel_motion.apply(rot, ds.joint_names, novel_motion.PROBES["none"], ds.fps, rng), rot)
@@ -253,11 +264,9 @@ def test_novel_motion_script(tmp_path, capsys):
     assert np.allclose(np.abs(turn[..., 0]), np.cos(np.deg2rad(25) / 2)) and np.allclose(np.abs(turn[..., 1]), np.sin(np.deg2rad(25) / 2))
     untouched = [j for j, n in enumerate(ds.joint_names) if n not in ("Spine", "Chest")]
     assert np.array_equal(bent[..., untouched, :], rot[..., untouched, :])
-    for args, message in (([str(tmp_path / "missing.npz"), "--data", str(cache)], "missing.npz: no such file"),
-                          ([shipped, "--data", str(cache), "--split", "nope"], "no clips in split 'nope'")):
-        with pytest.raises(SystemExit):
-            novel_motion.main(args)
-        assert message in capsys.readouterr().err
+    check_one_line_errors(novel_motion.main, shipped, sample_cache, tmp_path, capsys)
+    with pytest.raises(ValueError, match="this cache has no 'Spine'"):
+        novel_motion.apply(rot, [f"j{k}" for k in range(len(ds.joint_names))], novel_motion.PROBES["hunched"], ds.fps, rng)
 
 
 def test_swing_script(tmp_path, capsys):

@@ -36,12 +36,12 @@ from . import augment
 from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
 from .model import global_positions, interpolation_line, normalize_quats
-from .train import interpolate_pose, joint_errors, split_context
+from .train import default_args, interpolate_pose, joint_errors, split_context
 
 LENGTHS = (5, 10, 20, 30, 45, 60)
 HARD_SLOPE = 50.0
 HARD_PERCENTILE = 99.0
-POSTURE_DEG = 40.0  # the posture-offset cases' largest offset of a joint (the training augmentation's default)
+POSTURE_DEG = default_args()["posture_deg"]  # the posture-offset cases' largest offset of a joint: training's default
 TRANSFORMS = {None: "", "reverse": "reversed", "posture": "with posture offsets"}  # Cases' transforms: split name suffixes
 COUNT_WIDTH = 0.05  # the smooth count's step: a window 5% worse than interpolation counts 0.73, 5% better 0.27
 
