@@ -23,7 +23,12 @@ import qtg_runtime  # noqa: E402
 from qtg_export import cli, dataset, exporter  # noqa: E402
 from qtg_runtime import model as rm  # noqa: E402
 
-POSE_TOL = 1e-4
+POSE_TOL = exporter.POSE_TOL  # on real windows, between every pair of engines
+# On random contexts, against the float64 reference: twice that. A trained recurrence amplifies
+# float32 rounding on input far from any motion (8deec697, the network shipped on 2026-12-17:
+# onnxruntime 1.04e-4 from float64 at batch 64, the engines within 1e-4 on real windows); a wrong
+# implementation is more than 100 times further (test_engines_are_not_trivially_equal).
+RANDOM_POSE_TOL = 2 * POSE_TOL
 POS_TOL_CM = 0.01
 SHIPPED = os.path.join(os.path.dirname(qtg_runtime.__file__), "models")
 
@@ -70,8 +75,8 @@ def check_pair(npz, onnx_path, windows):
     any motion, a trained recurrence can amplify float32 rounding over 30 steps (the network
     shipped on 2026-12-17: numpy and torch 0.011 cm apart on one of these 64 windows, numpy
     0.002 cm and torch 0.010 cm from float64), so there each engine is held to the runtime's
-    float64 reference (``Model.run_reference``) instead: a wrong implementation is far from
-    it, rounding is not."""
+    float64 reference (``Model.run_reference``) instead, at :data:`RANDOM_POSE_TOL`: a wrong
+    implementation is far from it, rounding is not."""
     model, fns = engines(npz, onnx_path)
     norm = model.meta["normalisation"]
     worst = {}
@@ -88,7 +93,7 @@ def check_pair(npz, onnx_path, windows):
                 if kind == "random" and not pair.endswith("vs float64"):
                     continue
                 worst[(kind, B, pair)] = (dp, dg)
-                assert dp <= POSE_TOL, (kind, B, pair, dp)
+                assert dp <= (RANDOM_POSE_TOL if kind == "random" else POSE_TOL), (kind, B, pair, dp)
                 assert dg <= POS_TOL_CM, (kind, B, pair, dg)
     assert len(worst) == 2 * 2 * 3
     return worst

@@ -342,10 +342,11 @@ def test_plant_batch_dims_and_dtype(sample_clips, model, legs):
 
 def test_contact_speed_by_length():
     """The table's values at its lengths, linear in between, constant beyond its ends."""
-    (n0, s0), (n1, s1) = feet.SPEED_BY_LENGTH[0], feet.SPEED_BY_LENGTH[1]
-    assert feet.contact_speed(n0) == s0 and feet.contact_speed(n1) == s1
-    assert feet.contact_speed((n0 + n1) / 2) == pytest.approx((s0 + s1) / 2)
-    assert feet.contact_speed(1) == s0
+    table = feet.SPEED_BY_LENGTH
+    for (n0, s0), (n1, s1) in zip(table[:-1], table[1:]):
+        assert feet.contact_speed(n0) == s0 and feet.contact_speed(n1) == s1
+        assert feet.contact_speed(n0 + (n1 - n0) / 3) == pytest.approx(s0 + (s1 - s0) / 3)
+    assert feet.contact_speed(1) == table[0][1]
     assert feet.contact_speed(10_000) == feet.SPEED_BY_LENGTH[-1][1]
     assert feet.SPEED_CM == feet.contact_speed(30)
     lengths = [n for n, _ in feet.SPEED_BY_LENGTH]
