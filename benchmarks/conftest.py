@@ -30,6 +30,18 @@ def inputs():
 
 
 @pytest.fixture(scope="session")
+def sample_cache(tmp_path_factory):
+    """A dataset cache of the shipped sample clips, prepared once (for the experiment
+    scripts' tests; ``tests/conftest.py`` has its own, as the two folders' conftests
+    are kept apart)."""
+    from qtg_export import dataset, exporter
+
+    cache = tmp_path_factory.mktemp("sample") / "sample.npz"
+    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
+    return cache
+
+
+@pytest.fixture(scope="session")
 def feeds(inputs):
     """``{batch: arrays}`` of contiguous inputs for every batch size (prepared once)."""
     return {b: inputs.batch(b) for b in BATCHES}

@@ -199,16 +199,6 @@ def test_pair_models_script(tmp_path, capsys):
     assert "bad.npz: not a QTG weight file" in capsys.readouterr().err
 
 
-@pytest.fixture(scope="module")
-def sample_cache(tmp_path_factory):
-    """A dataset cache of the shipped sample clips, prepared once for the experiment scripts."""
-    from qtg_export import dataset, exporter
-
-    cache = tmp_path_factory.mktemp("sample") / "sample.npz"
-    dataset.prepare(exporter.SAMPLE_DIR, cache, dataset.Config(), progress=False)
-    return cache
-
-
 def check_one_line_errors(main, shipped, cache, tmp_path, capsys):
     """An experiment script (transformed_windows.parse's command line) refuses a missing model
     and an empty split with one-line errors."""

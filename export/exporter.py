@@ -203,6 +203,9 @@ def add_export_arguments(p):
                    help="skip the comparison of the written files (done when both are written)")
     p.add_argument("--data", help="clips of the model's skeleton (a cache, or BVH files) to check on "
                                   "(default: the bundled sample, when it is of the model's skeleton)")
+    p.add_argument("--license", help="the licence the model carries (default: the one its training data "
+                                     "carried, from `qtg prepare --license`)")
+    p.add_argument("--attribution", help="the attribution the model carries (default: its training data's)")
 
 
 def _need(module, extra):
@@ -239,6 +242,24 @@ def _outputs(a):
     return outputs
 
 
+def _with_terms(meta, license=None, attribution=None):
+    """``meta`` with the licence and attribution given (``qtg export --license``,
+    ``--attribution``; None keeps the training data's); warns on stderr when either is
+    still unknown, since every copy of a model trained on licensed data must carry them."""
+    from .dataset import UNSPECIFIED
+
+    meta = dict(meta)
+    for key, value in (("license", license), ("attribution", attribution)):
+        if value is not None:
+            if not value.strip():
+                raise ValueError(f"--{key}: empty; give the text the model must carry")
+            meta[key] = value.strip()
+        if not meta.get(key) or meta[key] == UNSPECIFIED:
+            print(f"qtg export: warning: the model's {key} is unspecified (its training data had none): "
+                  f"pass --{key} here, or to `qtg prepare`", file=sys.stderr)
+    return meta
+
+
 def run_export(a):
     """Write every file to a temporary folder beside its target, check them, and only
     then move them into place: a failed check leaves nothing behind."""
@@ -250,6 +271,7 @@ def run_export(a):
     outputs = _outputs(a)
     ckpt = load_checkpoint(a.checkpoint)
     weights, meta = weights_and_meta(ckpt, a.checkpoint)
+    meta = _with_terms(meta, getattr(a, "license", None), getattr(a, "attribution", None))
     meta = dict(meta, format=runtime_model.FORMAT, format_version=runtime_model.FORMAT_VERSION,
                 weights_sha256=runtime_model.weights_hash(weights))
     for _, _, path in outputs:

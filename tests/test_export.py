@@ -141,6 +141,26 @@ def test_export_one_format(ds, tmp_path):
     assert rm.load_model(tmp_path / "a.npz").config["base"] == "lerp"
 
 
+def test_export_licence_override_and_warning(ds, tmp_path, capsys):
+    """A model trained on data without a licence says so on export; --license and
+    --attribution set what the weight file and the graph carry."""
+    ckpt, _ = make_checkpoint(ds, seed=1)
+    ckpt.update(license=dataset.UNSPECIFIED, attribution=dataset.UNSPECIFIED)
+    path = tmp_path / "c.pt"
+    torch.save(ckpt, path)
+    assert cli.main(["export", str(path), "--npz", str(tmp_path / "a.npz")]) == 0
+    err = capsys.readouterr().err
+    assert "license is unspecified" in err and "attribution is unspecified" in err
+    assert rm.read(tmp_path / "a.npz")[1]["license"] == dataset.UNSPECIFIED
+    assert cli.main(["export", str(path), "--npz", str(tmp_path / "b.npz"), "--onnx", str(tmp_path / "b.onnx"),
+                     "--license", dataset.LICENSE, "--attribution", " Someone's capture "]) == 0
+    assert "unspecified" not in capsys.readouterr().err
+    for meta in (rm.read(tmp_path / "b.npz")[1], exporter.onnx_meta(tmp_path / "b.onnx")):
+        assert (meta["license"], meta["attribution"]) == (dataset.LICENSE, "Someone's capture")
+    assert cli.main(["export", str(path), "--npz", str(tmp_path / "c.npz"), "--license", "  "]) == 2
+    assert "--license: empty" in capsys.readouterr().err and not (tmp_path / "c.npz").exists()
+
+
 def test_export_checkpoint_from_before_the_window(ds, tmp_path):
     """A checkpoint written before QTG had its seam window (no 'window' buffer or option)."""
     ckpt, model = make_checkpoint(ds, seed=2, window="none", old=True)
