@@ -134,6 +134,11 @@ def cmd_prepare(a):
         hint = "metres (--units m)" if summary["bone_cm"] < 1.0 else "millimetres (--units mm)"
         print(f"warning: the median bone is {summary['bone_cm']:.3g} cm long after scaling by {summary['scale']:g}: "
               f"are the clips in {hint}?", file=sys.stderr)
+    unknown = [k for k in ("license", "attribution") if summary[k] == dataset.UNSPECIFIED]
+    if unknown:
+        print(f"warning: no {' or '.join(unknown)} given or found beside the data (a LICENSE / ATTRIBUTION file): "
+              f"pass {' and '.join('--' + k for k in unknown)}; every model trained on this cache carries them",
+              file=sys.stderr)
     for split in summary["empty_splits"]:
         print(f"warning: split {split!r} has no windows", file=sys.stderr)
     for kind in summary["holdout_kinds_missing"]:

@@ -158,6 +158,7 @@ def test_the_licence_reaches_the_checkpoint_the_weight_file_and_the_onnx_graph(p
     assert (model.license, model.attribution) == (LICENSE, ATTRIBUTION)
     meta = exporter.onnx_meta(path["work"] / "m.onnx")
     assert (meta["license"], meta["attribution"]) == (LICENSE, ATTRIBUTION)
+    assert "unspecified" not in path["outputs"]["prepare"][1] + path["outputs"]["export"][1]
 
 
 def test_the_export_is_checked_on_the_rigs_own_windows(path):
@@ -237,6 +238,7 @@ def test_units_scale_and_their_errors(cmu_folder, tmp_path):
     # Left in metres, prepare warns.
     _, err = ok("prepare", "--data", cmu_folder, "--out", tmp_path / "cm.npz", "--quiet")
     assert "median bone is 0.161 cm" in err and "metres (--units m)" in err
+    assert "no license or attribution given" in err and "pass --license and --attribution" in err  # none given here
     for bad in (["--units", "m", "--scale", "2"], ["--units", "yard"], ["--scale", "0"], ["--scale", "nan"]):
         code, _, err = qtg("prepare", "--data", cmu_folder, "--out", tmp_path / "b.npz", *bad)
         assert code == 2 and err.count("\n") == 1 and ("--units" in err or "--scale" in err)
