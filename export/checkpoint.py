@@ -138,6 +138,7 @@ def from_weight_file(path, gate=False):
         "global_step": int(training.get("global_step") or 0),
         "stats": {"root_mean": list(norm["root_mean"]), "root_std": list(norm["root_std"])},
         "skeleton": meta.get("skeleton"),
+        "weights_sha256": meta.get("weights_sha256"),  # which file it was: a path's content can change
     }
 
 

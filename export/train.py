@@ -541,6 +541,8 @@ def train(data, out, resume=False, force=False, **overrides):
     if ckpt is None and given.get("init"):
         args, init = _init_args(given["init"], given)
         started = {"checkpoint": args["init"], "epoch": init["epoch"], "global_step": init["global_step"]}
+        if init.get("weights_sha256"):  # a weight file: name its content, not only its path
+            started["weights_sha256"] = init["weights_sha256"]
     _check_args(args)
     part = world.share(args["batch"])
     device = torch_device(args["device"])

@@ -189,6 +189,8 @@ def test_model_card_says_where_a_fine_tuned_model_started():
     init = {"checkpoint": "runs/a/best.pt", "epoch": 620, "global_step": 51460}
     assert tables._started({"init": init}) == "fine-tuned from `runs/a/best.pt` (epoch 620, step 51460), then its own "
     assert tables._started({}) == ""
+    init = dict(init, checkpoint="qtg.npz", weights_sha256="8deec697050c29f9" + "0" * 48)
+    assert tables._started({"init": init}).startswith("fine-tuned from `qtg.npz` (sha256 `8deec697050c29f9...`, epoch 620")
     assert "--w-safe 0.05 --init runs/a/best.pt" in tables.train_command({"args": {"w_safe": 0.05, "init": "runs/a/best.pt"}})
 
 

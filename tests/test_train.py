@@ -11,6 +11,7 @@ from qtg_export import dataset, train  # noqa: E402
 from qtg_export.model import QTG, RTN, global_positions  # noqa: E402
 from qtg_runtime.form import blend_matrix  # noqa: E402
 from qtg_runtime import feet as feet_mod, space  # noqa: E402
+from qtg_runtime import model as rm  # noqa: E402
 
 
 @pytest.mark.parametrize("kind", ["lerp", "hermite"])
@@ -206,7 +207,8 @@ def test_init_fine_tunes_from_a_weight_file_without_its_gate(sample_cache, tmp_p
     train.train(sample_cache, tmp_path / "tuned", init=str(npz), max_steps=1, lr=1e-12, progress=False)
     tuned, got = _weights(tmp_path / "tuned")
     assert got["model_config"]["gate"] is False and got["args"]["latent"] == 16 and got["args"]["init"] == str(npz)
-    assert got["init"] == {"checkpoint": str(npz), "epoch": 0, "global_step": 2}
+    sha = rm.read(npz)[1]["weights_sha256"]
+    assert got["init"] == {"checkpoint": str(npz), "epoch": 0, "global_step": 2, "weights_sha256": sha}
     for k in base:
         assert torch.allclose(base[k], tuned[k], atol=1e-6), k  # base's gate buffers are the defaults
     with pytest.raises(ValueError, match="not a QTG weight file"):

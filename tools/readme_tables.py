@@ -280,7 +280,8 @@ def _started(training):
     init = training.get("init")
     if not isinstance(init, dict):
         return ""
-    return (f"fine-tuned from `{init.get('checkpoint', '?')}` (epoch {init.get('epoch', '?')}, step "
+    sha = f"sha256 `{init['weights_sha256'][:16]}...`, " if init.get("weights_sha256") else ""
+    return (f"fine-tuned from `{init.get('checkpoint', '?')}` ({sha}epoch {init.get('epoch', '?')}, step "
             f"{init.get('global_step', '?')}), then its own ")
 
 
