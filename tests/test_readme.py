@@ -179,10 +179,23 @@ def test_result_files_the_docs_cite_are_in_the_repository():
             assert not missing, f"not committed: {missing}"
 
 
+def heading_anchors(path):
+    """The anchors GitHub gives a Markdown file's headings: lower case, punctuation but
+    hyphens dropped, spaces to hyphens (outside fenced code blocks)."""
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+            for h in re.findall(r"^#+ (.+)$", text, flags=re.M)}
+
+
 def test_docs_links_resolve():
+    """Every relative link in the READMEs and docs/ names a file that exists, and every
+    #anchor into a Markdown file one of its headings."""
     for doc in [README] + DOCS:
-        for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", doc.read_text()):
-            assert (doc.parent / target).exists(), f"{doc.name}: link to {target}"
+        for target, anchor in re.findall(r"\]\(([^)#:]*)(?:#([^)]*))?\)", doc.read_text()):
+            path = doc.parent / target if target else doc
+            assert path.exists(), f"{doc.name}: link to {target}"
+            if anchor and path.suffix == ".md":
+                assert anchor in heading_anchors(path), f"{doc.name}: link to {target}#{anchor}: no such heading"
 
 
 def test_model_card_says_where_a_fine_tuned_model_started():
