@@ -143,6 +143,17 @@ def _panels(n_rows, L, max_w=14.0, max_h=11.0, title_lines=1, min_w=9.0):
     return (W, H), rects, stacked
 
 
+def labelled(frames, xs, gap):
+    """The frames whose number is written over their still: in order, each one whose
+    position ``xs`` is more than ``gap`` from every one already written (a character
+    standing still would stack every number on one spot)."""
+    kept = []
+    for f, x in zip(frames, xs):
+        if all(abs(x - y) > gap for y in kept):
+            kept.append(x)
+            yield f
+
+
 def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
     """Write a PNG strip: for each row a side view and a top view, stills every
     ``every`` generated frames (see :func:`still_frames`) and the root's path over
@@ -179,7 +190,8 @@ def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
                                                  alpha=0.95, capstyle="round"))
                 ax.plot(*pts[f, 0], "o", color=c, markersize=2.5)
             if k == 0:
-                for f in frames:
+                x0, x1 = ax.get_xlim()
+                for f in labelled(frames, pts[frames, 0, 0], 0.04 * (x1 - x0)):
                     ax.text(pts[f, 0, 0], lim[1] - 3.0, str(f), fontsize=6, ha="center", va="top", color="#495057")
     W, H = size
     if title:

@@ -70,6 +70,12 @@ def _walker(F=34, J=3, speed=4.0):
     return pos
 
 
+def test_frame_numbers_never_overlap():
+    assert list(plot.labelled([1, 4, 9, 14], [0.0, 10.0, 20.0, 30.0], 2.0)) == [1, 4, 9, 14]  # walking
+    assert list(plot.labelled([1, 4, 9, 14], [0.0, 0.5, 1.0, 0.2], 2.0)) == [1]  # standing still
+    assert list(plot.labelled([1, 4, 9], [0.0, 1.0, 2.5], 2.0)) == [1, 9]
+
+
 def test_strip_writes_a_png(tmp_path):
     from PIL import Image
 
