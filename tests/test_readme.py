@@ -188,7 +188,7 @@ def heading_anchors(path):
 
 
 def test_docs_links_resolve():
-    """Every relative link in the READMEs and docs/ names a file that exists, and every
+    """Every relative link in the README and docs/ names a file that exists, and every
     #anchor into a Markdown file one of its headings."""
     for doc in [README] + DOCS:
         for target, anchor in re.findall(r"\]\(([^)#:]*)(?:#([^)]*))?\)", doc.read_text()):
