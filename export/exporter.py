@@ -271,7 +271,7 @@ def run_export(a):
     outputs = _outputs(a)
     ckpt = load_checkpoint(a.checkpoint)
     weights, meta = weights_and_meta(ckpt, a.checkpoint)
-    meta = _with_terms(meta, getattr(a, "license", None), getattr(a, "attribution", None))
+    meta = _with_terms(meta, a.license, a.attribution)
     meta = dict(meta, format=runtime_model.FORMAT, format_version=runtime_model.FORMAT_VERSION,
                 weights_sha256=runtime_model.weights_hash(weights))
     for _, _, path in outputs:
