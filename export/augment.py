@@ -213,6 +213,15 @@ def splice(rot, donor_rot, joints):
     return np.where(np.asarray(joints)[..., None, :, None], donor_rot, rot)
 
 
+def freeze(rot, joints, hold):
+    """``rot (..., F, J, 4)`` with the local rotations of ``joints (..., J)`` bool held at
+    their value on frame ``hold (...,)`` int over every frame (a limb kept still, as an
+    arm that carries something, while the body around it moves): a new array."""
+    rot = np.asarray(rot)
+    held = np.take_along_axis(rot, np.asarray(hold)[..., None, None, None], axis=-3)  # (..., 1, J, 4)
+    return np.where(np.asarray(joints)[..., None, :, None], held, rot)
+
+
 def random_rotations(rng, shape, max_angle, axis=None):
     """``shape + (4,)`` rotations by angles uniform in ``[-max_angle, max_angle]`` (radians)
     about ``axis`` ``(3,)``, or about axes uniform on the sphere (None)."""

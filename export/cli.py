@@ -208,7 +208,8 @@ def add_train_arguments(s):
     s.add_argument("--time-scale", dest="time_scale", type=positive_int, help="frames that make 1.0 of the time-to-arrival input (default 30)")
     s.add_argument("--length-power", dest="length_power", type=non_negative_float,
                    help="weigh each step's loss by (time scale / N)^P, N its length (default 0: alike)")
-    s.add_argument("--augment", help="comma-separated: mirror, reverse, tempo, splice, posture, or none (default mirror,reverse,tempo)")
+    s.add_argument("--augment", help="comma-separated: mirror, reverse, tempo, splice, posture, freeze, or none "
+                                     "(default mirror,reverse,tempo)")
     s.add_argument("--p-mirror", dest="p_mirror", type=probability, help="share of windows mirrored (default 0.5)")
     s.add_argument("--p-reverse", dest="p_reverse", type=probability, help="share of windows played backwards (default 0.25)")
     s.add_argument("--p-tempo", dest="p_tempo", type=probability, help="share of batches at another tempo (default 0.5)")
@@ -217,6 +218,8 @@ def add_train_arguments(s):
                    help="share of windows whose one arm or head moves as in another window (default 0.3)")
     s.add_argument("--p-posture", dest="p_posture", type=probability,
                    help="share of windows with a constant posture offset on some joints (default 0.3)")
+    s.add_argument("--p-freeze", dest="p_freeze", type=probability,
+                   help="share of windows whose one arm or head is held still (default 0.2)")
     s.add_argument("--posture-deg", dest="posture_deg", type=positive_float,
                    help="largest posture offset of a joint, degrees (default 40; the root: a turn of up to 90)")
     s.add_argument("--val-max-windows", dest="val_max_windows", type=positive_int, help="at most this many windows per validation set")

@@ -117,6 +117,17 @@ def mirror_kind(kind):
     return re.sub(r"left|right|Left|Right", lambda m: swap[m.group(0)], kind)
 
 
+def frozen_kind(kind, side):
+    """The kind of a clip of ``kind`` with one limb of ``side`` (``"left"``, ``"right"``
+    or None) held still: a kind named for both sides becomes the other side's
+    (``wave-both-hands`` with its left arm still is ``wave-right-hand``); any other kind
+    stays what it is."""
+    if side not in ("left", "right"):
+        return kind
+    other = "right" if side == "left" else "left"
+    return re.sub(r"both([-_ ])(\w+?)s\b", lambda m: f"{other}{m.group(1)}{m.group(2)}", kind)
+
+
 def source_name(source):
     """A source's short name: the file or folder name without ``.tar.xz`` etc."""
     base = os.path.basename(os.path.normpath(os.fspath(source)))

@@ -4,10 +4,12 @@ Each step draws a batch of windows of one transition length ``N`` (uniform in
 ``--lengths``, default 5-60 frames) from the training clips, cut on the fly: a clip and
 a first frame drawn uniformly over every window that fits, optionally augmented
 (:mod:`qtg_export.augment`: the clip's left/right mirror image, played backwards, at
-another tempo, with one arm or the head moving as in another window of the batch, or
-with a constant posture offset on some joints), then relativised to its first frame (:mod:`qtg_runtime.space`).
+another tempo, with one arm or the head moving as in another window of the batch, with
+a constant posture offset on some joints, or with one arm or the head held still), then
+relativised to its first frame (:mod:`qtg_runtime.space`).
 A mirrored clip counts as the mirrored kind (``wave-left-hand`` -> ``wave-right-hand``)
-and is never drawn when that kind is held out. A spliced window has no kind of its own:
+and is never drawn when that kind is held out; so does a window with a limb held still
+(``wave-both-hands`` with its left arm still is ``wave-right-hand``), mirrored or not. A spliced window has no kind of its own:
 its limb may come from any training clip (a both-hands wave's right arm on a body that
 stands still moves much as a right-hand wave does).
 
@@ -74,7 +76,7 @@ import numpy as np
 import torch
 
 from qtg_runtime import baselines, quat, skeleton, space
-from qtg_runtime.feet import find_feet
+from qtg_runtime.feet import find_feet, side
 
 from . import augment
 from . import checkpoint as ckpt_mod
@@ -96,7 +98,7 @@ def default_args():
                 latent=48, hidden=192, gru=48, base="hermite", window="sine", threads=1, max_minutes=None, max_steps=None,
                 progress=True, val_max_windows=None, lr_decay_epochs=None, lengths="5-60", time_scale=30, length_power=0.0,
                 augment="mirror,reverse,tempo", p_mirror=0.5, p_reverse=0.25, p_tempo=0.5, p_splice=0.3, tempo="0.8-1.25",
-                p_posture=0.3, posture_deg=40.0,
+                p_posture=0.3, posture_deg=40.0, p_freeze=0.2,
                 device="cpu", init=None)
 
 
@@ -115,9 +117,10 @@ def parse_range(text, what, cast=int):
 def augmentations(args):
     """The set of augmentations named in ``args['augment']``."""
     names = {a for a in str(args["augment"] or "").split(",") if a and a != "none"}
-    unknown = names - {"mirror", "reverse", "tempo", "splice", "posture"}
+    unknown = names - {"mirror", "reverse", "tempo", "splice", "posture", "freeze"}
     if unknown:
-        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo, splice, posture or none")
+        raise ValueError(f"--augment: unknown {sorted(unknown)}; use mirror, reverse, tempo, splice, posture, freeze "
+                         "or none")
     return names
 
 
@@ -154,7 +157,7 @@ class Sampler:
             raise ValueError(f"split {split!r} has no clips")
         self.aug = augmentations(args)
         self.p_mirror, self.p_reverse, self.p_tempo = args["p_mirror"], args["p_reverse"], args["p_tempo"]
-        self.p_splice, self.p_posture = args["p_splice"], args["p_posture"]
+        self.p_splice, self.p_posture, self.p_freeze = args["p_splice"], args["p_posture"], args["p_freeze"]
         self.posture_angle = np.deg2rad(args["posture_deg"])
         self.tempo = parse_range(args["tempo"], "--tempo", float)
         self.pos, self.rot = ds.data["root_pos"], ds.data["rot"]  # (F, 3), (F, J, 4), maybe memory-mapped
@@ -168,15 +171,30 @@ class Sampler:
             held = set(ds.holdout_kinds)
             self.mirrorable = np.array([dataset_mod.mirror_kind(k) not in held for k in ds.kinds])
         self.limbs = np.zeros((0, len(ds.parents)), bool)
-        if "splice" in self.aug:
+        for name in sorted({"splice", "freeze"} & self.aug):
             legs = find_feet(ds.joint_names, ds.parents)
             if legs is None:
-                raise ValueError("--augment splice: the joint names show no feet (qtg_runtime.feet.find_feet), "
-                                 "and splicing must leave the legs alone")
+                raise ValueError(f"--augment {name}: the joint names show no feet (qtg_runtime.feet.find_feet), "
+                                 "and it must leave the legs alone")
             self.limbs = augment.limbs(ds.parents, [leg.ankle for leg in legs])
             if not len(self.limbs):
-                raise ValueError("--augment splice: the rig has no limb to splice (an arm or a head that branches "
+                raise ValueError(f"--augment {name}: the rig has no limb to use (an arm or a head that branches "
                                  "off the body and holds no foot)")
+        if "freeze" in self.aug:
+            self.freezable, self.frozen_mirrorable = self._freezable(ds)
+
+    def _freezable(self, ds):
+        """``(freezable, mirrorable)``, each ``(clips, limbs)`` bool: whether a clip may have
+        the limb held still, and the window so made be mirrored, without becoming a held-out
+        kind by name (:func:`qtg_export.dataset.frozen_kind`, ``mirror_kind``): a both-hands
+        wave with its left arm still is a right-hand wave."""
+        held = set(ds.holdout_kinds)
+        sides = [side(ds.joint_names[int(np.argmax(mask))]) for mask in self.limbs]
+        frozen = [[dataset_mod.frozen_kind(k, s) for s in sides] for k in ds.kinds]
+        freezable = np.array([[f not in held for f in row] for row in frozen], bool).reshape(len(ds.kinds), -1)
+        mirrorable = np.array([[dataset_mod.mirror_kind(f) not in held for f in row] for row in frozen],
+                              bool).reshape(len(ds.kinds), -1)
+        return freezable, mirrorable
 
     def _sample_frames(self, n=2000):
         """Local rotations ``(n, J, 4)`` of frames spread evenly over the split's clips (at
@@ -226,6 +244,20 @@ class Sampler:
             return None
         return augment.random_posture(rng, batch, len(self.ds.parents), self.p_posture, self.posture_angle, skeleton.UP)
 
+    def draw_freeze(self, rng, batch, clip):
+        """The held-still limbs of one batch (drawn after :meth:`draw_posture`'s), or None
+        without ``freeze``: ``(joints (B, J) bool, hold (B,) in [0, 1), mirror_ok (B,) bool)``:
+        a share ``p_freeze`` of the windows keep one limb (an arm or the head) at its pose on
+        frame ``floor(hold L)`` of the window; ``mirror_ok`` is False where mirroring such a
+        window would make a held-out kind (:meth:`_freezable`). A window that holding the
+        limb still would make a held-out kind keeps it moving."""
+        if "freeze" not in self.aug:
+            return None
+        limb = rng.integers(len(self.limbs), size=batch)
+        hold = rng.random(batch)
+        on = (rng.random(batch) < self.p_freeze) & self.freezable[clip, limb]
+        return self.limbs[limb] & on[:, None], hold, ~on | self.frozen_mirrorable[clip, limb]
+
     def cut(self, clip, first, L, rate):
         """World-space ``(root_pos (b, L, 3), rot (b, L, J, 4))`` float64 of the windows of
         ``L`` frames from frame ``first`` of ``clip``, ``rate`` source frames apart
@@ -249,6 +281,7 @@ class Sampler:
         L = space.PAST + n + space.TARGET
         rate, clip, first, mirrored, backwards, splice = self.draw(rng, n, batch)
         posture = self.draw_posture(rng, batch)
+        freeze = self.draw_freeze(rng, batch, clip)
         donor_clip, donor_first = clip, first
         clip, first, mirrored, backwards = clip[part], first[part], mirrored[part], backwards[part]
         pos, rot = self.cut(clip, first, L, rate)
@@ -258,6 +291,12 @@ class Sampler:
             if some.any():
                 _, donor_rot = self.cut(donor_clip[donor[some]], donor_first[donor[some]], L, rate)
                 rot[some] = augment.splice(rot[some], donor_rot, joints[some])
+        if freeze is not None:
+            joints, hold, mirror_ok = freeze[0][part], freeze[1][part], freeze[2][part]
+            some = joints.any(axis=1)
+            if some.any():
+                rot[some] = augment.freeze(rot[some], joints[some], np.floor(hold[some] * L).astype(int))
+            mirrored = mirrored & mirror_ok
         if posture is not None:
             offsets, before = posture[0][part], posture[1][part]
             some = (offsets[..., 0] != 1.0).any(axis=1)

@@ -141,3 +141,73 @@ def test_sampler_offsets_some_joints_of_some_windows_by_a_constant_rotation(samp
     rng = np.random.default_rng(4)
     none.draw(rng, n, batch)
     assert (none.draw_posture(rng, batch)[0][..., 0] == 1.0).all()
+
+
+def test_freeze_holds_the_chosen_joints_at_one_frame():
+    rng = np.random.default_rng(0)
+    rot = quat.normalize(rng.normal(size=(3, 7, 5, 4)))  # (B, F, J, 4)
+    joints = np.zeros((3, 5), bool)
+    joints[0, [1, 2]] = True
+    joints[2, 4] = True  # window 1 keeps every joint moving
+    hold = np.array([0, 3, 6])
+    before = rot.copy()
+    got = augment.freeze(rot, joints, hold)
+    assert np.array_equal(rot, before)  # a new array
+    for b in range(3):
+        for j in range(5):
+            want = np.broadcast_to(rot[b, hold[b], j], (7, 4)) if joints[b, j] else rot[b, :, j]
+            assert np.array_equal(got[b, :, j], want), (b, j)
+
+
+@pytest.mark.parametrize("kind, side, want", [
+    ("wave-both-hands", "left", "wave-right-hand"), ("raise-up-both-hands", "right", "raise-up-left-hand"),
+    ("wave_both_hands", "left", "wave_right_hand"), ("wave-both-hands", None, "wave-both-hands"),
+    ("walk", "left", "walk"), ("wave-left-hand", "right", "wave-left-hand")])
+def test_frozen_kind_names_what_a_both_sides_kind_becomes(kind, side, want):
+    assert dataset.frozen_kind(kind, side) == want
+
+
+def test_sampler_holds_one_limb_still_in_some_windows(sample_cache):
+    ds = dataset.load(sample_cache)
+    args = dict(train.default_args(), augment="freeze", p_freeze=1.0)
+    sampler = train.Sampler(ds, "train", args)
+    n, batch = 12, 32
+    got, _ = sampler.sample(np.random.default_rng(6), n, batch)
+    plain, _ = train.Sampler(ds, "train", dict(args, augment="none")).sample(np.random.default_rng(6), n, batch)
+    rng = np.random.default_rng(6)
+    _, clip, *_ = sampler.draw(rng, n, batch)
+    joints, hold, mirror_ok = sampler.draw_freeze(rng, batch, clip)
+    assert joints.any(axis=1).mean() > 0.5  # p 1: every window but those a held-out kind rules out
+    assert {tuple(m) for m in joints} <= {tuple(m) for m in sampler.limbs}
+    r_got, r_plain = (space.unpack(w.astype(np.float64))[1] for w in (got, plain))
+    frame = np.floor(hold * (n + 4)).astype(int)
+    for b in range(batch):
+        for j in range(1, len(ds.joint_names)):  # below the root, local rotations: relativising leaves them alone
+            want = r_plain[b, frame[b], j] if joints[b, j] else r_plain[b, :, j]
+            assert np.abs(np.abs(np.sum(r_got[b, :, j] * want, axis=-1)) - 1).max() < 1e-5, (b, j)
+    assert not np.allclose(r_got, r_plain)
+
+
+def test_sampler_never_holds_a_limb_still_into_a_held_out_kind(sample_cache):
+    ds = dataset.load(sample_cache)
+    ds.kinds = ["wave-both-hands"] + ["walk"] * (len(ds.kinds) - 1)
+    ds.holdout_kinds = ("wave-right-hand",)
+    sampler = train.Sampler(ds, "train", dict(train.default_args(), augment="freeze,mirror", p_freeze=1.0))
+    names = list(ds.joint_names)
+    tops = [names[int(np.argmax(m))] for m in sampler.limbs]  # each limb's first joint
+    left, right = tops.index("Shoulder_L"), tops.index("Shoulder_R")
+    # The both-hands wave with its left arm still would be a right-hand wave: never made; with its
+    # right arm still it is a left-hand wave, whose mirror image is a right-hand wave: never mirrored.
+    assert not sampler.freezable[0, left] and sampler.freezable[0, right] and sampler.frozen_mirrorable[0, left]
+    assert not sampler.frozen_mirrorable[0, right] and sampler.freezable[1:].all() and sampler.frozen_mirrorable[1:].all()
+    clip = np.zeros(400, int)
+    joints, _, mirror_ok = sampler.draw_freeze(np.random.default_rng(0), 400, clip)
+    assert not joints[:, names.index("UpperArm_L")].any() and joints[:, names.index("UpperArm_R")].any()
+    assert not mirror_ok[joints[:, names.index("UpperArm_R")]].any() and mirror_ok[~joints.any(axis=1)].all()
+
+
+def test_freeze_is_refused_on_a_rig_whose_feet_are_not_found(sample_cache):
+    ds = dataset.load(sample_cache)
+    ds.joint_names = [f"joint{j}" for j in range(len(ds.joint_names))]
+    with pytest.raises(ValueError, match="--augment freeze: the joint names show no feet"):
+        train.Sampler(ds, "train", dict(train.default_args(), augment="freeze"))

@@ -255,10 +255,11 @@ def bench_table(path, doc):
 
 TRAIN_OPTIONS = ("model", "latent", "hidden", "gru", "base", "window", "batch", "lr", "epochs", "lr_decay_epochs",
                  "lengths", "augment", "p_mirror", "p_reverse", "p_tempo", "tempo", "p_splice", "p_posture", "posture_deg",
-                 "stride", "seed", "threads", "w_safe", "init")
+                 "p_freeze", "stride", "seed", "threads", "w_safe", "init")
 # An augmentation's own options, shown only when it is on.
 AUGMENT_OPTIONS = {"p_mirror": "mirror", "p_reverse": "reverse", "p_tempo": "tempo", "tempo": "tempo",
-                   "p_splice": "splice", "p_posture": "posture", "posture_deg": "posture"}
+                   "p_splice": "splice", "p_posture": "posture", "posture_deg": "posture",
+                   "p_freeze": "freeze"}
 
 
 def train_command(training):
