@@ -79,22 +79,11 @@ def fit(model, sets, parents, part, steps):
     """The shared weight ``(7,)`` and bias of the per-part gate, fitted like ``qtg calibrate``."""
     channels = channel_map(part)
     feats = [part_features(model, c, part) for c in sets]
-    weight = torch.zeros(len(form.GATE_FEATURES), requires_grad=True)
-    bias = torch.tensor([4.0], requires_grad=True)
-    opt = torch.optim.Adam([weight, bias], lr=0.05)
-    for step in range(steps):
-        total = 0.0
-        for cases, f in zip(sets, feats):
-            g = torch.sigmoid(f @ weight + bias) @ channels.T  # (B, D)
-            errors = calibration.gated_error(model, cases, parents, g)
-            total = total + calibration.loss_of(errors, cases.interp) / len(sets)
-        total = total + 1e-3 * (weight ** 2).sum()
-        opt.zero_grad()
-        total.backward()
-        opt.step()
-        if step % 50 == 0 or step == steps - 1:
-            print(f"step {step}: loss {float(total.detach()):.4f}", flush=True)
-    return weight.detach(), bias.detach()
+    weight, bias, history = calibration.fit_gate(model, sets, feats, parents, steps,
+                                                 gate=lambda f, w, b: torch.sigmoid(f @ w + b) @ channels.T)  # (B, D)
+    for step, loss in history:
+        print(f"step {step}: loss {loss:.4f}", flush=True)
+    return weight, bias
 
 
 def compare(model, ds, parents, part, weight, bias, lengths, rng):

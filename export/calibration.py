@@ -133,6 +133,38 @@ def loss_of(errors, interp, worse_weight=1.0, count_weight=0.0):
     return loss
 
 
+def fit_gate(model, sets, features, parents, steps=300, worse_weight=1.0, count_weight=0.0, progress=False,
+             gate=None):
+    """The gate's weight ``(F,)`` and bias ``(1,)`` that minimise :func:`loss_of` over the
+    calibration ``sets`` (each set's windows alike, plus 1e-3 times the squared weights),
+    by ``steps`` Adam steps from the ungated model (weight 0, bias 4: a gate near 1):
+    ``(weight, bias, history)``, ``history`` the loss every 25 steps. ``features``: each
+    set's gate inputs ``(N, ..., F)``; ``gate(f, weight, bias)`` maps them to what
+    :func:`gated_joint_errors` takes (default ``sigmoid(f @ weight + bias)``, one weight per
+    window)."""
+    gate = gate or (lambda f, w, b: torch.sigmoid(f @ w + b))
+    weight = torch.zeros(features[0].shape[-1], requires_grad=True)
+    bias = torch.tensor([4.0], requires_grad=True)
+    opt = torch.optim.Adam([weight, bias], lr=0.05)
+    history = []
+    bar = range(steps)
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(bar, desc="calibrating the gate", unit="step")
+    for step in bar:
+        total = 0.0
+        for cases, f in zip(sets, features):
+            errors = gated_error(model, cases, parents, gate(f, weight, bias))
+            total = total + loss_of(errors, cases.interp, worse_weight, count_weight) / len(sets)
+        total = total + 1e-3 * (weight ** 2).sum()
+        opt.zero_grad()
+        total.backward()
+        opt.step()
+        if step % 25 == 0 or step == steps - 1:
+            history.append((step, round(float(total.detach()), 5)))
+    return weight.detach(), bias.detach(), history
+
+
 def summarise(model, sets, parents, weight=None, bias=None):
     """Per (split, kind): MPJPE ungated and gated, interpolation's, share of windows worse
     than interpolation gated (``worse``) and ungated (``ungated_worse``)."""
@@ -202,27 +234,9 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
         bias = torch.tensor([HARD_SLOPE * threshold])
         history = []
     else:
-        weight = torch.zeros(F, requires_grad=True)
-        bias = torch.tensor([4.0], requires_grad=True)  # start near 1: the ungated model
-        opt = torch.optim.Adam([weight, bias], lr=0.05)
-        history = []
-        bar = range(steps)
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(bar, desc="calibrating the gate", unit="step")
-        for step in bar:
-            total = 0.0
-            for cases in sets:
-                g, _ = gate_of(model, cases, weight, bias)
-                total = total + loss_of(gated_error(model, cases, parents, g), cases.interp, worse_weight,
-                                        count_weight) / len(sets)
-            total = total + 1e-3 * (weight ** 2).sum()
-            opt.zero_grad()
-            total.backward()
-            opt.step()
-            if step % 25 == 0 or step == steps - 1:
-                history.append((step, round(float(total.detach()), 5)))
-        weight, bias = weight.detach(), bias.detach()
+        with torch.no_grad():
+            features = [gate_of(model, c, torch.zeros(F), torch.zeros(1))[1] for c in sets]
+        weight, bias, history = fit_gate(model, sets, features, parents, steps, worse_weight, count_weight, progress)
     with torch.no_grad():
         model.gate_weight.copy_(weight)
         model.gate_bias.copy_(bias.reshape(1))

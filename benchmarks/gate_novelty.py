@@ -1,0 +1,111 @@
+"""Experiment: the gate's novelty feature with a full covariance in place of a diagonal one.
+
+    .venv/bin/python benchmarks/gate_novelty.py runs/anneal-e/best.pt --data cache/both.npz
+
+The gate's ``novelty`` feature (:func:`qtg_runtime.form.gate_features`) is the log root mean
+square of the context codes' z-scores: a diagonal Gaussian of the training codes, which sees
+a code unusual in one latent direction but not an unusual *combination* (a right arm that
+waves while the left stays still, where the training waves move both or the left). Here the
+same feature is computed with the training codes' full covariance (whitened by the Cholesky
+factor of its inverse, ridge 1e-4) and the gate is fitted both ways the way ``qtg calibrate``
+fits it (the holdout and val splits at 5-60 frames, the same loss, 250 Adam steps, at most 300
+windows per set; seed 0). Printed: per split and kind at 30 frames the two novelty scores and
+the ungated ratio to interpolation and share of windows worse; then, for each fit, its final
+loss, weights and bias, and per kind and length ``ratio/worse/g<mean gate>``. Torch, no foot
+clean-up. A research script: nothing ships from it.
+
+Run on the network shipped on 2026-12-17 (``runs/anneal-e/best.pt``, e519f4e6,
+``benchmarks/results/2026-12-17-gate-novelty.txt``): the held-out wave scores higher than the
+trained gestures with the full covariance (-0.26 against -0.34 to -0.61; diagonal: -0.66
+against -0.58 to -0.89) but still far below locomotion (0.05 to 0.53), and the two fitted
+gates are the same (loss 0.5300 either way; the held-out wave 0.83x at 30 frames either way).
+"""
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from qtg_export import calibration as cal, checkpoint, dataset
+from qtg_runtime import form
+
+
+def full_novelty_fn(model, ds, rng, per_length=2000, ridge=1e-4):
+    """The full-covariance novelty of codes ``(B, 4, L)`` -> ``(B,)``, fitted on training windows."""
+    codes = []
+    for n in (10, 30, 60):
+        index = ds.window_index("train", 1, n)
+        pick = index[rng.choice(len(index), size=per_length, replace=False)]
+        past, _, target = cal.split_context(torch.as_tensor(ds.windows(index=pick, length=n)))
+        with torch.no_grad():
+            codes.append(model.encoder(model.norm(torch.cat([past, target], 1))).reshape(-1, model.config["latent"]))
+    C = torch.cat(codes).double()
+    cov = torch.cov(C.T) + ridge * torch.eye(C.shape[1], dtype=torch.float64)
+    whiten = torch.linalg.cholesky(torch.linalg.inv(cov)).float()
+    mu = C.mean(0).float()
+
+    def novelty(c):
+        z = (c - mu) @ whiten
+        return 0.5 * torch.log((z * z).mean(dim=(1, 2)) + form.GATE_EPS)
+    return novelty
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="a trained QTG checkpoint (.pt)")
+    p.add_argument("--data", required=True, help="the prepared cache (.npz)")
+    p.add_argument("--steps", type=int, default=250)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    model = checkpoint.build_model(checkpoint.load(a.checkpoint, kind="qtg"), a.checkpoint)
+    ds = dataset.load(a.data)
+    parents = [int(x) for x in ds.parents]
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    mean, std = cal.code_statistics(model, ds, rng)
+    model.code_mean.copy_(mean)
+    model.code_std.copy_(std)
+    full = full_novelty_fn(model, ds, rng)
+    sets = [cal.Cases(model, ds, s, n, 10, 300, rng) for s in ("holdout", "val") for n in cal.LENGTHS
+            if len(ds.window_index(s, 10, n))]
+    novelty = form.GATE_FEATURES.index("novelty")
+    diag_feats, full_feats = [], []
+    for cases in sets:
+        with torch.no_grad():
+            f = model.gate_features(cases.context, cases.correction, cases.codes, cases.n)
+            diag_feats.append(f)
+            full_feats.append(torch.cat([f[:, :novelty], full(cases.codes)[:, None], f[:, novelty + 1:]], dim=1))
+    print(f"# python benchmarks/gate_novelty.py {a.checkpoint} --data {a.data} --steps {a.steps}")
+    print("at 30 frames: split, kind, novelty diagonal / full, ungated ratio, share worse")
+    for cases, fd, ff in zip(sets, diag_feats, full_feats):
+        if cases.n != 30:
+            continue
+        with torch.no_grad():
+            r = cal.gated_error(model, cases, parents).numpy() / cases.interp.numpy()
+        for k in np.unique(cases.kinds):
+            s = cases.kinds == k
+            print(f"{cases.split:8s} {k:22s} diag {fd[s, novelty].mean():6.3f} full {ff[s, novelty].mean():6.3f}  "
+                  f"ungated ratio {r[s].mean():.3f} worse {np.mean(r[s] > 1):.2f}")
+    for name, feats in (("diagonal", diag_feats), ("full", full_feats)):
+        weight, bias, history = cal.fit_gate(model, sets, feats, parents, a.steps)
+        bias, loss = float(bias), history[-1][1]
+        print(f"{name}: loss {loss:.5f} weight {np.round(weight.numpy(), 3).tolist()} bias {bias:.3f}")
+        rows = {}
+        for cases, f in zip(sets, feats):
+            g = torch.sigmoid(f @ weight + bias)
+            with torch.no_grad():
+                e = cal.gated_error(model, cases, parents, g).numpy()
+            interp = cases.interp.numpy()
+            for k in np.unique(cases.kinds):
+                s = cases.kinds == k
+                rows.setdefault((cases.split, k), []).append(
+                    f"{cases.n}:{e[s].mean() / interp[s].mean():.2f}/{np.mean(e[s] > interp[s]):.2f}/g{g[s].mean():.2f}")
+        for (split, k), cells in sorted(rows.items()):
+            print(f"  {split:8s} {k:22s} " + " ".join(cells))
+    print(f"# {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
