@@ -9,9 +9,10 @@ a constant posture offset on some joints, or with one arm or the head held still
 relativised to its first frame (:mod:`qtg_runtime.space`).
 A mirrored clip counts as the mirrored kind (``wave-left-hand`` -> ``wave-right-hand``)
 and is never drawn when that kind is held out; so does a window with a limb held still
-(``wave-both-hands`` with its left arm still is ``wave-right-hand``), mirrored or not. A spliced window has no kind of its own:
-its limb may come from any training clip (a both-hands wave's right arm on a body that
-stands still moves much as a right-hand wave does).
+(``wave-both-hands`` with its left arm still is ``wave-right-hand``), mirrored or not. A
+spliced window has no kind of its own: its limb may come from any training clip (a
+both-hands wave's right arm on a body that stands still moves much as a right-hand wave
+does).
 
 Loss (each weight is configuration):
 - ``w_pose``: the paper's mean absolute error of the pose vectors of the N
