@@ -134,15 +134,16 @@ def loss_of(errors, interp, worse_weight=1.0, count_weight=0.0):
 
 
 def fit_gate(model, sets, features, parents, steps=300, worse_weight=1.0, count_weight=0.0, progress=False,
-             gate=None):
+             gate=None, loss=None):
     """The gate's weight ``(F,)`` and bias ``(1,)`` that minimise :func:`loss_of` over the
     calibration ``sets`` (each set's windows alike, plus 1e-3 times the squared weights),
     by ``steps`` Adam steps from the ungated model (weight 0, bias 4: a gate near 1):
     ``(weight, bias, history)``, ``history`` the loss every 25 steps. ``features``: each
     set's gate inputs ``(N, ..., F)``; ``gate(f, weight, bias)`` maps them to what
     :func:`gated_joint_errors` takes (default ``sigmoid(f @ weight + bias)``, one weight per
-    window)."""
+    window); ``loss(errors (N,), cases)`` replaces :func:`loss_of` (its weights then unused)."""
     gate = gate or (lambda f, w, b: torch.sigmoid(f @ w + b))
+    loss = loss or (lambda errors, cases: loss_of(errors, cases.interp, worse_weight, count_weight))
     weight = torch.zeros(features[0].shape[-1], requires_grad=True)
     bias = torch.tensor([4.0], requires_grad=True)
     opt = torch.optim.Adam([weight, bias], lr=0.05)
@@ -155,7 +156,7 @@ def fit_gate(model, sets, features, parents, steps=300, worse_weight=1.0, count_
         total = 0.0
         for cases, f in zip(sets, features):
             errors = gated_error(model, cases, parents, gate(f, weight, bias))
-            total = total + loss_of(errors, cases.interp, worse_weight, count_weight) / len(sets)
+            total = total + loss(errors, cases) / len(sets)
         total = total + 1e-3 * (weight ** 2).sum()
         opt.zero_grad()
         total.backward()
