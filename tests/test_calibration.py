@@ -112,3 +112,30 @@ def test_summary_counts_the_windows_worse_than_interpolation_gated_and_ungated(m
     assert rows["val/b"]["worse"] == (0.0 if ungated_is_worse else 0.5)
     assert rows["val/b"]["windows"] == 2 and rows["val/a"]["gate"] == 0.0
     assert rows["val/a"]["ungated"] == pytest.approx(float(ungated[:2].mean()), rel=1e-4)
+
+
+def test_fit_gate_closes_a_gate_whose_correction_only_hurts_and_takes_another_loss():
+    from types import SimpleNamespace
+
+    from qtg_export.model import QTG, normalize_quats
+
+    J, B, n = 3, 6, 5
+    D = 3 + 4 * J
+    model = QTG(D, latent=4, hidden=8, gru=4)
+    gen = torch.Generator().manual_seed(1)
+    truth = normalize_quats(torch.randn(B, n, D, generator=gen))
+    # The line is the truth (in model space), so any correction only adds error.
+    line = model.norm(truth)
+    cases = SimpleNamespace(line=line, blend=line.clone(), correction=torch.randn(B, n, D, generator=gen),
+                            window=torch.ones(n, 1), truth=truth, offsets=torch.randn(B, 1, J, 3, generator=gen),
+                            interp=torch.full((B,), 0.5))
+    parents = [-1, 0, 1]
+    features = [torch.zeros(B, 7)]  # the gate is sigmoid(bias)
+    with torch.no_grad():
+        assert float(calibration.gated_error(model, cases, parents, torch.zeros(B)).max()) < 1e-3
+    weight, bias, history = calibration.fit_gate(model, [cases], features, parents, steps=100)
+    assert weight.shape == (7,) and float(torch.sigmoid(bias)) < 0.2 < float(torch.sigmoid(torch.tensor(4.0)))
+    assert history[0][0] == 0 and history[-1][0] == 99 and history[-1][1] < history[0][1]
+    # A loss that rewards error opens the gate further than its start instead.
+    _, bias, _ = calibration.fit_gate(model, [cases], features, parents, steps=50, loss=lambda e, c: -e.mean())
+    assert float(bias) > 4.0
