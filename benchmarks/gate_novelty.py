@@ -59,8 +59,11 @@ def main():
     a = p.parse_args()
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    model = checkpoint.build_model(checkpoint.load(a.checkpoint, kind="qtg"), a.checkpoint)
-    ds = dataset.load(a.data)
+    try:
+        model = checkpoint.build_model(checkpoint.load(a.checkpoint, kind="qtg"), a.checkpoint)
+        ds = dataset.load(a.data)
+    except (OSError, ValueError) as e:  # a missing or unreadable file: one line
+        p.error(str(e))
     parents = [int(x) for x in ds.parents]
     rng = np.random.default_rng(0)
     torch.manual_seed(0)

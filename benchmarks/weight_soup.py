@@ -38,10 +38,14 @@ def main():
     p.add_argument("--data", required=True, help="the prepared cache (.npz)")
     a = p.parse_args()
     torch.set_num_threads(1)
-    validation = train.Validation(dataset.load(a.data), train.default_args())
+    try:
+        validation = train.Validation(dataset.load(a.data), train.default_args())
+        models = [soup(spec.split("+")) for spec in a.models]
+    except (OSError, ValueError) as e:  # a missing or unreadable file: one line
+        p.error(str(e))
     print(f"# python benchmarks/weight_soup.py {' '.join(a.models)} --data {a.data}")
-    for spec in a.models:
-        score, record = validation(soup(spec.split("+")))
+    for spec, model in zip(a.models, models):
+        score, record = validation(model)
         print(f"{spec}: score {score:.5f} " + " ".join(f"{k} {v}" for k, v in record.items()), flush=True)
 
 
