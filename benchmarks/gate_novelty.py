@@ -51,28 +51,31 @@ def full_novelty_fn(model, ds, rng, per_length=2000, ridge=1e-4):
     return novelty
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def setup(description):
+    """The command line both gate experiments take (a checkpoint, ``--data``, ``--steps``), the
+    model, the cache and the calibration windows as ``qtg calibrate`` draws them (at most 300
+    per set, seed 0): ``(args, model, dataset, parents, rng, sets)``; a missing or unreadable
+    file is a one-line error."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("checkpoint", help="a trained QTG checkpoint (.pt)")
     p.add_argument("--data", required=True, help="the prepared cache (.npz)")
     p.add_argument("--steps", type=int, default=250)
     a = p.parse_args()
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
     try:
         model = checkpoint.build_model(checkpoint.load(a.checkpoint, kind="qtg"), a.checkpoint)
         ds = dataset.load(a.data)
-    except (OSError, ValueError) as e:  # a missing or unreadable file: one line
+    except (OSError, ValueError) as e:
         p.error(str(e))
-    parents = [int(x) for x in ds.parents]
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
-    mean, std = cal.code_statistics(model, ds, rng)
-    model.code_mean.copy_(mean)
-    model.code_std.copy_(std)
+    return a, model, ds, [int(x) for x in ds.parents], rng, cal.calibration_sets(model, ds, rng, max_windows=300)
+
+
+def main():
+    t0 = time.perf_counter()
+    a, model, ds, parents, rng, sets = setup(__doc__.splitlines()[0])
     full = full_novelty_fn(model, ds, rng)
-    sets = [cal.Cases(model, ds, s, n, 10, 300, rng) for s in ("holdout", "val") for n in cal.LENGTHS
-            if len(ds.window_index(s, 10, n))]
     novelty = form.GATE_FEATURES.index("novelty")
     diag_feats, full_feats = [], []
     for cases in sets:

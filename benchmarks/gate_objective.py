@@ -23,14 +23,15 @@ at 60), and leaves more windows worse at 5-45 frames (val 14.3 against 11.7% at 
 against 17.7% at 30): the trade line of the gate's other levers, not a better gate.
 """
 
-import argparse
 import time
 
 import numpy as np
 import torch
 
-from qtg_export import calibration as cal, checkpoint, dataset
+from qtg_export import calibration as cal
 from qtg_runtime import form
+
+from gate_novelty import setup
 
 
 def kind_loss(errors, cases):
@@ -63,26 +64,8 @@ def report(name, model, sets, feats, parents, weight, bias):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("checkpoint", help="a trained QTG checkpoint (.pt)")
-    p.add_argument("--data", required=True, help="the prepared cache (.npz)")
-    p.add_argument("--steps", type=int, default=250)
-    a = p.parse_args()
-    torch.set_num_threads(1)
     t0 = time.perf_counter()
-    try:
-        model = checkpoint.build_model(checkpoint.load(a.checkpoint, kind="qtg"), a.checkpoint)
-        ds = dataset.load(a.data)
-    except (OSError, ValueError) as e:  # a missing or unreadable file: one line
-        p.error(str(e))
-    parents = [int(x) for x in ds.parents]
-    rng = np.random.default_rng(0)
-    torch.manual_seed(0)
-    mean, std = cal.code_statistics(model, ds, rng)
-    model.code_mean.copy_(mean)
-    model.code_std.copy_(std)
-    sets = [cal.Cases(model, ds, s, n, 10, 300, rng) for s in ("holdout", "val") for n in cal.LENGTHS
-            if len(ds.window_index(s, 10, n))]
+    a, model, ds, parents, rng, sets = setup(__doc__.splitlines()[0])
     for cases in sets:
         cases.kind_masks = [torch.as_tensor(cases.kinds == k) for k in np.unique(cases.kinds)]
     F = len(form.GATE_FEATURES)

@@ -196,6 +196,18 @@ def summarise(model, sets, parents, weight=None, bias=None):
     return rows
 
 
+def calibration_sets(model, ds, rng, splits=(("holdout", None), ("val", None)), stride=10, max_windows=400):
+    """The calibration windows: the model's code statistics set from the training windows
+    (:func:`code_statistics`, into ``model.code_mean`` and ``code_std``), then a :class:`Cases`
+    per ``(split, transform)`` of ``splits`` and length of :data:`LENGTHS` that has windows,
+    drawn from ``rng`` in that order."""
+    mean, std = code_statistics(model, ds, rng)
+    model.code_mean.copy_(mean)
+    model.code_std.copy_(std)
+    return [Cases(model, ds, split, n, stride, max_windows, rng, transform) for split, transform in splits
+            for n in LENGTHS if len(ds.window_index(split, stride, n))]
+
+
 def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400, stride=10, seed=0, progress=True,
               worse_weight=1.0, count_weight=0.0, reversed_holdout=False, posture_holdout=False):
     """Fit the gate (see the module docstring); writes the checkpoint ``out`` with the gate
@@ -214,13 +226,9 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     parents = [int(p) for p in ds.parents]
-    mean, std = code_statistics(model, ds, rng)
-    model.code_mean.copy_(mean)
-    model.code_std.copy_(std)
     splits = ([("holdout", None), ("val", None)] + ([("holdout", "reverse")] if reversed_holdout else [])
               + ([("holdout", "posture")] if posture_holdout else []))
-    sets = [Cases(model, ds, split, n, stride, max_windows, rng, transform) for split, transform in splits for n in LENGTHS
-            if len(ds.window_index(split, stride, n))]
+    sets = calibration_sets(model, ds, rng, splits, stride, max_windows)
     if not any(s.split == "holdout" for s in sets):
         raise ValueError(f"{data}: no windows of held-out kinds (holdout split) to calibrate on; "
                          "prepare the cache with --holdout-kinds")
