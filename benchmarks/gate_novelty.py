@@ -16,9 +16,10 @@ clean-up. A research script: nothing ships from it.
 
 Run on the network shipped on 2026-12-17 (``runs/anneal-e/best.pt``, e519f4e6,
 ``benchmarks/results/2026-12-17-gate-novelty.txt``): the held-out wave scores higher than the
-trained gestures with the full covariance (-0.26 against -0.34 to -0.61; diagonal: -0.66
-against -0.58 to -0.89) but still far below locomotion (0.05 to 0.53), and the two fitted
-gates are the same (loss 0.5300 either way; the held-out wave 0.83x at 30 frames either way).
+trained gestures with the full covariance (-0.24 against -0.29 to -0.55; diagonal: -0.67
+against -0.54 to -0.85) but still far below locomotion (0.09 to 0.54), and the two fitted
+gates are the same (loss 0.5416 against 0.5418; the held-out wave 0.84x at 30 frames against
+0.83x; every kind within 0.01).
 """
 
 import argparse
