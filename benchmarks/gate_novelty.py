@@ -81,7 +81,7 @@ def main():
     diag_feats, full_feats = [], []
     for cases in sets:
         with torch.no_grad():
-            f = model.gate_features(cases.context, cases.correction, cases.codes, cases.n)
+            f = cal.features_of(model, cases)
             diag_feats.append(f)
             full_feats.append(torch.cat([f[:, :novelty], full(cases.codes)[:, None], f[:, novelty + 1:]], dim=1))
     print(f"# python benchmarks/gate_novelty.py {a.checkpoint} --data {a.data} --steps {a.steps}")

@@ -29,7 +29,6 @@ import numpy as np
 import torch
 
 from qtg_export import calibration as cal
-from qtg_runtime import form
 
 from gate_novelty import setup
 
@@ -68,9 +67,8 @@ def main():
     a, model, ds, parents, rng, sets = setup(__doc__.splitlines()[0])
     for cases in sets:
         cases.kind_masks = [torch.as_tensor(cases.kinds == k) for k in np.unique(cases.kinds)]
-    F = len(form.GATE_FEATURES)
     with torch.no_grad():
-        feats = [cal.gate_of(model, c, torch.zeros(F), torch.zeros(1))[1] for c in sets]
+        feats = [cal.features_of(model, c) for c in sets]
     print(f"# python benchmarks/gate_objective.py {a.checkpoint} --data {a.data} --steps {a.steps}")
     for name, loss in (("window (qtg calibrate's loss)", None), ("kind", kind_loss)):
         weight, bias, _ = cal.fit_gate(model, sets, feats, parents, a.steps, loss=loss)

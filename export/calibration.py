@@ -119,8 +119,13 @@ def gated_error(model, cases, parents, gate=None):
     return gated_joint_errors(model, cases, parents, gate).mean(dim=(1, 2))
 
 
+def features_of(model, cases):
+    """The gate's inputs ``(N, F)`` of the calibration windows ``cases`` (``model.gate_features``)."""
+    return model.gate_features(cases.context, cases.correction, cases.codes, cases.n)
+
+
 def gate_of(model, cases, weight, bias):
-    feats = model.gate_features(cases.context, cases.correction, cases.codes, cases.n)
+    feats = features_of(model, cases)
     return torch.sigmoid(feats @ weight + bias), feats
 
 
@@ -236,7 +241,8 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
     if hard:
         novelty = form.GATE_FEATURES.index("novelty")
         train_sets = [Cases(model, ds, "train", n, stride, max_windows, rng) for n in (10, 30, 60)]
-        feats = torch.cat([gate_of(model, c, torch.zeros(F), torch.zeros(1))[1] for c in train_sets])
+        with torch.no_grad():
+            feats = torch.cat([features_of(model, c) for c in train_sets])
         threshold = float(np.percentile(feats[:, novelty].numpy(), HARD_PERCENTILE))
         weight = torch.zeros(F)
         weight[novelty] = -HARD_SLOPE
@@ -244,7 +250,7 @@ def calibrate(checkpoint_path, data, out, hard=False, steps=300, max_windows=400
         history = []
     else:
         with torch.no_grad():
-            features = [gate_of(model, c, torch.zeros(F), torch.zeros(1))[1] for c in sets]
+            features = [features_of(model, c) for c in sets]
         weight, bias, history = fit_gate(model, sets, features, parents, steps, worse_weight, count_weight, progress)
     with torch.no_grad():
         model.gate_weight.copy_(weight)

@@ -172,14 +172,15 @@ class Sampler:
             held = set(ds.holdout_kinds)
             self.mirrorable = np.array([dataset_mod.mirror_kind(k) not in held for k in ds.kinds])
         self.limbs = np.zeros((0, len(ds.parents)), bool)
-        for name in sorted({"splice", "freeze"} & self.aug):
+        uses = ",".join(sorted({"splice", "freeze"} & self.aug))  # the augmentations that need the limbs
+        if uses:
             legs = find_feet(ds.joint_names, ds.parents)
             if legs is None:
-                raise ValueError(f"--augment {name}: the joint names show no feet (qtg_runtime.feet.find_feet), "
+                raise ValueError(f"--augment {uses}: the joint names show no feet (qtg_runtime.feet.find_feet), "
                                  "and it must leave the legs alone")
             self.limbs = augment.limbs(ds.parents, [leg.ankle for leg in legs])
             if not len(self.limbs):
-                raise ValueError(f"--augment {name}: the rig has no limb to use (an arm or a head that branches "
+                raise ValueError(f"--augment {uses}: the rig has no limb to use (an arm or a head that branches "
                                  "off the body and holds no foot)")
         if "freeze" in self.aug:
             self.freezable, self.frozen_mirrorable = self._freezable(ds)
