@@ -29,7 +29,8 @@ the contact runs with running maxima of frame indices, and solves the IK of only
 composed in world space (no joint frames needed); with no foot planted it stops after
 the contacts. At batch 1 its cost is the number and kind of NumPy calls, so the arrays
 keep the items on one long contiguous last axis and constant matrices mix their
-components. tests/feet_reference.py keeps an earlier implementation, which gives the
+components; at large batches its arrays would outgrow the cache, so it works on chunks
+of at most :data:`CHUNK_FRAMES` window frames. tests/feet_reference.py keeps an earlier implementation, which gives the
 same frames (to rounding) about three times as slowly (benchmarks/feet_plant.py
 --reference).
 
@@ -59,6 +60,10 @@ HEIGHT_CM = metrics.CONTACT_HEIGHT_CM  # a foot joint below floor + this is low
 SPEED_BY_LENGTH = ((10, 4.0), (30, 4.0), (60, 7.0))
 BLEND = 3  # frames over which a correction fades in and out around a contact
 EPS = 1e-6
+# plant works on at most this many window frames (sequences x frames) at once: at batch 64
+# and above its arrays outgrow the cache and each frame costs about twice as much
+# (benchmarks/feet_plant.py --batch; benchmarks/README.md).
+CHUNK_FRAMES = 1024
 
 
 @functools.lru_cache(maxsize=None)
@@ -711,24 +716,33 @@ def _chain_fk(rig, root, q):
     return g, pos
 
 
+def _check_context(context, lead, J):
+    """plant's ``context`` as four arrays of the shapes of ``lead`` sequences (see
+    :func:`plant`), or None; a ValueError names an array of another shape."""
+    if context is None:
+        return None
+    if len(context) != 4:
+        raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), "
+                         f"got {len(context)} arrays")
+    pr, pq, tr, tq = (np.asarray(a) for a in context)
+    P, K = (pq.shape[-3] if pq.ndim >= 3 else 0), (tq.shape[-3] if tq.ndim >= 3 else 0)
+    for name, a, tail in (("past_root", pr, (P, 3)), ("past_rot", pq, (P, J, 4)),
+                          ("target_root", tr, (K, 3)), ("target_rot", tq, (K, J, 4))):
+        if a.shape != lead + tail:
+            raise ValueError(f"plant context {name}: expected shape {lead + tail}, got {a.shape}")
+    return pr, pq, tr, tq
+
+
 def _window(root, rot, context, rig, J):
     """The whole window (past, transition, target frames) of ``B`` sequences of ``F``
-    frames, components first: the root positions ``(3, B * F)``, the quaternions
+    frames (context: checked by :func:`_check_context`), components first: the root positions ``(3, B * F)``, the quaternions
     ``(4, len(rig.joints), B * F)`` of the rig's joints, the output's indices of
     :func:`_layout`, and the numbers of past and target frames."""
-    lead = rot.shape[:-3]
     if context is None:
         roots, rots, P, K = [root], [rot], 0, 0
     else:
-        if len(context) != 4:
-            raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), "
-                             f"got {len(context)} arrays")
-        pr, pq, tr, tq = (np.asarray(a) for a in context)
-        P, K = (pq.shape[-3] if pq.ndim >= 3 else 0), (tq.shape[-3] if tq.ndim >= 3 else 0)
-        for name, a, tail in (("past_root", pr, (P, 3)), ("past_rot", pq, (P, J, 4)),
-                              ("target_root", tr, (K, 3)), ("target_rot", tq, (K, J, 4))):
-            if a.shape != lead + tail:
-                raise ValueError(f"plant context {name}: expected shape {lead + tail}, got {a.shape}")
+        pr, pq, tr, tq = context
+        P, K = pq.shape[-3], tq.shape[-3]
         roots, rots = [pr, root, tr], [pq, rot, tq]
     B = rot.size // (rot.shape[-3] * J * 4)
     flat = np.concatenate([a.reshape(-1) for a in rots + roots], dtype=np.float64)
@@ -743,9 +757,10 @@ def _layout(rig, J, B, P, T, K):
     rotations and root positions (past, transition, target); and ``(4, 3, S * B * F)``,
     where the legs' hips', knees' and ankles' quaternions of each (leg, sequence, frame)
     go in the flattened result ``(B, T, J, 4)`` (frames of the transition only).
-    Small windows' indices are kept (read-only), larger ones made each time."""
+    The indices of windows up to :data:`CHUNK_FRAMES` frames are kept (read-only, about
+    0.6 MB at that size), larger ones made each time."""
     key = rig.key + (J, B, P, T, K)
-    return _small_layout(*key) if B * (P + T + K) <= 512 else _small_layout.__wrapped__(*key)
+    return _small_layout(*key) if B * (P + T + K) <= CHUNK_FRAMES else _small_layout.__wrapped__(*key)
 
 
 @functools.lru_cache(maxsize=32)
@@ -812,6 +827,34 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
         raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
     speed_cm = contact_speed(T) if speed_cm is None else speed_cm
+    context = _check_context(context, lead, J)
+    if floor is not None:
+        floor = np.asarray(floor, np.float64)
+        try:
+            floor = np.broadcast_to(floor, lead + (2, 2))
+        except ValueError:
+            raise ValueError(f"plant floor: expected a shape that broadcasts to {lead + (2, 2)} (per sequence, the rest "
+                             f"heights of (left ankle, left toe), (right ankle, right toe)), got {floor.shape}") from None
+    # Large batches go in chunks of about CHUNK_FRAMES window frames: their arrays then stay in cache.
+    B = rot.size // (T * J * 4)
+    frames = T + (context[1].shape[-3] + context[3].shape[-3] if context is not None else 0)
+    chunk = max(1, CHUNK_FRAMES // frames)
+    if B <= chunk:
+        _plant(root, rot, out_rot, context, floor, rig, J, height_cm, speed_cm, blend, pin)
+        return out_root, out_rot
+    flat = [a.reshape((B,) + a.shape[len(lead):]) for a in (root, rot, out_rot) + (context or ())]
+    floor = None if floor is None else floor.reshape(B, 2, 2)
+    for i in range(0, B, chunk):
+        part = [a[i:i + chunk] for a in flat]
+        _plant(*part[:3], part[3:] or None, None if floor is None else floor[i:i + chunk], rig, J,
+               height_cm, speed_cm, blend, pin)
+    return out_root, out_rot
+
+
+def _plant(root, rot, out_rot, context, floor, rig, J, height_cm, speed_cm, blend, pin):
+    """:func:`plant`'s work on its checked arguments: pins the feet of ``root (..., T, 3)``,
+    ``rot (..., T, J, 4)`` into ``out_rot`` (a copy of ``rot``); floor ``(..., 2, 2)`` or None."""
+    lead, T = rot.shape[:-3], rot.shape[-3]
     R, original, put, P, K = _window(root, rot, context, rig, J)
     q = original
     if not np.abs(q).max() < 1e150:  # quaternions of any scale: keep their squares finite
@@ -825,16 +868,16 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     if floor is None:
         floor = _minimum(foot[:, 1], axis=-1)
     else:
-        floor = np.broadcast_to(np.asarray(floor, np.float64), lead + (S, 2)).reshape(B, S, 2).transpose(2, 1, 0)
+        floor = floor.reshape(B, S, 2).transpose(2, 1, 0)
     # The inner frames: the last past frame, the transition, the first target frame.
     lo, hi = max(P - 1, 0), P + T + (1 if K else 0)
     d = _pins(np.ascontiguousarray(foot[..., lo:hi]), floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None
     if d is None:
-        return out_root, out_rot
+        return
     # The leg IK of the (leg, sequence, frame) items that move, to the ankles' targets.
     moved = np.flatnonzero((d[0] != 0.0) | (d[1] != 0.0))  # of the inner frames (S, B, N)
     if not len(moved):
-        return out_root, out_rot
+        return
     rows, frame = np.divmod(moved, hi - lo)
     items = rows * F + frame + lo  # of the window's (S, B, F)
     points = np.empty((4, 3, len(items)))  # hip, knee, ankle, target
@@ -849,4 +892,3 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
 
     new = _leg_ik_chain(chain, local, points, forward)
     out_rot.reshape(-1)[put[..., items]] = new
-    return out_root, out_rot

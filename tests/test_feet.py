@@ -340,6 +340,43 @@ def test_plant_batch_dims_and_dtype(sample_clips, model, legs):
     np.testing.assert_allclose(q32, feet.plant(root, rot, model.offsets, model.parents, legs)[1], atol=1e-4)
 
 
+@pytest.mark.parametrize("with_context", [True, False])
+def test_plant_in_chunks_equals_one_pass(sample_clips, model, legs, monkeypatch, with_context):
+    """A large batch goes in chunks of CHUNK_FRAMES window frames: the same frames as one
+    pass over the whole batch (to rounding: the matrix products may sum in another order), with two leading dimensions, a floor per sequence and
+    chunks that do not divide the batch."""
+    R, Q = _windows(sample_clips, model, stride=10)
+    n = len(R) - len(R) % 3
+    R, Q = R[:n].reshape((3, -1) + R.shape[1:]), Q[:n].reshape((3, -1) + Q.shape[1:])
+    past, target = (R[..., :2, :], Q[..., :2, :, :]), (R[..., -2:, :], Q[..., -2:, :, :])
+    root, rot = R[..., 2:-2, :] + [0.5, 0.0, 0.0], Q[..., 2:-2, :, :]
+    floor = np.random.default_rng(0).uniform(0.0, 6.0, R.shape[:2] + (2, 2))
+    context = past + target if with_context else None
+    one = feet.plant(root, rot, model.offsets, model.parents, legs, context=context, floor=floor)
+    frames = R.shape[-2] if with_context else root.shape[-2]
+    monkeypatch.setattr(feet, "CHUNK_FRAMES", 3 * frames)  # chunks of 3 sequences
+    chunked = feet.plant(root, rot, model.offsets, model.parents, legs, context=context, floor=floor)
+    assert (np.abs(one[1] - rot) > 1e-9).any()  # something was planted
+    np.testing.assert_array_equal(chunked[0], one[0])
+    np.testing.assert_allclose(chunked[1], one[1], rtol=0, atol=1e-10)
+    monkeypatch.setattr(feet, "CHUNK_FRAMES", 5 * frames + 1)  # chunks of 5: the last one shorter
+    assert (R.shape[0] * R.shape[1]) % 5 != 0
+    uneven = feet.plant(root, rot, model.offsets, model.parents, legs, context=context, floor=floor)
+    np.testing.assert_allclose(uneven[1], one[1], rtol=0, atol=1e-10)
+    shared = floor[0, 0]  # one floor for every sequence, broadcast
+    monkeypatch.setattr(feet, "CHUNK_FRAMES", 10 ** 9)
+    whole = feet.plant(root, rot, model.offsets, model.parents, legs, context=context, floor=shared)
+    monkeypatch.setattr(feet, "CHUNK_FRAMES", 5 * frames)
+    np.testing.assert_allclose(feet.plant(root, rot, model.offsets, model.parents, legs, context=context,
+                                          floor=shared)[1], whole[1], rtol=0, atol=1e-10)
+
+
+def test_plant_names_a_floor_of_the_wrong_shape(model, legs):
+    rot = quat.identity((4, 30, model.num_joints))
+    with pytest.raises(ValueError, match=r"plant floor: .*\(4, 2, 2\).*got \(3,\)"):
+        feet.plant(np.zeros((4, 30, 3)), rot, model.offsets, model.parents, legs, floor=np.zeros(3))
+
+
 def test_contact_speed_by_length():
     """The table's values at its lengths, linear in between, constant beyond its ends."""
     table = feet.SPEED_BY_LENGTH
