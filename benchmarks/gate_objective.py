@@ -40,11 +40,14 @@ def kind_loss(errors, cases):
     return torch.stack(ratios).mean() + torch.relu(errors / interp - 1.0).mean()
 
 
-def report(name, model, sets, feats, parents, weight, bias):
+def report(name, model, sets, feats, parents, weight, bias, gate=None):
+    """Per split and kind, and per split and length, the fitted gate's figures (``gate(f, weight,
+    bias)``, default the shipped form ``sigmoid(f @ weight + bias)``)."""
+    gate = gate or (lambda f, w, b: torch.sigmoid(f @ w + b))
     rows, lengths = {}, {}
     for cases, f in zip(sets, feats):
         with torch.no_grad():
-            e = cal.gated_error(model, cases, parents, torch.sigmoid(f @ weight + bias)).numpy()
+            e = cal.gated_error(model, cases, parents, gate(f, weight, bias)).numpy()
         interp = cases.interp.numpy()
         per_kind = []
         for k in np.unique(cases.kinds):
