@@ -14,6 +14,11 @@ kind at 10 / 30 / 60 frames the ratio of mean errors to interpolation's and the 
 windows worse, per split and length the mean of the per-kind ratios and the share worse.
 Torch, no foot clean-up, the val and holdout splits only. A research script: nothing ships
 from it.
+
+Run on the network shipped on 2026-12-17 (``runs/anneal-e/best.pt``, e519f4e6,
+``benchmarks/results/2026-12-17-gate-reach.txt``): the fit settles at ``c = 1.35``, loss 0.5402
+against the shipped form's 0.5418, every kind's ratio within 0.02 of the shipped form's and the
+held-out wave's worse windows unchanged (29% at 30 frames): no better gate.
 """
 
 import time
