@@ -52,11 +52,11 @@ def interpolation(past_root, past_rot, target_root, target_rot, length=LENGTH):
     s = _times(length) / (length + 1.0)
     a, b = past_root[..., -1:, :], target_root[..., :1, :]
     root = a + (b - a) * s[:, None]
-    qa, qb = past_rot[..., -1:, :, :], target_rot[..., :1, :, :]
-    J = past_rot.shape[-2]
-    rot = quat.slerp(np.broadcast_to(qa, lead + (length, J, 4)), np.broadcast_to(qb, lead + (length, J, 4)),
-                     np.broadcast_to(s[:, None], lead + (length, J)))
-    return _out(root, _continue_signs(past_rot[..., -1, :, :], rot), dtype)
+    # Per joint, the arc's frames (..., J, length, 4). The shortest path from the last past
+    # frame turns by at most 90 degrees (half angle), so the frames are already
+    # sign-continuous with it and with each other.
+    rot = quat.slerp_path(past_rot[..., -1, :, :], target_rot[..., 0, :, :], s)
+    return _out(root, np.swapaxes(rot, -2, -3), dtype)
 
 
 def inertialization(past_root, past_rot, target_root, target_rot, length=LENGTH, method="quintic", halflife=6.0):

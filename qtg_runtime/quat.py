@@ -170,6 +170,23 @@ def slerp(a, b, t, eps=1e-6):
     return normalize(wa * a + wb * b)
 
 
+def slerp_path(a, b, s, eps=1e-6):
+    """:func:`slerp` from unit quaternions ``a`` to ``b`` ``(..., 4)`` at each of the
+    fractions ``s`` ``(L,)``: ``(..., L, 4)``. Each arc is found once and its ``L`` points
+    are one small matrix product, which is several times faster than broadcasting
+    :func:`slerp` over a new axis; the points are unit to rounding (not re-normalised)."""
+    a, b, s = np.asarray(a), np.asarray(b), np.asarray(s, dtype=np.float64)
+    d = np.einsum("...i,...i->...", a, b)
+    b = np.where(d[..., None] < 0.0, -b, b)
+    theta = np.arccos(np.minimum(np.abs(d), 1.0))[..., None]  # (..., 1)
+    sin_theta = np.sin(theta)
+    close = sin_theta < eps
+    safe = np.where(close, 1.0, sin_theta)
+    wa = np.where(close, 1.0 - s, np.sin((1.0 - s) * theta) / safe)  # (..., L)
+    wb = np.where(close, s, np.sin(s * theta) / safe)
+    return np.matmul(np.stack([wa, wb], axis=-1), np.stack([a, b], axis=-2))  # (..., L, 2) @ (..., 2, 4)
+
+
 def to_matrix(q):
     """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)``."""
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]

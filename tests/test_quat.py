@@ -187,6 +187,18 @@ def test_slerp_takes_the_shortest_path_at_constant_speed(a, b, t):
     assert rotation_distance(quat.slerp(a, -b, t), s) < 1e-9
 
 
+@given(st.lists(quats, min_size=1, max_size=6), st.lists(quats, min_size=1, max_size=6),
+       st.lists(st.floats(0.0, 1.0), min_size=1, max_size=5))
+def test_slerp_path_is_slerp_at_each_fraction(a, b, s):
+    n = min(len(a), len(b))
+    a, b, s = np.array(a[:n]), np.array(b[:n]), np.array(s)
+    b[0] = a[0] if n > 1 else b[0]  # a zero arc ...
+    b[-1] = -a[-1] if n > 2 else b[-1]  # ... and the same rotation's other sign
+    path = quat.slerp_path(a, b, s)
+    assert path.shape == (n, len(s), 4)
+    np.testing.assert_allclose(path, quat.slerp(a[:, None], b[:, None], np.broadcast_to(s, (n, len(s)))), atol=1e-12)
+
+
 def test_slerp_shortest_path_by_hand():
     """From identity to a 270 degree turn about y (= -90 degrees): halfway is -45 degrees."""
     y = quat.AXES["y"]
