@@ -40,7 +40,11 @@ def generate_transition(past_root, past_rot, target_root, target_rot, model=None
     shapes, ``past_root (..., 2, 3)``, ``past_rot (..., 2, J, 4)``, the same for the
     target, giving ``(root (..., N, 3), rot (..., N, J, 4))``, and the options:
     ``length=N`` (default 30), ``return_confidence=True`` (also the safety gate's
-    weight ``(...,)``), ``plant_feet``."""
+    weight ``(...,)``), ``plant_feet``. ``model`` is a :class:`Model`: a path is refused
+    (load it once with :func:`load_model` and pass the Model)."""
     if model is None:
         model = default_model()
+    elif not hasattr(model, "generate_transition"):
+        raise ValueError(f"model: expected a qtg_runtime.Model (from qtg_runtime.load_model(path), loaded once), "
+                         f"got {type(model).__name__} {model!r}")
     return model.generate_transition(past_root, past_rot, target_root, target_rot, **options)

@@ -14,7 +14,8 @@ rotations are local (quaternions ``(w, x, y, z)``, :mod:`qtg_runtime.quat`, any
 scale), and returns ``(root (..., length, 3), rot (..., length, J, 4))``: float64
 if an input is float64, else float32. The arguments are checked by the model's own
 check (:func:`qtg_runtime.validate.check_context`: real dtypes, shapes, the same
-leading dimensions, finite values, no zero-norm quaternion), and ``length`` is a
+leading dimensions, finite values, no zero-norm quaternion, roots within
+:data:`qtg_runtime.validate.MAX_DISTANCE_CM` of the first past frame's ground point), and ``length`` is a
 whole number of frames from 1 to :data:`qtg_runtime.validate.MAX_LENGTH`; anything
 else is a ``ValueError`` naming the argument.
 
@@ -95,6 +96,8 @@ def inertialization(past_root, past_rot, target_root, target_rot, length=LENGTH,
     """
     if method not in ("quintic", "spring"):
         raise ValueError(f"inertialization method must be 'quintic' or 'spring', not {method!r}")
+    if method == "spring":
+        halflife = _check_halflife(halflife)
     dtype = _dtype(past_root, past_rot, target_root, target_rot)
     past_root, past_rot, target_root, target_rot, lead, length = _check(past_root, past_rot, target_root, target_rot, length)
     T = length + 1.0
@@ -158,9 +161,7 @@ def spring_offset(x0, v0, t, duration, halflife=6.0):
     acceleration at ``t = 0`` are kept, and the offset and its velocity are zero at
     ``t = duration``.
     """
-    if not halflife > 0:
-        raise ValueError(f"halflife must be positive frames, not {halflife!r}")
-    y = 2.0 * math.log(2.0) / float(halflife)
+    y = 2.0 * math.log(2.0) / _check_halflife(halflife)
     x0, v0, t = np.asarray(x0), np.asarray(v0), np.asarray(t)
     u = np.clip(t / float(duration), 0.0, 1.0)
     window = 1.0 - u * u * u * (u * (6.0 * u - 15.0) + 10.0)
@@ -168,6 +169,13 @@ def spring_offset(x0, v0, t, duration, halflife=6.0):
 
 
 # ----------------------------------------------------------------------------- helpers
+
+
+def _check_halflife(halflife):
+    """``halflife`` as a float: a finite number of frames > 0, or a ``ValueError``."""
+    if not (validate.is_number(halflife) and 0 < halflife < math.inf):
+        raise ValueError(f"halflife must be a finite, positive number of frames, not {halflife!r}")
+    return float(halflife)
 
 
 def _times(length):
@@ -197,7 +205,13 @@ def _check(past_root, past_rot, target_root, target_rot, length):
     length = validate.check_length(length)
     lead = validate.check_context(past_root, past_rot, target_root, target_rot)
     pr, pq, tr, tq = (np.asarray(a, dtype=np.float64) for a in (past_root, past_rot, target_root, target_rot))
-    return pr, quat.normalize(pq), tr, quat.normalize(tq), lead, length
+    return pr, _unit(pq), tr, _unit(tq), lead, length
+
+
+def _unit(q):
+    """Unit quaternions from nonzero ones ``(..., 4)`` of any scale: divided by their
+    largest component first (as the model does), so that their squares stay finite."""
+    return quat.normalize(q / np.abs(q).max(axis=-1, keepdims=True))
 
 
 def inertialization_spring(past_root, past_rot, target_root, target_rot, length=LENGTH, halflife=6.0):

@@ -15,7 +15,7 @@ import zlib
 
 import numpy as np
 
-from . import files, quat
+from . import files, quat, validate
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 # Frame times outside 0.1 ms .. 10 s (10 kHz .. 0.1 fps) are refused: resampling such a
@@ -231,9 +231,9 @@ def _parse_header_value(path, lines, i, label):
     """The value after ``label`` (e.g. 'Frames:') on line ``i``."""
     if i >= len(lines):
         raise BVHError(path, i + 1, f"truncated file: expected {label!r}")
-    text = lines[i].strip()
+    text = " ".join(lines[i].split())  # any whitespace between the words: 'Frame\tTime:'
     if not text.startswith(label):
-        raise BVHError(path, i + 1, f"expected {label!r}, got {text!r}")
+        raise BVHError(path, i + 1, f"expected {label!r}, got {lines[i].strip()!r}")
     return text[len(label):].strip()
 
 
@@ -260,13 +260,23 @@ def _frame_time(path, lineno, text):
     return frame_time
 
 
+def check_frame_time(frame_time, what="frame_time"):
+    """``frame_time`` (seconds per frame, a number) as a float within :data:`MIN_FRAME_TIME`
+    .. :data:`MAX_FRAME_TIME`, or a ``ValueError`` naming ``what``."""
+    if not (validate.is_number(frame_time) and MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME):
+        raise ValueError(f"{what}: expected seconds per frame from {MIN_FRAME_TIME:g} to {MAX_FRAME_TIME:g} "
+                         f"({1 / MAX_FRAME_TIME:g} to {1 / MIN_FRAME_TIME:g} frames per second), got {frame_time!r}")
+    return float(frame_time)
+
+
 def load(path):
     """Read a ``.bvh`` or ``.bvh.gz`` file into a :class:`Motion`.
 
     Raises :class:`BVHError` (a ``ValueError``) naming the file and line for any
-    malformed content, and ``FileNotFoundError`` for a missing file.
+    malformed content, and ``FileNotFoundError`` for a missing file. ``path``: ``str``,
+    ``bytes`` or ``os.PathLike``.
     """
-    path = os.fspath(path)
+    path = files.path_of(path, "bvh.load path")
     return parse(_read_lines(path), path)
 
 
@@ -290,12 +300,17 @@ def parse(lines, path="<string>"):
     while data_lines and not data_lines[-1].strip():
         data_lines.pop()
     n_channels = sum(len(c) for c in channels)
+    counts = np.array([len(line.split()) for line in data_lines], dtype=int)
+    blank = np.flatnonzero(counts == 0) if n_channels else ()
+    if len(blank):
+        k = int(blank[0])
+        raise BVHError(path, first + k + 1, f"blank line where frame {k}'s values should be (one line of values "
+                                            "per frame; blank lines only after the last)")
     if len(data_lines) < n_frames:
         raise BVHError(path, first + len(data_lines), f"truncated motion: header says {n_frames} frames, file has {len(data_lines)}")
     if len(data_lines) > n_frames:
         raise BVHError(path, first + n_frames + 1, f"more frame lines than the {n_frames} the header declares")
 
-    counts = np.array([len(line.split()) for line in data_lines], dtype=int)
     bad = np.flatnonzero(counts != n_channels)
     if bad.size:
         k = int(bad[0])
@@ -409,8 +424,7 @@ def _check_motion(motion, parents, channels):
             raise ValueError(f"motion: frame {int(np.flatnonzero(bad)[0])} has a {what} that is not finite")
     if not (np.isfinite(motion.offsets).all() and all(np.isfinite(o).all() for _, o in motion.end_sites)):
         raise ValueError("motion: an offset is not finite")
-    if not MIN_FRAME_TIME <= motion.frame_time <= MAX_FRAME_TIME:
-        raise ValueError(f"motion: frame time {motion.frame_time!r} s is outside {MIN_FRAME_TIME:g} .. {MAX_FRAME_TIME:g} s")
+    check_frame_time(motion.frame_time, "motion: frame time")
 
 
 def _writable_name(name):

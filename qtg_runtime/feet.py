@@ -42,12 +42,13 @@ over leading (batch) dimensions.
 """
 
 import functools
+import math
 import re
 from typing import NamedTuple
 
 import numpy as np
 
-from . import metrics
+from . import metrics, skeleton, validate
 
 HEIGHT_CM = metrics.CONTACT_HEIGHT_CM  # a foot joint below floor + this is low
 # ... and one slower than this (cm per frame, horizontal) is planted, by transition length
@@ -191,7 +192,8 @@ def find_feet(names, parents, override=None):
     """The legs of a rig: :class:`Feet` ``(left, right)`` of :class:`Leg` ``(hip, knee,
     ankle, toe)`` joint indices, or None when the names show no pair of feet.
 
-    names ``(J,)`` joint names, parents ``(J,)`` parent indices (parents first). The
+    names ``(J,)`` joint names, parents ``(J,)`` parent indices (parents first:
+    :func:`qtg_runtime.skeleton.check_parents`, else a ``ValueError``). The
     ankle of each side is the highest joint whose name holds ``foot`` or ``ankle``
     (not ``toe``; case does not matter) and a side (:func:`side`); the knee is its
     parent, the hip its grandparent; the toe its child named ``toe`` (else its first
@@ -204,7 +206,7 @@ def find_feet(names, parents, override=None):
     not exist or does not make a parent chain.
     """
     names = [str(n) for n in names]
-    parents = [int(p) for p in np.asarray(parents).reshape(-1)]
+    parents = skeleton.check_parents(parents, "find_feet").tolist()
     if len(parents) != len(names):
         raise ValueError(f"find_feet: {len(names)} names but {len(parents)} parents")
     if override is None:
@@ -650,17 +652,32 @@ def _ancestors(parents, j):
     return chain[::-1]
 
 
+def _check_feet(feet):
+    """``feet`` (a pair of (hip, knee, ankle[, toe]) joint indices, as :func:`find_feet`
+    gives) as :class:`Feet` of :class:`Leg`, or a ``ValueError``."""
+    if not (isinstance(feet, (tuple, list)) and len(feet) == 2 and all(
+            isinstance(leg, (tuple, list)) and len(leg) in (3, 4) and all(map(validate.is_whole, leg)) for leg in feet)):
+        raise ValueError(f"feet: expected the legs from find_feet (Feet(left, right), each a Leg(hip, knee, ankle, "
+                         f"toe) of joint indices), a FootRig from prepare, or None; got {feet!r}")
+    return Feet(*(Leg(*(int(j) for j in leg)) for leg in feet))
+
+
 def prepare(offsets, parents, feet):
-    """The :class:`FootRig` of the skeleton ``offsets (J, 3)``, ``parents (J,)`` and its
-    legs ``feet`` (:func:`find_feet`); None when ``feet`` is None. Pass it to
-    :func:`plant` as ``feet`` to skip this set-up on every call."""
+    """The :class:`FootRig` of the skeleton ``offsets (J, 3)``, ``parents (J,)`` (parents
+    first: :func:`qtg_runtime.skeleton.check_parents`) and its legs ``feet``
+    (:func:`find_feet`); None when ``feet`` is None. Pass it to :func:`plant` as ``feet``
+    to skip this set-up on every call. Each is checked: a ``ValueError`` names what is wrong."""
     if feet is None or isinstance(feet, FootRig):
         return feet
-    offsets = np.asarray(offsets, np.float64)
-    parents = [int(p) for p in np.asarray(parents).reshape(-1)]
+    feet = _check_feet(feet)
+    offsets = validate.as_array("prepare offsets", offsets)
+    validate.check_dtype("prepare offsets", offsets)
+    offsets = offsets.astype(np.float64)
+    parents = skeleton.check_parents(parents, "prepare").tolist()
     if offsets.shape != (len(parents), 3):
         raise ValueError(f"prepare: expected offsets ({len(parents)}, 3) for {len(parents)} parents, "
                          f"got {offsets.shape}")
+    validate.check_finite(offsets, "prepare offsets")
     chains = []
     for leg in feet:
         if not all(-1 <= j < len(parents) for j in leg):
@@ -716,15 +733,37 @@ def _chain_fk(rig, root, q):
     return g, pos
 
 
+_CONTEXT_NAMES = tuple(f"plant context {name}" for name in validate.NAMES)
+
+
+def _real(name, a):
+    """``a`` as an array of real numbers (float, int or unsigned), or a ``ValueError`` naming ``name``."""
+    a = validate.as_array(name, a)
+    validate.check_dtype(name, a)
+    return a
+
+
+def _float_copy(a):
+    """A copy of ``a``: of its dtype if that is a float, else float64 (the IK's rotations are not whole numbers)."""
+    return a.copy() if a.dtype.kind == "f" else a.astype(np.float64)
+
+
+def _cm(name, x):
+    """A threshold ``x`` in cm: a finite number >= 0, or a ``ValueError`` naming ``name``."""
+    if not (validate.is_number(x) and 0 <= x < math.inf):
+        raise ValueError(f"{name}: expected a finite number of cm >= 0, got {x!r}")
+    return float(x)
+
+
 def _check_context(context, lead, J):
     """plant's ``context`` as four arrays of the shapes of ``lead`` sequences (see
-    :func:`plant`), or None; a ValueError names an array of another shape."""
+    :func:`plant`), or None; a ValueError names an array of another shape or dtype."""
     if context is None:
         return None
-    if len(context) != 4:
-        raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), "
-                         f"got {len(context)} arrays")
-    pr, pq, tr, tq = (np.asarray(a) for a in context)
+    if not isinstance(context, (tuple, list)) or len(context) != 4:
+        got = f"{len(context)} arrays" if isinstance(context, (tuple, list)) else type(context).__name__
+        raise ValueError(f"plant context: expected (past_root, past_rot, target_root, target_rot), got {got}")
+    pr, pq, tr, tq = (_real(name, a) for name, a in zip(_CONTEXT_NAMES, context))
     P, K = (pq.shape[-3] if pq.ndim >= 3 else 0), (tq.shape[-3] if tq.ndim >= 3 else 0)
     for name, a, tail in (("past_root", pr, (P, 3)), ("past_rot", pq, (P, J, 4)),
                           ("target_root", tr, (K, 3)), ("target_rot", tq, (K, J, 4))):
@@ -746,6 +785,8 @@ def _window(root, rot, context, rig, J):
         roots, rots = [pr, root, tr], [pq, rot, tq]
     B = rot.size // (rot.shape[-3] * J * 4)
     flat = np.concatenate([a.reshape(-1) for a in rots + roots], dtype=np.float64)
+    if not np.isfinite(flat).all():  # every value of the window: the one finiteness check
+        raise _NotFinite
     take_q, take_root, put = _layout(rig, J, B, P, rot.shape[-3], K)
     return flat[take_root], flat[take_q], put, P, K
 
@@ -789,7 +830,7 @@ def _small_layout(joints, leg_joints, J, B, P, T, K):
 def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm=HEIGHT_CM,
           speed_cm=None, blend=BLEND, pin="mean"):
     """Pin the planted feet of generated frames: returns ``(root, rot)``, new arrays of
-    the input shapes and dtype.
+    the input shapes and dtypes (float16/32/64 kept; integer inputs give float64).
 
     root ``(..., T, 3)``, rot ``(..., T, J, 4)``: world-space frames (root global,
     others local; nonzero quaternions of any scale); offsets ``(J, 3)``, parents ``(J,)``: the skeleton; feet: the legs,
@@ -812,43 +853,78 @@ def plant(root, rot, offsets, parents, feet, context=None, floor=None, height_cm
     ankle is brought to its pin by :func:`leg_ik`, changing the hip's and knee's
     local rotations, and the ankle's so that the foot keeps its global orientation;
     the root, the other joints and the frames without a displacement are untouched.
+
+    Checks (a ``ValueError`` naming the argument): real, finite root, rot and context of
+    those shapes; a finite floor within :data:`qtg_runtime.validate.MAX_DISTANCE_CM` of
+    each foot joint's lowest height in the window; ``height_cm`` and ``speed_cm`` finite
+    numbers >= 0; ``blend`` a whole number of frames from 0 to
+    :data:`qtg_runtime.validate.MAX_LENGTH`; parents and feet as :func:`prepare` checks them.
     """
-    root, rot = np.asarray(root), np.asarray(rot)
+    root, rot = _real("plant root", root), _real("plant rot", rot)
+    if np.ndim(parents) != 1:
+        raise ValueError(f"plant parents: expected (J,) parent indices, got shape {np.shape(parents)}")
     J = len(parents)
     if rot.ndim < 3 or rot.shape[-2:] != (J, 4) or root.shape != rot.shape[:-2] + (3,):
         raise ValueError(f"plant: expected root (..., T, 3) and rot (..., T, {J}, 4), got {root.shape} and {rot.shape}")
     if pin not in ("mean", "start"):
         raise ValueError(f"plant pin: expected 'mean' or 'start', got {pin!r}")
-    out_root, out_rot = root.copy(), rot.copy()
-    if feet is None or rot.size == 0:
-        return out_root, out_rot
-    rig = prepare(offsets, parents, feet)
-    if rig.num_joints != J:
-        raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     lead, T = rot.shape[:-3], rot.shape[-3]
-    speed_cm = contact_speed(T) if speed_cm is None else speed_cm
+    height_cm = _cm("plant height_cm", height_cm)
+    speed_cm = contact_speed(T) if speed_cm is None else _cm("plant speed_cm", speed_cm)
+    blend = validate.check_length(blend, "plant blend", lo=0)
     context = _check_context(context, lead, J)
     if floor is not None:
-        floor = np.asarray(floor, np.float64)
+        floor = _real("plant floor", floor).astype(np.float64)
         try:
             floor = np.broadcast_to(floor, lead + (2, 2))
         except ValueError:
             raise ValueError(f"plant floor: expected a shape that broadcasts to {lead + (2, 2)} (per sequence, the rest "
                              f"heights of (left ankle, left toe), (right ankle, right toe)), got {floor.shape}") from None
+        validate.check_finite(floor, "plant floor")
+    out_root, out_rot = _float_copy(root), _float_copy(rot)
+    named = [("plant root", root), ("plant rot", rot)] + list(zip(_CONTEXT_NAMES, context or ()))
+    if feet is None or rot.size == 0:
+        validate.check_all_finite(named)
+        return out_root, out_rot
+    rig = prepare(offsets, parents, feet)
+    if rig.num_joints != J:
+        raise ValueError(f"plant: the FootRig is of {rig.num_joints} joints, rot has {J}")
     # Large batches go in chunks of about CHUNK_FRAMES window frames: their arrays then stay in cache.
     B = rot.size // (T * J * 4)
     frames = T + (context[1].shape[-3] + context[3].shape[-3] if context is not None else 0)
     chunk = max(1, CHUNK_FRAMES // frames)
-    if B <= chunk:
-        _plant(root, rot, out_rot, context, floor, rig, J, height_cm, speed_cm, blend, pin)
-        return out_root, out_rot
-    flat = [a.reshape((B,) + a.shape[len(lead):]) for a in (root, rot, out_rot) + (context or ())]
-    floor = None if floor is None else floor.reshape(B, 2, 2)
-    for i in range(0, B, chunk):
-        part = [a[i:i + chunk] for a in flat]
-        _plant(*part[:3], part[3:] or None, None if floor is None else floor[i:i + chunk], rig, J,
-               height_cm, speed_cm, blend, pin)
+    try:
+        if B <= chunk:
+            _plant(root, rot, out_rot, context, floor, rig, J, height_cm, speed_cm, blend, pin)
+            return out_root, out_rot
+        flat = [a.reshape((B,) + a.shape[len(lead):]) for a in (root, rot, out_rot) + (context or ())]
+        floor = None if floor is None else floor.reshape(B, 2, 2)
+        for i in range(0, B, chunk):
+            part = [a[i:i + chunk] for a in flat]
+            _plant(*part[:3], part[3:] or None, None if floor is None else floor[i:i + chunk], rig, J,
+                   height_cm, speed_cm, blend, pin)
+    except _NotFinite:  # name the array and the index
+        validate.check_all_finite(named)
+        raise ValueError("plant: root, rot or context holds values beyond float64's range") from None
     return out_root, out_rot
+
+
+class _NotFinite(Exception):
+    """:func:`_window` found a NaN or inf in the frames: :func:`plant` names it."""
+
+
+def _check_floor(floor, lowest):
+    """A ``ValueError`` where a given floor ``(2, S, B)`` (foot joint, leg, sequence) lies
+    more than :data:`qtg_runtime.validate.MAX_DISTANCE_CM` from the lowest height
+    ``lowest`` ``(2, S, B)`` the foot joint has in its window: not a rest height of that
+    foot (it would plant nothing, or every frame)."""
+    far = ~(np.abs(floor - lowest) <= validate.MAX_DISTANCE_CM)
+    if far.any():
+        k, s, b = (int(i) for i in np.argwhere(far)[0])
+        raise ValueError(f"plant floor: {floor[k, s, b]:.4g} cm for the {('left', 'right')[s]} "
+                         f"{('ankle', 'toe')[k]} is more than "
+                         f"{validate.MAX_DISTANCE_CM:.0e} cm from its lowest height in the window "
+                         f"({lowest[k, s, b]:.4g} cm); expected the foot's rest height")
 
 
 def _plant(root, rot, out_rot, context, floor, rig, J, height_cm, speed_cm, blend, pin):
@@ -869,6 +945,7 @@ def _plant(root, rot, out_rot, context, floor, rig, J, height_cm, speed_cm, blen
         floor = _minimum(foot[:, 1], axis=-1)
     else:
         floor = floor.reshape(B, S, 2).transpose(2, 1, 0)
+        _check_floor(floor, _minimum(foot[:, 1], axis=-1))
     # The inner frames: the last past frame, the transition, the first target frame.
     lo, hi = max(P - 1, 0), P + T + (1 if K else 0)
     d = _pins(np.ascontiguousarray(foot[..., lo:hi]), floor, height_cm, speed_cm, blend, P > 0, K > 0, None, pin) if hi - lo > 1 else None

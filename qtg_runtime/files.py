@@ -1,5 +1,6 @@
 """File utilities shared by the runtime and the training side.
 
+* :func:`path_of`: a path argument as a ``str`` (or a ``ValueError`` naming it).
 * :func:`atomic_write_bytes`: a file appears complete or not at all.
 * :func:`read_npz` and :class:`NpzReader`: read a ``.npz`` archive without pickle and
   without trusting it. Every entry's name, dtype, shape and size is checked from the
@@ -31,6 +32,15 @@ _DAMAGED = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotIm
             tokenize.TokenError)
 # OSErrors that are about the path, not the contents: raised as they are.
 _PATH_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
+
+
+def path_of(path, what="path"):
+    """``path`` (a ``str``, ``bytes`` or ``os.PathLike``) as a ``str``; a ``ValueError``
+    naming ``what`` for anything else."""
+    if not isinstance(path, (str, bytes, os.PathLike)):
+        raise ValueError(f"{what}: expected a file path (str, bytes or os.PathLike), "
+                         f"got {type(path).__name__} {path!r}")
+    return os.fsdecode(os.fspath(path))
 
 
 def atomic_write_bytes(path, data):

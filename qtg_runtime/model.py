@@ -45,6 +45,8 @@ FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 LEAKY_SLOPE = 0.2
 META_KEY = "meta"
+# A weight file's frame rate must lie in this range (frames per second).
+MIN_FPS, MAX_FPS = 1, 1000
 
 # Batches run in chunks of at most _CHUNK windows; each thread keeps the buffers
 # of its last _CACHED_SIZES chunk sizes (0.4 MB at batch 1, 11 MB at 64), freed
@@ -55,8 +57,9 @@ _CACHED_SIZES = 4
 # width of the widest SIMD loads): docs/fold.md, "Alignment".
 _ALIGN = 64
 # Context frames farther apart than this (cm, 10 km) are refused: float32 model space
-# would lose the motion (and overflow towards 1e38).
-MAX_DISTANCE_CM = 1e6
+# would lose the motion (and overflow towards 1e38). The rule of every entry point:
+# :func:`qtg_runtime.validate.check_distance`.
+MAX_DISTANCE_CM = validate.MAX_DISTANCE_CM
 # The gate's smallest divisor in _line_rows: below it the model's part, g (model - line), is under
 # float32 rounding, and 1 / g keeps the outputs' squares far from float32's overflow.
 _MIN_GATE = 1e-9
@@ -134,8 +137,9 @@ def save(path, weights, meta):
 
 def read(path):
     """``(weights, meta)`` of a weight file, every part validated; raises ValueError
-    (or FileNotFoundError) naming the file and what is wrong."""
-    path = os.fspath(path)
+    (or FileNotFoundError) naming the file and what is wrong. ``path``: ``str``, ``bytes``
+    or ``os.PathLike``."""
+    path = files.path_of(path, "model path")
     try:
         with files.NpzReader(path, max_bytes=2 ** 28) as reader:  # a few MB are real; larger arrays are refused unread
             # The metadata first: it says which arrays, of which shapes, the file must hold;
@@ -149,7 +153,7 @@ def read(path):
                 raise ValueError(f"{path}: the {META_KEY!r} entry is not JSON: {e}") from None
             if not isinstance(meta, dict) or meta.get("format") != FORMAT:
                 raise ValueError(f"{path}: not a QTG weight file (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
-            if meta.get("format_version") not in READABLE_VERSIONS:
+            if not _is_int(meta.get("format_version")) or meta["format_version"] not in READABLE_VERSIONS:
                 raise ValueError(f"{path}: weight file format version {meta.get('format_version')!r}; "
                                  f"this runtime reads versions {READABLE_VERSIONS}: re-export it with `qtg export`")
             _check_meta(path, meta)
@@ -190,6 +194,16 @@ def read(path):
     return data, meta
 
 
+def _is_int(x):
+    """Whether ``x`` (a JSON value) is an integer: an int, not a bool nor a float such as ``2.0``."""
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_number(x):
+    """Whether ``x`` (a JSON value) is a finite number, not a bool."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _check_meta(path, meta):
     """Validate the metadata fields the runtime relies on."""
     def need(cond, what):
@@ -201,22 +215,25 @@ def _check_meta(path, meta):
     cfg = meta.get("model_config")
     need(isinstance(cfg, dict), "no 'model_config'")
     for k in ("pose_size", "latent", "hidden", "gru", "transition"):
-        need(isinstance(cfg.get(k), int) and cfg[k] > 0, f"model_config[{k!r}] = {cfg.get(k)!r}, expected a positive int")
+        need(_is_int(cfg.get(k)) and cfg[k] > 0, f"model_config[{k!r}] = {cfg.get(k)!r}, expected a positive int")
     need(cfg.get("base") in ("hermite", "lerp", "none"), f"model_config['base'] = {cfg.get('base')!r}")
     need(cfg.get("window", "none") in ("none", "sine"), f"model_config['window'] = {cfg.get('window')!r}")
     if meta.get("format_version") != 1:
-        need(isinstance(cfg.get("time_scale"), int) and cfg["time_scale"] > 0,
-             f"model_config['time_scale'] = {cfg.get('time_scale')!r}, expected a positive int")
-        need(cfg.get("gate") in (True, False), f"model_config['gate'] = {cfg.get('gate')!r}, expected true or false")
+        need(_is_int(cfg.get("time_scale")) and 1 <= cfg["time_scale"] <= form.MAX_LENGTH,
+             f"model_config['time_scale'] = {cfg.get('time_scale')!r}, expected a whole number of frames "
+             f"from 1 to {form.MAX_LENGTH}")
+        need(isinstance(cfg.get("gate"), bool), f"model_config['gate'] = {cfg.get('gate')!r}, expected true or false")
     need((cfg["pose_size"] - 3) % 4 == 0, f"pose_size {cfg['pose_size']} is not 3 + 4 J")
     J = (cfg["pose_size"] - 3) // 4
     skel = meta.get("skeleton")
     need(isinstance(skel, dict), "no 'skeleton'")
     names, parents, offsets = skel.get("names"), skel.get("parents"), skel.get("offsets")
-    need(isinstance(names, list) and len(names) == J and all(isinstance(n, str) for n in names),
-         f"skeleton names: expected {J} strings")
+    need(isinstance(names, list) and len(names) == J and all(isinstance(n, str) and n.strip() for n in names),
+         f"skeleton names: expected {J} strings, not empty")
+    need(len(set(names)) == J, f"skeleton names: {sorted({n for n in names if names.count(n) > 1})} more than once; "
+                               "each joint needs its own name")
     need(isinstance(parents, list) and len(parents) == J and parents[:1] == [-1]
-         and all(isinstance(p, int) and 0 <= p < j for j, p in enumerate(parents) if j),
+         and all(_is_int(p) and 0 <= p < j for j, p in enumerate(parents) if j),
          f"skeleton parents: expected {J} ints, -1 first, each parent before its child")
     try:
         off = np.asarray(offsets, dtype=np.float64)
@@ -227,12 +244,13 @@ def _check_meta(path, meta):
     need(isinstance(norm, dict), "no 'normalisation'")
     for k in ("root_mean", "root_std"):
         v = norm.get(k)
-        need(isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v),
+        need(isinstance(v, list) and len(v) == 3 and all(_is_number(x) for x in v),
              f"normalisation[{k!r}]: expected 3 finite numbers")
     need(all(x > 0 for x in norm["root_std"]), "normalisation['root_std'] must be positive")
     fps = meta.get("fps")
-    need(isinstance(fps, (int, float)) and fps > 0, f"fps {fps!r}")
-    need(meta.get("transition_length") == cfg["transition"], "transition_length differs from model_config['transition']")
+    need(_is_number(fps) and MIN_FPS <= fps <= MAX_FPS, f"fps {fps!r}, expected a number from {MIN_FPS} to {MAX_FPS}")
+    need(_is_int(meta.get("transition_length")) and meta["transition_length"] == cfg["transition"],
+         "transition_length differs from model_config['transition']")
 
 
 def _norm_vectors(meta, D):
@@ -254,8 +272,9 @@ def load_model(path=None, gate=True):
     ``gate=False`` turns the safety gate off (the full learned correction, always)."""
     if path is None:
         path = default_path()
+    path = files.path_of(path, "model path")
     weights, meta = read(path)
-    return Model(weights, meta, path=os.fspath(path), gate=gate)
+    return Model(weights, meta, path=path, gate=gate)
 
 
 # ----------------------------------------------------------------------------- the model
@@ -394,7 +413,10 @@ class Model:
         past_rot ``(..., 2, J, 4)``: their rotations (w, x, y, z) of the model's joints
         in :attr:`joint_names` order, the root's global, the others local;
         target_root ``(..., 2, 3)`` and target_rot ``(..., 2, J, 4)``: the 2 frames
-        after the gap. Quaternions need not be unit or sign-consistent.
+        after the gap. Quaternions need not be unit or sign-consistent. The arguments are
+        checked as :mod:`qtg_runtime.validate` says (the baselines' check): a ``ValueError``
+        names the argument, e.g. a root more than :data:`MAX_DISTANCE_CM` from the first
+        past frame's ground point (:func:`qtg_runtime.validate.check_distance`).
 
         Returns ``(root (..., N, 3), rot (..., N, J, 4))`` in the same world frame,
         ``N = length`` (default :attr:`transition_length`; any length from 1 frame):
@@ -410,7 +432,8 @@ class Model:
         """
         J = self.num_joints
         T = self._length(length)
-        pr, qp, tr, qt = (np.asarray(a) for a in (past_root, past_rot, target_root, target_rot))
+        pr, qp, tr, qt = (validate.as_array(name, a)
+                          for name, a in zip(validate.NAMES, (past_root, past_rot, target_root, target_rot)))
         lead = validate.lead_shape("past_root", pr, (2, 3), None)
         validate.lead_shape("past_rot", qp, (2, J, 4), lead, self.joint_names)
         validate.lead_shape("target_root", tr, (2, 3), lead)
@@ -432,6 +455,7 @@ class Model:
         if not finite:
             for name, a in zip(validate.NAMES, (pr, qp, tr, qt)):
                 validate.check_finite(a, name)
+        validate.check_distance(root[:, :, :3], lead)  # in float64, before model space's float32
         with np.errstate(over="ignore"):
             norm2 = _vecdot(rot, rot)  # (B, 4, J)
         if not math.isfinite(norm2.max()):  # quaternions of huge scale: rescale them first (any scale is allowed)
@@ -447,8 +471,6 @@ class Model:
             feet_context = (root[:, :2, :3].reshape(lead + (2, 3)), unit[:, :2].reshape(lead + (2, J, 4)),
                             root[:, 2:, :3].reshape(lead + (2, 3)), unit[:, 2:].reshape(lead + (2, J, 4)))
         context, frame = _to_model_space(root, rot, norm2)
-        if np.abs(context[..., :3]).max() > MAX_DISTANCE_CM:
-            _too_far(context, lead)
         out, gate = self._forward(context, T)
         out = _to_world(out, frame, dtype)
         result = out[..., :3].reshape(lead + (T, 3)), out[..., 3:].reshape(lead + (T, J, 4))

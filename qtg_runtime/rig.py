@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from . import bvh, quat, skeleton
+from . import bvh, files, quat, skeleton, validate
 from .space import PAST, TARGET
 
 METHODS = ("qtg", "interpolation", "inertialization")  # the model, and baselines.METHODS that qtg generate offers
@@ -47,8 +47,10 @@ MAX_FRAMES = 2 ** 24
 def nominal_fps(frame_time):
     """Frames per second of a BVH ``Frame Time``: the nearest whole rate where the
     time was evidently rounded (``0.0166667`` is 60 fps, not 59.9999), so that a long
-    clip's resampled frames do not drift off the source frames."""
-    fps = 1.0 / float(frame_time)
+    clip's resampled frames do not drift off the source frames. ``frame_time``: seconds,
+    :data:`qtg_runtime.bvh.MIN_FRAME_TIME` to :data:`~qtg_runtime.bvh.MAX_FRAME_TIME`
+    (else a ``ValueError``)."""
+    fps = 1.0 / bvh.check_frame_time(frame_time)
     whole = round(fps)
     return float(whole) if whole > 0 and abs(fps - whole) <= 1e-5 * fps else fps
 
@@ -105,15 +107,26 @@ def resampled_length(motion, fps):
 
 
 def frame_at(frame, scale, frames, lo, hi, what, where=None):
-    """The frame at the model's rate for a file frame number ``frame`` (negative counts
-    from the end), checked to lie in ``[lo, frames - 1 - hi]`` of the ``frames``
-    resampled frames; a ``ValueError`` names the range in the file's frame numbers."""
-    file_frames = int(round((frames - 1) / scale)) + 1
+    """The frame at the model's rate for a file frame number ``frame`` (a whole number;
+    negative counts from the end), checked to lie in ``[lo, frames - 1 - hi]`` of the
+    ``frames`` resampled frames; a ``ValueError`` names the range in the file's frame
+    numbers, or says that the clip is too short for the ``lo + 1 + hi`` frames needed."""
+    prefix = f"{where}: " if where else ""
+    if not validate.is_whole(frame):
+        raise ValueError(f"{prefix}{what}: expected a whole frame number (an int; negative counts from the end), "
+                         f"got {type(frame).__name__} {frame!r}")
+    frame = int(frame)
+    file_frames = int(round((frames - 1) / scale)) + 1 if frames else 0
+    if frames < lo + 1 + hi:
+        same = abs(scale - 1.0) < 1e-9
+        raise ValueError(f"{prefix}the clip is too short for {what}: it needs {lo + 1 + hi} frames"
+                         f"{'' if same else ' at the model rate'}, the clip has {frames}"
+                         f"{'' if same else f' ({file_frames} in the file)'}")
     f = frame + file_frames if frame < 0 else frame
     k = int(round(f * scale))
     if not (lo <= k <= frames - 1 - hi) or f < 0:
         first, last = int(np.ceil(lo / scale - 1e-9)), int(np.floor((frames - 1 - hi) / scale + 1e-9))
-        raise ValueError(f"{where + ': ' if where else ''}{what} frame {frame} is out of range: the clip has "
+        raise ValueError(f"{prefix}{what} frame {frame} is out of range: the clip has "
                          f"{file_frames} frames, {what} needs a frame in {first}..{last}")
     return k
 
@@ -273,12 +286,17 @@ def model_indices(motion, joint_names, what="clip", joint_map=None, parents=None
     return idx
 
 
+def check_scale(factor, what="scale"):
+    """``factor`` (units to cm) as a float: a finite number > 0, or a ``ValueError`` naming ``what``."""
+    if not (validate.is_number(factor) and 0.0 < factor < np.inf):
+        raise ValueError(f"{what}: expected a finite factor > 0, got {factor!r}")
+    return float(factor)
+
+
 def scale_motion(motion, factor):
     """``motion`` with its positions, offsets and End Sites multiplied by ``factor``
     (``motion`` itself for 1)."""
-    factor = float(factor)
-    if not np.isfinite(factor) or factor <= 0.0:
-        raise ValueError(f"scale: expected a finite factor > 0, got {factor}")
+    factor = check_scale(factor)
     if factor == 1.0:
         return motion
     return dataclasses.replace(motion, names=list(motion.names), positions=motion.positions * factor,
@@ -380,7 +398,7 @@ def generator(model, method="qtg", length=None):
     (``length``, or the model's :attr:`transition_length` for None)."""
     if method not in METHODS:
         raise ValueError(f"method: unknown {method!r}; choose from {', '.join(METHODS)}")
-    if length is not None and (isinstance(length, bool) or int(length) != length or length < 1):
+    if length is not None and not (validate.is_whole(length) and length >= 1):
         raise ValueError(f"length: expected a whole number of frames >= 1, got {length!r}")
     T = model.transition_length if length is None else int(length)
     if method == "qtg":
@@ -470,13 +488,36 @@ def position_channels(motion):
 def as_motion(clip, what):
     """``clip`` itself if it is a :class:`~qtg_runtime.bvh.Motion`, else the BVH file it names."""
     if isinstance(clip, bvh.Motion):
+        bvh.check_frame_time(clip.frame_time, f"{what} frame_time")
         return clip
-    path = os.fspath(clip)
+    if not isinstance(clip, (str, bytes, os.PathLike)):
+        raise ValueError(f"{what}: expected a bvh.Motion or the path of a .bvh / .bvh.gz file, "
+                         f"got {type(clip).__name__} {clip!r}")
+    path = files.path_of(clip, what)
     if os.path.isdir(path):
         raise ValueError(f"{what} {path}: is a directory, not a BVH file")
     if not os.path.exists(path):
         raise ValueError(f"{what} {path}: no such file")
     return bvh.load(path)
+
+
+def as_model(model):
+    """``model`` itself if it is a model (it has ``generate_transition``, ``fps``,
+    ``transition_length`` and ``joint_names``); the shipped
+    model for None; the weight file a path names (``str``, ``bytes``, ``os.PathLike``),
+    loaded; else a ``ValueError``."""
+    if model is None:
+        from . import default_model
+
+        return default_model()
+    if isinstance(model, (str, bytes, os.PathLike)):
+        from .model import load_model
+
+        return load_model(model)
+    if not all(hasattr(model, k) for k in ("generate_transition", "fps", "transition_length", "joint_names")):
+        raise ValueError(f"model: expected a qtg_runtime.Model or the path of a weight file (.npz), "
+                         f"got {type(model).__name__} {model!r}")
+    return model
 
 
 def transition_between(clip_a, frame_a, clip_b, frame_b, model=None, place="align", length=None, method="qtg",
@@ -487,7 +528,8 @@ def transition_between(clip_a, frame_a, clip_b, frame_b, model=None, place="alig
     files, any rate (resampled to the model's). frame_a: A's last past frame (the past is
     A's frames ``frame_a - 1, frame_a``); frame_b: B's first target frame (the target is
     ``frame_b, frame_b + 1``); frame numbers of the clips as they are, negative from the end.
-    model: a :class:`~qtg_runtime.model.Model` (the shipped one for None); place: 'align'
+    model: a :class:`~qtg_runtime.model.Model`, or the path of its weight file (the shipped
+    one for None); place: 'align'
     (B turned about the vertical and moved on the ground to continue A's path, see
     :func:`align_transform`) or 'keep'; length: frames to generate (None: the model's
     ``transition_length``); method: 'qtg', 'interpolation' or 'inertialization';
@@ -500,10 +542,8 @@ def transition_between(clip_a, frame_a, clip_b, frame_b, model=None, place="alig
     B's two target frames (moved by ``place``). The model joints come from the
     generator; A's other joints are held from A (past), blended from A's last past frame
     to B's first target frame (generated), and B's (target, where B has them)."""
-    if model is None:
-        from . import default_model
-
-        model = default_model()
+    model = as_model(model)
+    scale = check_scale(scale)
     if joint_map is not None:
         joint_map = check_joint_map(joint_map)
     a, b = as_motion(clip_a, "clip_a"), as_motion(clip_b, "clip_b")
@@ -514,4 +554,4 @@ def transition_between(clip_a, frame_a, clip_b, frame_b, model=None, place="alig
     a_idx = model_indices(a, model.joint_names, "clip_a", joint_map, model.parents, model.offsets)
     b_idx = model_indices(b, model.joint_names, "clip_b", joint_map, model.parents, model.offsets)
     result = transition(model, a, ka, b, kb, place, method, length, a_idx, b_idx)
-    return scale_motion(result["motion"], 1.0 / float(scale))
+    return scale_motion(result["motion"], 1.0 / scale)

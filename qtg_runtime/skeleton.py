@@ -12,6 +12,29 @@ UP = np.array([0.0, 1.0, 0.0])
 FORWARD = np.array([0.0, 0.0, 1.0])
 
 
+def check_parents(parents, where=None):
+    """``parents`` ``(J,)`` as an int array, checked to be one tree stored parents first:
+    ``-1`` for joint 0 (the root) and ``0 <= parents[j] < j`` for every other joint. A
+    ``ValueError`` (prefixed ``where: ``) naming the first joint that breaks it (a cycle,
+    a second root or a parent listed after its child all do), so that no walk up the
+    tree loops."""
+    what = f"{where}: parents" if where else "parents"
+    p = np.asarray(parents)
+    if p.ndim != 1 or (p.size and p.dtype.kind not in "iu"):
+        raise ValueError(f"{what}: expected (J,) integer parent indices, got shape {p.shape} of {p.dtype}")
+    p = p.astype(np.int64, copy=False)
+    ok = (p >= 0) & (p < np.arange(len(p)))
+    if len(p):
+        ok[0] = p[0] == -1
+    if not ok.all():
+        j = int(np.flatnonzero(~ok)[0])
+        raise ValueError(f"{where + ': ' if where else ''}parents do not form a tree stored parents first "
+                         f"(-1 for joint 0, the root; 0 <= parents[j] < j for every other joint j): "
+                         f"joint {j} has parent {int(p[j])}"
+                         + (f" (parents {p.tolist()})" if len(p) <= 40 else ""))
+    return p
+
+
 def forward_kinematics(local_rot, local_pos, parents):
     """Global rotations and positions of every joint.
 
@@ -22,13 +45,10 @@ def forward_kinematics(local_rot, local_pos, parents):
     Returns ``(global_rot (..., J, 4), global_pos (..., J, 3))``.
     """
     local_rot = np.asarray(local_rot)
-    parents = np.asarray(parents)
+    parents = check_parents(parents)
     J = len(parents)
     if local_rot.ndim < 2 or local_rot.shape[-2:] != (J, 4):
         raise ValueError(f"local_rot: expected shape (..., {J}, 4) for {J} parents, got {local_rot.shape}")
-    if J and (parents[0] != -1 or np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, J))):
-        raise ValueError(f"parents: the root (index 0) must have parent -1 and every other joint "
-                         f"a parent before it, got {parents.tolist()}")
     try:
         local_pos = np.broadcast_to(local_pos, local_rot.shape[:-1] + (3,))
     except ValueError:
@@ -90,10 +110,13 @@ def remove_heading(root_rot, forward=FORWARD):
 
 def ancestors(parents, j):
     """The ancestors of joint ``j``, nearest first: its parent, its parent's parent, ...,
-    the root (an empty list for the root). parents ``(J,)``."""
+    the root (an empty list for the root). parents ``(J,)``, parents first
+    (:func:`check_parents`; a cycle is a ``ValueError``, never an endless walk)."""
     chain = []
     p = int(parents[j])
     while p >= 0:
+        if len(chain) >= len(parents):
+            check_parents(parents)  # raises: a walk longer than the joints is a cycle
         chain.append(p)
         p = int(parents[p])
     return chain
@@ -106,6 +129,7 @@ def connected(parents, joints):
     joints = sorted({int(j) for j in joints})
     if not joints:
         return []
+    parents = check_parents(parents)
     chains = [[j] + ancestors(parents, j) for j in joints]
     shared = set(chains[0]).intersection(*chains[1:])
     top = max(shared)  # parents come before children: the deepest shared ancestor

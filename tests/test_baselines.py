@@ -2,6 +2,7 @@
 
 import math
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -325,7 +326,7 @@ def unnamed(message):
 
 J_MODEL = 21
 shapes = st.sampled_from(["ok", "frames", "joints", "lead", "ndim"])
-values = st.sampled_from(["ok", "nan", "inf", "zero", "huge"])
+values = st.sampled_from(["ok", "nan", "inf", "zero", "huge", "far"])
 
 
 @given(data=st.data(), shape=shapes, value=values, batch=st.sampled_from([(), (1,), (3,), (2, 2)]))
@@ -353,7 +354,7 @@ def test_baselines_accept_and_refuse_exactly_what_the_model_does(data, shape, va
         if value == "zero" and k % 2 and arrays[k].ndim >= 2 and arrays[k].shape[-1] == 4:
             flat[i - i % 4:i - i % 4 + 4] = 0.0
         else:
-            flat[i] = {"nan": np.nan, "inf": -np.inf, "zero": 0.0, "huge": 1e6}[value]
+            flat[i] = {"nan": np.nan, "inf": -np.inf, "zero": 0.0, "huge": 1e6, "far": -1e300}[value]
         arrays[k] = flat.reshape(arrays[k].shape)
     expected = unnamed(model_error(arrays))
     for name, fn in ALL.items():
@@ -401,3 +402,80 @@ def test_arbitrary_arrays_give_a_value_error_or_a_finite_result(arrays):
             assert str(e).split(":")[0] in validate.NAMES, str(e)
             continue
         assert np.isfinite(root).all() and np.isfinite(rot).all()
+
+
+# -- findings 7, 28 and 15: any scale, the model's distances, clear errors --------------------
+
+
+@pytest.mark.parametrize("name", sorted(ALL))
+def test_quaternions_of_any_scale(name):
+    """Finding 7: quaternions scaled by 1e200 gave [0, 0, 0, 0] (or the identity), with only
+    a RuntimeWarning."""
+    c, s = np.cos(0.3), np.sin(0.3)
+    q = np.zeros((2, 1, 4))
+    q[..., 0], q[..., 2] = c, s
+    r = np.zeros((2, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, rot = ALL[name](r, q * 1e200, r + 10.0, q * 1e300, length=1)
+    np.testing.assert_allclose(rot[0, 0], [c, 0.0, s, 0.0], atol=1e-12)
+    context, _ = split(*fixed_motion())
+    want = ALL[name](*context)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = ALL[name](context[0], context[1] * 1e250, context[2], context[3] * 1e-5)
+    np.testing.assert_allclose(got[0], want[0], atol=1e-9)
+    np.testing.assert_allclose(got[1], want[1], atol=1e-9)
+
+
+def model_context(J=J_MODEL):
+    q = np.zeros((2, J, 4))
+    q[..., 0] = 1.0
+    root = np.array([[0.0, 90.0, 0.0], [0.0, 90.0, 2.0]])
+    return [root, q, root + [0.0, 0.0, 60.0], q]
+
+
+@pytest.mark.parametrize("index, shift, accepted", [
+    (2, (0.0, 0.0, 1e307), False),
+    (0, (1e7, 0.0, 0.0), False),
+    (2, (7.1e5, 0.0, 7.1e5), False),  # each component within 1e6 cm, the distance not
+    (2, (0.0, 1e6, 0.0), False),  # heights count (from the ground point)
+    (2, (6.9e5, 0.0, 6.9e5), True),
+    (0, (0.0, 0.0, -9.9e5), True),
+], ids=["1e307", "past 1e7", "diagonal", "height", "diagonal within", "within"])
+def test_roots_too_far_apart_are_refused_as_by_the_model(index, shift, accepted):
+    """Finding 28: roots 1e307 cm apart worked in the baselines, which the model refuses."""
+    context = model_context()
+    if index == 0:
+        context[0] = context[0] + [[0.0, 0.0, 0.0], shift]  # the second past frame
+    else:
+        context[2] = context[2] + shift
+    expected = model_error(context)
+    assert (expected is None) == accepted, expected
+    if not accepted:
+        frame = "frame 1" if index == 0 else "frame 0"
+        assert re.match(rf"{validate.NAMES[index]}: {frame} is .* cm from the first past frame's ground point", expected)
+    for name, fn in ALL.items():
+        assert error(fn, context) == expected, name
+    batch = [np.stack([model_context()[k], c]) for k, c in enumerate(context)]
+    if not accepted:
+        assert "batch item (1,)" in model_error(batch)
+        for fn in ALL.values():
+            assert error(fn, batch) == model_error(batch)
+
+
+def test_ragged_lists_and_bad_halflives_name_the_argument():
+    """Finding 15: a ragged list gave NumPy's 'setting an array element with a sequence',
+    halflife='a' a TypeError."""
+    context = [c.tolist() for c in split(*fixed_motion())[0]]
+    context[2] = [[0.0, 1.0, 2.0], [0.0, 1.0]]
+    for fn in ALL.values():
+        with pytest.raises(ValueError, match="^target_root: not an array of numbers"):
+            fn(*context)
+    context, _ = split(*fixed_motion())
+    for halflife in ("a", None, np.nan, np.inf, -1.0, True, [6.0]):
+        with pytest.raises(ValueError, match=r"^halflife must be a finite, positive number of frames"):
+            baselines.inertialization(*context, method="spring", halflife=halflife)
+        with pytest.raises(ValueError, match=r"^halflife must be"):
+            baselines.spring_offset(1.0, 0.0, 1.0, 10.0, halflife)
+    assert baselines.inertialization(*context, method="spring", halflife=np.float32(3))[0].shape == (L, 3)

@@ -1,6 +1,7 @@
 """BVH reading and writing: round trips, any channel layout, and clear errors for malformed files."""
 
 import gzip
+import os
 import re
 
 import numpy as np
@@ -301,8 +302,12 @@ MALFORMED = [
     ("frame cut in the middle", SMALL[:SMALL.rindex("30 0 0")] + "3", L_F2, "values"),
     ("too few values in a frame", edit(L_F1, "1 90 0 0 5 0 20 0"), L_F1, "8 values"),
     ("too many values in a frame", edit(L_F0, "0 90 0 0 0 0 10 0 0 7"), L_F0, "10 values"),
-    ("blank line inside the motion", edit(L_F1, ""), L_F1, "0 values"),
+    ("blank line inside the motion", edit(L_F1, ""), L_F1, "blank line where frame 1"),
     ("more frames than declared", SMALL + "3 90 0 0 0 0 0 0 0\n", L_F2 + 1, "more frame"),
+    # finding 27: a blank line inserted between frames was reported as line 21, 'more frame lines'
+    ("blank line between frames", edit(L_F1, ["", SMALL.splitlines()[L_F1 - 1]]), L_F1, "blank line where frame 1"),
+    ("blank line after the frame time", edit(L_F0, ["   ", SMALL.splitlines()[L_F0 - 1]]), L_F0,
+     "blank line where frame 0"),
     ("unknown channel", edit(L_CHANNELS, "\tCHANNELS 6 Xposition Yposition Zposition Zrotation Wrotation Yrotation"),
      L_CHANNELS, "Wrotation"),
     ("channel count disagrees", edit(L_CHANNELS, "\tCHANNELS 5 Xposition Yposition Zposition Zrotation Xrotation Yrotation"),
@@ -590,3 +595,35 @@ def test_randomly_edited_files_load_or_raise_bvh_error_and_round_trip(data):
     back = bvh.loads(bvh.dumps(m, precision=9), "again.bvh")
     assert back.names == m.names and back.frames == m.frames
     np.testing.assert_allclose(back.positions, m.positions, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("frames, frame_time", [("Frames:\t3", "Frame\tTime:\t0.0333333"),
+                                               ("Frames:  3", "Frame  Time: 0.0333333"),
+                                               ("\tFrames: 3 ", "Frame Time:0.0333333")])
+def test_header_words_may_be_separated_by_any_whitespace(frames, frame_time):
+    """Finding 27: 'Frame\\tTime:' was refused with "expected 'Frame Time:'"."""
+    text = edit(L_TIME, frame_time)
+    lines = text.splitlines()
+    lines[L_FRAMES - 1] = frames
+    m = bvh.loads("\n".join(lines) + "\n")
+    want = bvh.loads(SMALL)
+    assert m.frames == 3 and m.frame_time == want.frame_time
+    np.testing.assert_array_equal(m.rotations, want.rotations)
+    with pytest.raises(bvh.BVHError, match=rf"line {L_TIME}: expected 'Frame Time:', got 'FrameTime: 0.03'"):
+        bvh.loads(edit(L_TIME, "FrameTime: 0.03"))
+
+
+def test_load_takes_str_bytes_and_path_like_paths(tmp_path):
+    """Finding 15: bvh.load(b'/path') raised a TypeError."""
+    path = tmp_path / "small.bvh"
+    path.write_text(SMALL)
+    for p in (path, str(path), os.fsencode(path)):
+        m = bvh.load(p)
+        assert m.frames == 3 and m.names == ["Hips", "Leg"]
+    bad_file = tmp_path / "bad.bvh"
+    bad_file.write_text("x\n")
+    with pytest.raises(bvh.BVHError, match=rf"^{re.escape(str(bad_file))}, line 1: expected 'HIERARCHY'"):
+        bvh.load(os.fsencode(bad_file))  # the error names the path as text
+    for bad in (5, None, [str(path)]):
+        with pytest.raises(ValueError, match=r"^bvh\.load path: expected a file path \(str, bytes or os\.PathLike\)"):
+            bvh.load(bad)

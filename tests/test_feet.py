@@ -1,6 +1,7 @@
 """Planted feet: finding the legs, foot contacts, the two-bone IK and the clean-up."""
 
 import inspect
+import threading
 
 import numpy as np
 import pytest
@@ -375,6 +376,131 @@ def test_plant_names_a_floor_of_the_wrong_shape(model, legs):
     rot = quat.identity((4, 30, model.num_joints))
     with pytest.raises(ValueError, match=r"plant floor: .*\(4, 2, 2\).*got \(3,\)"):
         feet.plant(np.zeros((4, 30, 3)), rot, model.offsets, model.parents, legs, floor=np.zeros(3))
+
+
+def _raised_within(f, seconds=10.0):
+    """The exception ``f()`` raises (None if it returns), run in a daemon thread; fails the
+    test when ``f`` has not ended after ``seconds`` (an endless loop)."""
+    box = []
+
+    def run():
+        try:
+            f()
+        except Exception as e:  # noqa: BLE001 - handed to the test
+            box.append(e)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(seconds)
+    assert not t.is_alive(), "did not return: an endless loop"
+    return box[0] if box else None
+
+
+LEGS7 = ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
+TREE7 = [-1, 0, 1, 2, 0, 4, 5]
+
+
+@pytest.mark.parametrize("parents", [[-1, 3, 1, 2, 0, 4, 5], TREE7[::-1], OUR_PARENTS[::-1]],
+                         ids=["cycle", "reversed", "ours reversed"])
+def test_parents_that_are_no_tree_are_refused_not_walked_forever(parents):
+    """Finding 6: find_feet, prepare and plant looped forever on a cycle in ``parents``."""
+    names = LEGS7 if len(parents) == 7 else OURS
+    legs7 = feet.find_feet(LEGS7, TREE7)
+    assert legs7 == feet.Feet(feet.Leg(1, 2, 3), feet.Leg(4, 5, 6))
+    J = len(parents)
+    rot = quat.identity((5, J))
+    legs = legs7 if J == 7 else feet.Feet(feet.Leg(13, 14, 15, 16), feet.Leg(17, 18, 19, 20))
+    for where, f in (("find_feet", lambda: feet.find_feet(names, parents)),
+                     ("prepare", lambda: feet.prepare(np.ones((J, 3)), parents, legs)),
+                     ("prepare", lambda: feet.plant(np.zeros((5, 3)), rot, np.ones((J, 3)), parents, legs))):
+        e = _raised_within(f)
+        assert isinstance(e, ValueError) and str(e).startswith(f"{where}: parents do not form a tree"), e
+
+
+def test_plant_of_integer_frames_gives_floats(sample_clips, model, legs):
+    """Finding 8: integer rotations came back int64, a changed joint as [0 0 0 0]."""
+    root, rot = _sliding_clip(sample_clips, model)
+    rot_int = np.round(rot * 1000).astype(np.int64)
+    root_int = np.round(root).astype(np.int32)
+    new_root, new_rot = feet.plant(root_int, rot_int, model.offsets, model.parents, legs)
+    assert new_root.dtype == new_rot.dtype == np.float64
+    np.testing.assert_array_equal(new_root, root_int)
+    want = feet.plant(root_int.astype(float), rot_int / 1000.0, model.offsets, model.parents, legs)[1]
+    assert np.abs(want - rot_int / 1000.0).max() > 1e-3  # something was planted
+    np.testing.assert_allclose(quat.normalize(new_rot), quat.normalize(want), atol=1e-12)
+    assert feet.plant(root_int, rot_int, model.offsets, model.parents, None)[1].dtype == np.float64
+    assert feet.plant(root, rot.astype(np.float16), model.offsets, model.parents, legs)[1].dtype == np.float16
+
+
+def _bad_plant_calls(model, legs):
+    """(what the message starts with, plant's arguments spoilt)."""
+    T, J = 30, model.num_joints
+    rot = quat.identity((T, J))
+    root = np.zeros((T, 3)) + [0.0, 90.0, 0.0]
+    ctx = (root[:2], rot[:2], root[-2:], rot[:2])
+
+    def spoilt(a, index, value):
+        a = np.array(a, dtype=np.float64)
+        a[index] = value
+        return a
+
+    def with_ctx(k, value):
+        c = list(ctx)
+        c[k] = value
+        return dict(context=tuple(c))
+
+    yield "plant rot: NaN or inf at index (3, 5, 0)", dict(rot=spoilt(rot, (3, 5, 0), np.nan))
+    yield "plant root: NaN or inf at index (2, 1)", dict(root=spoilt(root, (2, 1), np.inf))
+    yield "plant context past_root: NaN or inf at index (1, 0)", with_ctx(0, spoilt(ctx[0], (1, 0), np.nan))
+    yield "plant context target_rot: NaN or inf at index (0, 2, 3)", with_ctx(3, spoilt(ctx[3], (0, 2, 3), -np.inf))
+    for floor in (np.nan, np.inf, [[0.0, 0.0], [0.0, np.nan]]):
+        yield "plant floor: NaN or inf", dict(floor=floor)
+    for floor in (-1e300, 1e300, 2e6):
+        yield "plant floor: ", dict(floor=floor)
+    yield "plant floor: expected real numbers", dict(floor="x")
+    yield "plant floor: not an array of numbers", dict(floor=[[0.0, 1.0], [2.0]])
+    for name in ("height_cm", "speed_cm"):
+        for value in (np.nan, np.inf, -1.0, "a", None if name == "height_cm" else [3.0], True):
+            yield f"plant {name}: expected a finite number of cm >= 0", {name: value}
+    for blend in (-1, 1.5, 10 ** 9, True, "3", None):
+        yield "plant blend must be a whole number of frames from 0 to 10000", dict(blend=blend)
+    for dtype in (complex, object, str):
+        yield "plant rot: expected real numbers, got dtype", dict(rot=rot.astype(dtype))
+        yield "plant context past_rot: expected real numbers, got dtype", with_ctx(1, ctx[1].astype(dtype))
+    yield "plant rot: not an array of numbers", dict(rot=[[[1.0, 0.0, 0.0, 0.0]] * J, [[1.0, 0.0, 0.0]] * J])
+    yield "plant context: expected (past_root, past_rot, target_root, target_rot)", dict(context=ctx[:3])
+    for legs_ in ("left", 3, (legs.left,), (legs.left, "right"), (legs.left, (13, 14.0, 15))):
+        yield "feet: expected the legs from find_feet", dict(feet=legs_)
+
+
+def test_plant_refuses_bad_values_naming_the_argument(model, legs):
+    """Findings 9 and 15: NaN in, NaN out; NaN, inf or absurd floors, thresholds and blends
+    planted nothing (or every frame); complex, object or str arrays, a string threshold or
+    feet='left' raised from deep inside NumPy. Each is a ValueError naming the argument."""
+    T, J = 30, model.num_joints
+    base = dict(root=np.zeros((T, 3)) + [0.0, 90.0, 0.0], rot=quat.identity((T, J)), feet=legs)
+    for start, spoilt in _bad_plant_calls(model, legs):
+        args = dict(base, **spoilt)
+        with pytest.raises(ValueError) as e:
+            feet.plant(args.pop("root"), args.pop("rot"), model.offsets, model.parents, args.pop("feet"), **args)
+        assert str(e.value).startswith(start), (spoilt, str(e.value))
+    # The bounds themselves are fine.
+    ok = feet.plant(base["root"], base["rot"], model.offsets, model.parents, legs, height_cm=0, speed_cm=0.0,
+                    blend=np.int64(0), floor=[[0.0, 0.0], [0.0, 0.0]])
+    assert np.isfinite(ok[1]).all()
+    assert feet.plant(base["root"], base["rot"], model.offsets, model.parents, legs, blend=10_000)[1].shape == (T, J, 4)
+
+
+def test_prepare_checks_its_arguments(model, legs):
+    with pytest.raises(ValueError, match="prepare offsets: NaN or inf at index"):
+        feet.prepare(np.full((model.num_joints, 3), np.nan), model.parents, legs)
+    with pytest.raises(ValueError, match="prepare offsets: expected real numbers"):
+        feet.prepare(np.full((model.num_joints, 3), "a"), model.parents, legs)
+    with pytest.raises(ValueError, match="feet: expected the legs from find_feet"):
+        feet.prepare(model.offsets, model.parents, "left")
+    # Plain tuples of indices are legs too.
+    assert feet.prepare(model.offsets, model.parents, tuple(map(tuple, legs))).key == \
+        feet.prepare(model.offsets, model.parents, legs).key
 
 
 def test_contact_speed_by_length():

@@ -12,7 +12,9 @@ Expected values come from the source clips by forward kinematics and from
 :mod:`qtg_runtime.baselines` called by hand, not from the code under test.
 """
 
+import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
@@ -434,3 +436,91 @@ def test_align_signs_picks_the_sign_nearest_the_reference():
     ref = np.array([-1.0, 0.0, 0.0, 0.0])
     out = quat.align_signs(q, ref)
     assert np.array_equal(out, np.stack([-q[0], q[1]]))  # the first flipped, the second kept
+
+
+# ----------------------------------------------------------------------------- bad arguments
+
+
+@pytest.mark.parametrize("frame", ["3", None, np.nan, np.inf, 1.5, 2.0, True, np.bool_(True), [40]])
+def test_transition_between_refuses_frames_that_are_no_whole_numbers(frame):
+    """Findings 11 and 15: frame_a='3' or None raised TypeError, nan and inf ValueError and
+    OverflowError from int(), 1.5 and True were rounded silently."""
+    a = cmu_clip()
+    m = StandIn(a)
+    with pytest.raises(ValueError, match=r"^clip_a: frame_a: expected a whole frame number"):
+        rig.transition_between(a, frame, a, 300, model=m, method="interpolation", scale=100)
+    with pytest.raises(ValueError, match=r"^clip_b: frame_b: expected a whole frame number"):
+        rig.transition_between(a, 100, a, frame, model=m, method="interpolation", scale=100)
+    assert rig.transition_between(a, np.int64(100), a, np.int32(-20), model=m, method="interpolation",
+                                  scale=100).frames == 2 + 10 + 2
+
+
+@pytest.mark.parametrize("frame_time", [0, 0.0, -0.03, 1e-9, 1e6, np.nan, np.inf, "0.03", None, True])
+def test_transition_between_refuses_a_motion_of_a_bad_frame_time(frame_time):
+    """Finding 11: frame_time=0 raised ZeroDivisionError, -0.03 said 'the clip has 2 frames'
+    (it has 480), 1e-9 asked for a frame in 33333334..0."""
+    a = cmu_clip()
+    bad = dataclasses.replace(a, frame_time=frame_time)
+    m = StandIn(a)
+    with pytest.raises(ValueError, match=r"^clip_a frame_time: expected seconds per frame from 0\.0001 to 10"):
+        rig.transition_between(bad, 100, a, 300, model=m, method="interpolation", scale=100)
+    with pytest.raises(ValueError, match=r"^clip_b frame_time: expected seconds per frame"):
+        rig.transition_between(a, 100, bad, 300, model=m, method="interpolation", scale=100)
+    with pytest.raises(ValueError, match=r"^frame_time: expected seconds per frame"):
+        rig.nominal_fps(frame_time)
+
+
+@pytest.mark.parametrize("frames", [0, 1])
+def test_transition_between_says_a_clip_is_too_short(frames):
+    """Finding 22: a 0- or 1-frame clip was told to pick a frame in 1..-1, 1..0 or 0..-1."""
+    a = cmu_clip(fps=30.0)
+    short = dataclasses.replace(a, positions=a.positions[:frames], rotations=a.rotations[:frames])
+    m = StandIn(a)
+    for args, where in (((short, 0, a, 30), "clip_a"), ((a, 30, short, 0), "clip_b")):
+        with pytest.raises(ValueError, match=rf"^{where}: the clip is too short for frame_(a|b): it needs 2 frames, "
+                                             rf"the clip has {frames}$"):
+            rig.transition_between(*args, model=m, method="interpolation", scale=100)
+
+
+def test_frame_at_says_the_clip_is_too_short_for_the_window(model, sample_dir, tmp_path, capsys):
+    """Finding 22: `qtg generate --clip S --at 40 --length 10000` said 'needs a frame in
+    1..-9773'."""
+    frames = bvh.load(sample_dir / TURN).frames
+    assert qtg("--clip", sample_dir / TURN, "--at", 40, "--length", 10_000, "--out", tmp_path / "o.bvh") == 2
+    err = capsys.readouterr().err
+    assert f"the clip is too short for --at: it needs 10004 frames, the clip has {frames}" in err, err
+    assert "needs a frame in" not in err
+    with pytest.raises(ValueError, match=r"^f\.bvh: the clip is too short for --at: it needs 13 frames at the model "
+                                         r"rate, the clip has 10 \(37 in the file\)$"):
+        rig.frame_at(4, 0.25, 10, 1, 11, "--at", "f.bvh")
+    assert rig.frame_at(-12, 1.0, 13, 1, 11, "--at") == 1 and rig.frame_at(1, 1.0, 13, 1, 11, "--at") == 1
+
+
+def test_transition_between_checks_its_other_arguments(model):
+    """Finding 15: scale='abc', None or [1], length=[5], clip_a=5 or None, model='x.npz' raised
+    TypeError or AttributeError from deep inside."""
+    a = cmu_clip()
+    m = StandIn(a)
+    for scale in ("abc", None, [1], True, 0.0, -100.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match=r"^scale: expected a finite factor > 0, got "):
+            rig.transition_between(a, 100, a, 300, model=m, method="interpolation", scale=scale)
+    for length in ([5], "5", 5.0, 0, True):
+        with pytest.raises(ValueError, match=r"^length: expected a whole number of frames >= 1"):
+            rig.transition_between(a, 100, a, 300, model=m, method="interpolation", scale=100, length=length)
+    for clip in (5, None, [a]):
+        with pytest.raises(ValueError, match=r"^clip_a: expected a bvh\.Motion or the path of a \.bvh / \.bvh\.gz file"):
+            rig.transition_between(clip, 100, a, 300, model=m, scale=100)
+        with pytest.raises(ValueError, match=r"^clip_b: expected a bvh\.Motion"):
+            rig.transition_between(a, 100, clip, 300, model=m, scale=100)
+    for bad in (5, "nothing.npz"):
+        with pytest.raises((ValueError, FileNotFoundError), match=r"^model: expected a qtg_runtime\.Model|no such model file"):
+            rig.transition_between(a, 100, a, 300, model=bad, scale=100)
+
+
+def test_transition_between_takes_the_path_of_a_weight_file(model, ours):
+    """Finding 15: model='x.npz' raised AttributeError ('str' object has no attribute 'fps');
+    a weight file's path (str, bytes, os.PathLike) is loaded."""
+    want = rig.transition_between(ours, 20, ours, 80, model=model)
+    for path in (model.path, os.fsencode(model.path)):
+        got = rig.transition_between(ours, 20, ours, 80, model=path)
+        np.testing.assert_allclose(got.rotations, want.rotations, atol=1e-6)

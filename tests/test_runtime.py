@@ -9,9 +9,13 @@ reads the engines' differences the same way).
 """
 
 import json
+import math
+import os
+import pathlib
 import subprocess
 import sys
 import threading
+import warnings
 
 import numpy as np
 import pytest
@@ -438,6 +442,41 @@ def test_generate_rejects_bad_input(model):
         model.generate_transition(pr.astype(object), q, tr, q)
 
 
+def test_generate_refuses_far_roots_with_no_warning_first(model):
+    """Finding 24: past_root * 1e300 printed 'RuntimeWarning: overflow encountered in cast'
+    before the ValueError."""
+    q = np.zeros((2, 21, 4))
+    q[..., 0] = 1.0
+    pr, tr = np.array([[1.0, 90.0, 0.0], [2.0, 90.0, 1.0]]), np.array([[3.0, 90.0, 50.0], [4.0, 90.0, 52.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=r"^past_root: frame 0 is 9e\+301 cm from the first past frame's ground point"):
+            model.generate_transition(pr * 1e300, q, tr, q)
+        with pytest.raises(ValueError, match=r"^target_root: frame 1 is 1\.7e\+308 cm"):
+            model.generate_transition(pr, q, tr * [1.0, 1.0, 1.0] + [[0, 0, 0], [0, 0, 1.7e308]], q)
+        opposite = np.array([[1.7e308, 90.0, 0.0], [-1.7e308, 90.0, 0.0]])  # 3.4e308 apart: beyond float64
+        with pytest.raises(ValueError, match=r"^past_root: frame 1, batch item \(1,\) is .* cm"):
+            model.generate_transition(np.stack([pr, opposite]), np.stack([q, q]), np.stack([tr, tr]), np.stack([q, q]))
+
+
+def test_generate_names_a_ragged_list_and_refuses_a_path_for_a_model(model):
+    """Finding 15: a ragged list gave NumPy's 'setting an array element with a sequence'
+    naming no argument; model='x.npz' an AttributeError."""
+    q = np.zeros((2, 21, 4))
+    q[..., 0] = 1.0
+    ragged = [q[0].tolist(), q[1, :20].tolist()]
+    for k, name in ((1, "past_rot"), (3, "target_rot")):
+        args = [np.zeros((2, 3)), q, np.ones((2, 3)), q]
+        args[k] = ragged
+        with pytest.raises(ValueError, match=rf"^{name}: not an array of numbers"):
+            model.generate_transition(*args)
+        with pytest.raises(ValueError, match=rf"^{name}: not an array of numbers"):
+            qtg_runtime.generate_transition(*args, model=model)
+    for bad in ("x.npz", model.path, pathlib.Path(model.path), 5):
+        with pytest.raises(ValueError, match=r"^model: expected a qtg_runtime\.Model .*load_model"):
+            qtg_runtime.generate_transition(np.zeros((2, 3)), q, np.ones((2, 3)), q, model=bad)
+
+
 def test_generate_normalises_non_unit_quaternions(model, sample):
     _, root, rot = sample
     pr, qp, tr, qt = world_context(root, rot, slice(0, 2))
@@ -480,6 +519,18 @@ def test_weight_file_round_trip(tmp_path, model):
     ("names", "skeleton names: expected 21 strings"),
     ("std", "normalisation['root_std'] must be positive"),
     ("norm", "disagree with meta['normalisation']"),
+    ("fps_inf", "bad metadata: fps inf, expected a number from 1 to 1000"),
+    ("fps_tiny", "bad metadata: fps 1e-300"),
+    ("fps_bool", "bad metadata: fps True"),
+    ("fps_string", "bad metadata: fps '30'"),
+    ("duplicate_names", "bad metadata: skeleton names: ['Hips'] more than once"),
+    ("empty_name", "bad metadata: skeleton names: expected 21 strings, not empty"),
+    ("time_scale", "bad metadata: model_config['time_scale'] = 1000000000000000000000000000000"),
+    ("time_scale_bool", "bad metadata: model_config['time_scale'] = True"),
+    ("gate_int", "bad metadata: model_config['gate'] = 1"),
+    ("size_bool", "bad metadata: model_config['latent'] = True"),
+    ("version_float", "weight file format version 2.0;"),
+    ("version_bool", "weight file format version True;"),
     ("nometa", "no 'meta' entry"),
     ("garbage", "not a QTG weight file (.npz)"),
     ("pickle", "not a QTG weight file (.npz)"),
@@ -517,6 +568,20 @@ def test_weight_file_errors(tmp_path, model, case, message):
         meta["normalisation"]["root_std"][1] = 0.0
     elif case == "norm":
         meta["normalisation"]["root_mean"][0] += 1.0
+    elif case.startswith("fps_"):
+        meta["fps"] = {"fps_inf": math.inf, "fps_tiny": 1e-300, "fps_bool": True, "fps_string": "30"}[case]
+    elif case == "duplicate_names":
+        meta["skeleton"]["names"] = ["Hips"] * len(meta["skeleton"]["names"])
+    elif case == "empty_name":
+        meta["skeleton"]["names"][4] = ""
+    elif case.startswith("time_scale"):
+        meta["model_config"]["time_scale"] = 10 ** 30 if case == "time_scale" else True
+    elif case == "gate_int":
+        meta["model_config"]["gate"] = 1
+    elif case == "size_bool":
+        meta["model_config"]["latent"] = True
+    elif case.startswith("version_"):
+        meta["format_version"] = 2.0 if case == "version_float" else True
     if case == "nometa":
         np.savez(path, **arrays)
     elif case == "garbage":
@@ -528,6 +593,17 @@ def test_weight_file_errors(tmp_path, model, case, message):
     with pytest.raises(ValueError) as e:
         rm.load_model(path)
     assert str(path) in str(e.value) and message in str(e.value), str(e.value)
+
+
+def test_weight_file_paths_of_every_kind(tmp_path, model):
+    """Finding 15: load_model(b'/path') raised AttributeError ('bytes' object has no attribute
+    'seek'); anything else that is no path, a ValueError naming it."""
+    for path in (model.path, os.fsencode(model.path), pathlib.Path(model.path)):
+        loaded = rm.load_model(path)
+        assert loaded.sha256 == model.sha256 and loaded.path == model.path
+    for bad in (5, 3.5, ["a.npz"]):
+        with pytest.raises(ValueError, match=r"^model path: expected a file path \(str, bytes or os\.PathLike\)"):
+            rm.load_model(bad)
 
 
 def test_missing_weight_file(tmp_path):

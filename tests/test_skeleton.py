@@ -1,5 +1,7 @@
 """Forward kinematics on hand-built poses, heading extraction and removal."""
 
+import threading
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -132,6 +134,50 @@ def test_ancestors_and_connected_subtree():
     # 4 and 6 meet at the root: 5 links 6, 1 and 3 link 4.
     assert skeleton.connected(parents, [6, 4]) == [0, 1, 3, 4, 5, 6]
     assert skeleton.connected(parents, [4]) == [4] and skeleton.connected(parents, []) == []
+
+
+def raised_within(f, seconds=10.0):
+    """The exception ``f()`` raises (None if it returns), run in a thread; fails the test
+    when ``f`` has not ended after ``seconds`` (an endless loop: it keeps spinning in
+    its daemon thread, the test goes on)."""
+    box = []
+
+    def run():
+        try:
+            f()
+        except Exception as e:  # noqa: BLE001 - handed to the test
+            box.append(e)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(seconds)
+    assert not t.is_alive(), f"{f} did not return within {seconds} s: an endless loop"
+    return box[0] if box else None
+
+
+CYCLE = [-1, 3, 1, 2, 0, 4, 5]  # 1 -> 3 -> 2 -> 1
+TREE = [-1, 0, 1, 2, 0, 4, 5]
+
+
+@pytest.mark.parametrize("parents, joint", [
+    (CYCLE, 1), (TREE[::-1], 0), ([-1, 0, -1], 2), ([0, 0], 0), ([-1, 1], 1), ([-1, 5], 1),
+], ids=["cycle", "reversed", "second root", "no root", "own parent", "outside"])
+def test_check_parents_refuses_what_is_no_tree_stored_parents_first(parents, joint):
+    """Finding 6: a cycle made every walk up the tree (feet.find_feet, feet.plant) loop forever."""
+    with pytest.raises(ValueError, match=rf"^where: parents do not form a tree .* joint {joint} has parent "):
+        skeleton.check_parents(parents, "where")
+    with pytest.raises(ValueError, match="parents do not form a tree"):
+        skeleton.forward_kinematics(quat.identity((len(parents),)), np.zeros((len(parents), 3)), parents)
+    with pytest.raises(ValueError, match=r"^parents: expected \(J,\) integer parent indices"):
+        skeleton.check_parents(np.array(parents, float))
+    assert skeleton.check_parents(TREE).tolist() == TREE and skeleton.check_parents([]).tolist() == []
+
+
+def test_ancestors_and_connected_refuse_a_cycle():
+    for f in (lambda: skeleton.ancestors(np.array(CYCLE), 2), lambda: skeleton.connected(CYCLE, [2, 6])):
+        e = raised_within(f)
+        assert isinstance(e, ValueError) and "parents do not form a tree" in str(e), e
+    assert skeleton.connected(TREE, [3, 6]) == list(range(7))
 
 
 def test_heading_is_continuous_through_vertical():
