@@ -36,6 +36,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import os
 import platform
 import sys
@@ -55,6 +56,7 @@ JSON_VERSION = 2   # 2: rows carry the transition length ("length")
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEFAULT_CACHE = os.path.join(REPO, "cache", "bandai.npz")
 ENGINE_KINDS = ("numpy", "onnxruntime", "torch", "baselines")
+MAX_BATCH = 65536  # largest --batch: its inputs and every engine's buffers stay well within memory
 
 
 # --- inputs --------------------------------------------------------------------
@@ -388,19 +390,22 @@ def format_table(rows):
 
 # --- the command -----------------------------------------------------------------
 
-def parse_positive_ints(text, option, example):
-    """``"1,64, 256"`` -> ``[1, 64, 256]``; a ValueError naming ``option`` otherwise."""
+def parse_positive_ints(text, option, example, most=None):
+    """``"1,64, 256"`` -> ``[1, 64, 256]``; a ValueError naming ``option`` otherwise, or
+    when a value is above ``most``."""
     try:
         values = [int(x) for x in str(text).split(",") if x.strip()]
     except ValueError:
         values = []
     if not values or min(values) < 1:
         raise ValueError(f"{option}: expected comma-separated positive integers like {example}, got {text!r}")
+    if most is not None and max(values) > most:
+        raise ValueError(f"{option}: {max(values)} is more than {most}, the largest allowed")
     return values
 
 
 def parse_batches(text):
-    return parse_positive_ints(text, "--batch", "1,64,256")
+    return parse_positive_ints(text, "--batch", "1,64,256", MAX_BATCH)
 
 
 def parse_lengths(text):
@@ -423,7 +428,7 @@ def add_bench_arguments(p):
                    help=f"time the engines in this many interleaved passes, taking turns (default {timing.PASSES}); "
                         "each row's median is over all its passes")
     p.add_argument("--engines", help="comma-separated subset: numpy,onnxruntime,torch,baselines (default all)")
-    p.add_argument("--json", help="also write the rows and the machine description to this JSON file")
+    p.add_argument("--json", help="also write the rows and the machine description to this JSON file (never an input)")
 
 
 def _wanted_engines(text):
@@ -435,16 +440,24 @@ def _wanted_engines(text):
 
 
 def run_bench(a):
+    from .paths import check_outputs
+
     batches = parse_batches(a.batch)
     if a.rounds < 1:
         raise ValueError(f"--rounds must be at least 1, got {a.rounds}")
     if a.passes < 1:
         raise ValueError(f"--passes must be at least 1, got {a.passes}")
+    if not (math.isfinite(a.max_time) and a.max_time >= 0):
+        raise ValueError(f"--max-time must be a number of seconds >= 0, got {a.max_time:g}")
     passes = min(a.passes, a.rounds)  # at least one call per pass
     wanted = _wanted_engines(a.engines)
     if a.model and not os.path.exists(a.model):
         raise ValueError(f"--model: no file {a.model}")
     npz = a.model or runtime_model.default_path()
+    if a.json:  # an existing file is replaced (a new timing run), an input never
+        onnx = a.onnx or os.path.splitext(npz)[0] + ".onnx"
+        data = DEFAULT_CACHE if a.data is None else None if a.data == "sample" else a.data
+        check_outputs([("--json", a.json)], [("--model", npz), ("--onnx", onnx), ("--data", data)], force=True)
     model = qtg_runtime.load_model(npz)
     T = model.transition_length
     lengths = parse_lengths(a.lengths) if a.lengths else [T]

@@ -2,15 +2,14 @@
 trained QTG on held-out kinds of motion; see :mod:`qtg_export.calibration`. The top level
 imports only the standard library (torch is imported when the command runs)."""
 
-import os
-
 
 def add_calibrate_arguments(p):
     from .cli import non_negative_float, positive_int
 
     p.add_argument("checkpoint", help="a trained QTG checkpoint (.pt)")
     p.add_argument("--data", required=True, help="the dataset cache it was trained on (with held-out kinds)")
-    p.add_argument("--out", required=True, help="the calibrated checkpoint to write (.pt)")
+    p.add_argument("--out", required=True, help="the calibrated checkpoint to write (.pt; never the checkpoint or --data)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out (never an input)")
     p.add_argument("--hard", action="store_true", help="the hard novelty gate (99th percentile), for comparison")
     p.add_argument("--steps", type=positive_int, default=300, help="optimiser steps (default 300)")
     p.add_argument("--max-windows", dest="max_windows", type=positive_int, default=400, help="windows per split and length (default 400)")
@@ -26,8 +25,9 @@ def add_calibrate_arguments(p):
 
 
 def run_calibrate(a):
-    if os.path.abspath(a.out) == os.path.abspath(a.checkpoint):
-        raise ValueError(f"--out {a.out}: is the input checkpoint; write the calibrated one beside it")
+    from .paths import check_outputs
+
+    check_outputs([("--out", a.out)], [("the checkpoint", a.checkpoint), ("--data", a.data)], a.force)
     from .calibration import calibrate
 
     cal = calibrate(a.checkpoint, a.data, a.out, hard=a.hard, steps=a.steps, max_windows=a.max_windows,

@@ -10,6 +10,7 @@ import os
 import re
 import shutil
 import tempfile
+import warnings
 import zipfile
 import zlib
 
@@ -86,7 +87,9 @@ def load(path, kind=None):
         if bad:
             raise ValueError(f"{path}: not a readable QTG checkpoint (damaged: entry {bad!r} fails its CRC check)")
         try:
-            with torch.serialization.safe_globals(_safe_globals()):
+            with torch.serialization.safe_globals(_safe_globals()), warnings.catch_warnings():
+                # torch's notice on a plain pickle of another protocol (not torch.save's): noise before the one-line error
+                warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
                 ckpt = torch.load(copy, map_location="cpu", weights_only=True)
         except Exception as e:  # a damaged file fails in many ways (OSError, RuntimeError, UnpicklingError, ...)
             raise ValueError(f"{path}: not a readable QTG checkpoint ({_load_error(e, copy)})") from None

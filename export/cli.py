@@ -108,8 +108,10 @@ class Parser(argparse.ArgumentParser):
 
 
 def cmd_prepare(a):
-    from . import dataset
+    from . import dataset, paths
 
+    paths.check_outputs([("--out", a.out)], [("--data", d) for d in a.data], a.force)
+    paths.check_suffix(a.out, (".npz",), "--out")
     config = dataset.Config(transition=a.transition, kind_pattern=a.kind_pattern,
                             holdout_kinds=tuple(k for k in a.holdout_kinds.split(",") if k), scale=units_scale(a))
     if a.joints:
@@ -243,7 +245,8 @@ def build_parser():
     s.add_argument("--data", required=True, action="append",
                    help="folder of .bvh/.bvh.gz files, a .tar.xz archive of them, or a folder of archives; "
                         "repeat for several sources")
-    s.add_argument("--out", required=True, help="output .npz cache")
+    s.add_argument("--out", required=True, help="output .npz cache (never one of --data, nor in a --data folder)")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --out (never an input)")
     s.add_argument("--transition", type=positive_int, default=30, help="default transition length T in frames (default 30)")
     s.add_argument("--holdout-kinds", default=",".join(dataset_defaults.DEFAULT_HOLDOUT_KINDS),
                    help="comma-separated motion kinds held out from training (default %(default)s; '' for none)")

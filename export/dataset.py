@@ -26,12 +26,14 @@ import dataclasses
 import gzip
 import hashlib
 import json
+import lzma
 import os
 import re
 import tarfile
 import tempfile
 import time
 import zipfile
+import zlib
 
 import numpy as np
 from numpy.lib import format as npy_format
@@ -59,6 +61,8 @@ DEFAULT_HOLDOUT_KINDS = ("walk-turn-right", "wave-right-hand")
 # The kind is the second '_'-separated part of a file name (dataset-2_walk-turn-left_active_001.bvh).
 KIND_PATTERN = r"^[^_]+_([^_]+)_"
 SPLITS = ("train", "val", "test", "holdout")
+# What to do when a clip lacks a model joint, as `qtg prepare` says it.
+JOINTS_HINT = "choose the model joints with --joints"
 
 
 @dataclasses.dataclass
@@ -173,9 +177,6 @@ def iter_sources(source):
     :class:`~qtg_runtime.bvh.Motion`. A damaged archive is a ``ValueError`` naming it; a
     member that is not gzip or not UTF-8 text a :class:`~qtg_runtime.bvh.BVHError`
     naming ``archive:member``."""
-    import lzma
-    import zlib
-
     source = os.fspath(source)
     is_clip = lambda name: name.lower().endswith((".bvh", ".bvh.gz"))  # noqa: E731
     if os.path.isdir(source):
@@ -186,7 +187,7 @@ def iter_sources(source):
             yield os.path.basename(path), (lambda p=path: bvh.load(p))
     elif not os.path.exists(source):
         raise FileNotFoundError(f"{source}: no such file or folder")
-    elif tarfile.is_tarfile(source) or re.search(r"\.(tar(\.(xz|gz|bz2))?|tgz)$", source.lower()):
+    elif _is_archive(source):
         try:  # (a damaged archive is no tar file to is_tarfile: opening it says what is wrong)
             with tarfile.open(source) as tar:
                 members = sorted((m for m in tar.getmembers() if m.isfile() and is_clip(m.name)), key=lambda m: m.name)
@@ -214,6 +215,18 @@ def iter_sources(source):
         raise ValueError(f"{source}: not a folder, a .tar archive or a .bvh file")
 
 
+def _is_archive(path):
+    """Whether the file ``path`` is a tar archive, by its name or its contents. A damaged or
+    truncated file that is no archive by name is none (``tarfile.is_tarfile`` itself fails
+    on a cut gzip stream: ``EOFError``), and is read as what its name says."""
+    if re.search(r"\.(tar(\.(xz|gz|bz2))?|tgz)$", path.lower()):
+        return True
+    try:
+        return tarfile.is_tarfile(path)
+    except (tarfile.TarError, lzma.LZMAError, EOFError, zlib.error, OSError):
+        return False
+
+
 def _same_topology(motion, name, skel):
     """``(indices of the model joints, their offsets (J, 3))`` in clip ``name``, checking
     that its model joints and parents are the first clip's (one cache, one topology;
@@ -234,9 +247,13 @@ def _same_topology(motion, name, skel):
     return idx, o
 
 
-def prepare(sources, out, config=None, progress=True, license=None, attribution=None):
+def prepare(sources, out, config=None, progress=True, license=None, attribution=None, joints_hint=JOINTS_HINT):
     """Build the dataset cache from ``sources`` (one path or a list) and write it
     atomically to ``out``.
+
+    ``joints_hint``: what the error says to do when the first clip lacks a model joint
+    (by default, ``qtg prepare``'s --joints; a command that takes the joints from a
+    model says what its clips must be instead).
 
     ``license`` / ``attribution``: the data's, carried into the cache and every model
     trained on it; by default the text of a ``LICENSE`` / ``ATTRIBUTION`` file beside the
@@ -274,7 +291,7 @@ def prepare(sources, out, config=None, progress=True, license=None, attribution=
             try:
                 _, parents, _ = model_skeleton(motion, joints)
             except (KeyError, ValueError) as e:
-                raise ValueError(f"{name}: {e.args[0] if e.args else e} (choose the model joints with --joints)") from None
+                raise ValueError(f"{name}: {e.args[0] if e.args else e} ({joints_hint})") from None
             skel = (joints, parents, name)
         idx, offsets = _same_topology(motion, name, skel)
         pos, rot = clip_arrays(motion, idx)

@@ -12,7 +12,9 @@ generated and scored; the one drawn is the window of median QTG error (typical:
 neither the best nor the worst), chosen by that rule each run. Writes to ``--out``:
 ``<name>.bvh`` (and ``<name>.truth.bvh``), ``<name>.png`` strips, one ``.gif``,
 and ``report.md``: the error against the ground truth next to interpolation's and
-inertialization's, and the milliseconds per transition, measured here.
+inertialization's, and the milliseconds per transition, measured here. Every
+transition is made before the first file is written, so a bad ``--model`` or a
+``--length`` longer than a clip leaves nothing behind.
 
 Top level: numpy, the standard library, ``qtg_runtime`` and modules of ``qtg_export``
 that import no more (matplotlib and threadpoolctl are imported inside functions).
@@ -24,11 +26,10 @@ import time
 
 import numpy as np
 
-import qtg_runtime
 from qtg_runtime import bvh, form
 from qtg_runtime.files import atomic_write_bytes
 
-from . import exporter, generate, methods, report, timing
+from . import exporter, generate, methods, paths, plot, report, timing
 
 # name, what it shows, (clip A, last past frame), (clip B, first target frame) or None for
 # a transition inside clip A (ground truth) at the window of median QTG error.
@@ -146,77 +147,90 @@ def add_demo_arguments(p):
 
 
 def run_demo(a):
+    """``qtg demo``: every transition made and checked (the model loads, every clip is long
+    enough) before anything is written; a new --out folder is left behind only with files in it."""
     t_start = time.perf_counter()
     out = a.out
-    files = outputs(out, a.gif)
-    if not a.force:
-        for what, path in files:
-            if os.path.exists(path):
-                raise ValueError(f"{path} exists (from an earlier demo?); pass --force to overwrite the demo's files, "
-                                 f"or choose another --out")
+    paths.check_out_folder(out)
+    paths.check_outputs([("--out", path) for _, path in outputs(out, a.gif)], [("--model", a.model)], a.force)
     folder = exporter.SAMPLE_DIR
-    plan = []
-    for name, what, (a_name, a_frame), b in TRANSITIONS:
-        a_path = sample_path(a_name, folder)
-        b_path, b_frame = (sample_path(b[0], folder), b[1]) if b else (None, None)
-        plan.append((name, what, a_path, a_frame, b_path, b_frame))
-
-    model = qtg_runtime.load_model(a.model)
+    model = generate.load_model(a.model)
     T = model.transition_length if a.length is None else form.check_length(a.length, "--length")
-    os.makedirs(out, exist_ok=True)
-    from . import plot
+    plot.pyplot()  # matplotlib and pillow are there
 
-    print(f"qtg demo: {len(plan)} transitions of {T} frames between the sample clips in {_rel(folder)}")
-    results = []
-    for name, what, a_path, a_frame, b_path, b_frame in plan:
-        within = b_path is None
-        clip = None
-        if within:
-            errors, last_past = clip_errors(model, a_path, T)
-            if not len(last_past):
-                raise ValueError(f"{_rel(a_path)}: too short for one window of {generate.PAST} + {T} + {generate.TARGET} "
-                                 f"frames; choose a shorter --length")
-            k = int(np.argsort(errors["qtg"], kind="stable")[(len(last_past) - 1) // 2])
-            scale = generate.load_clip(a_path, model.fps)[1]
-            a_frame = int(round(last_past[k] / scale))
-            clip = dict(errors=errors, windows=len(last_past), chosen=int(last_past[k]))
-        r = generate.from_files(model, a_path, a_frame, b_path, b_frame, "align", "qtg", within,
-                                baselines=("interpolation", "inertialization"), length=T)
-        path = os.path.join(out, name + ".bvh")
-        bvh.save(path, r["motion"])
-        written = [path]
-        if within:
-            bvh.save(os.path.join(out, name + ".truth.bvh"), r["truth"])
-            written.append(os.path.join(out, name + ".truth.bvh"))
-        rows, parents = generate.picture_rows(r)
-        title = f"{what}: " + generate._title(a_path, r["a_frame"], b_path, r["b_frame"], within)
-        plot.strip(os.path.join(out, name + ".png"), rows, parents, generate.phases(T), title=title)
-        written.append(os.path.join(out, name + ".png"))
-        if a.gif and name == GIF:
-            plot.animate(os.path.join(out, name + ".gif"), rows, parents, generate.phases(T), fps=model.fps, title=title)
-            written.append(os.path.join(out, name + ".gif"))
-        errors = r["errors"]
-        print(f"  {name:17s} {what}")
-        if within:
-            e = clip["errors"]
-            print(f"  {'':17s} mean joint error over its {clip['windows']} windows: QTG {e['qtg'].mean():.2f} cm, "
-                  f"interpolation {e['interpolation'].mean():.2f} cm, inertialization {e['inertialization'].mean():.2f} cm")
-            print(f"  {'':17s} drawn: the median-error window, frames {r['a_frame'] - 1}-{r['b_frame'] + 1}: QTG "
-                  f"{errors['qtg']:.2f} cm, interpolation {errors['interpolation']:.2f} cm, inertialization "
-                  f"{errors['inertialization']:.2f} cm")
-        print(f"  {'':17s} " + "  ".join(_rel(p) for p in written))
-        results.append(dict(name=name, what=what, a_path=a_path, b_path=b_path, a_file_frame=a_frame,
-                            b_file_frame=b_frame, result=r, files=written, clip=clip))
-
+    print(f"qtg demo: {len(TRANSITIONS)} transitions of {T} frames between the sample clips in {_rel(folder)}")
+    results = [make_transition(model, T, folder, *entry) for entry in TRANSITIONS]
     speed = timings(model, results[0]["result"], length=T)
-    print(f"  speed, with {THREADS_NOTE}:")
-    for name, one, n1, many, n2 in speed:
-        print(f"  {'':17s} {name:16s} {one:6.3f} ms per transition one at a time, {many:6.3f} ms each in a batch of 64")
-    report_path = os.path.join(out, "report.md")
-    atomic_write_bytes(report_path, render_report(model, folder, results, speed, time.perf_counter() - t_start, T).encode())
+    with paths.new_folder(out):
+        for x in results:
+            x["files"] = write_transition(out, x, model.fps, T, a.gif)
+            print_transition(x)
+        print(f"  speed, with {THREADS_NOTE}:")
+        for name, one, n1, many, n2 in speed:
+            print(f"  {'':17s} {name:16s} {one:6.3f} ms per transition one at a time, {many:6.3f} ms each in a batch of 64")
+        report_path = os.path.join(out, "report.md")
+        text = render_report(model, folder, results, speed, time.perf_counter() - t_start, T)
+        atomic_write_bytes(report_path, text.encode())
     print(f"report: {_rel(report_path)}")
     print(f"done in {time.perf_counter() - t_start:.1f} s; open {_rel(os.path.join(out, results[0]['name'] + '.png'))} to see a transition")
     return 0
+
+
+def make_transition(model, T, folder, name, what, a_spec, b_spec):
+    """One transition of :data:`TRANSITIONS` (``a_spec`` ``(clip, last past frame)``,
+    ``b_spec`` ``(clip, first target frame)`` or None: inside clip A, at the window of
+    median QTG error), generated and scored, nothing written. A ValueError names a clip
+    too short for a window of ``2 + T + 2`` frames."""
+    a_path, a_frame = sample_path(a_spec[0], folder), a_spec[1]
+    b_path, b_frame = (sample_path(b_spec[0], folder), b_spec[1]) if b_spec else (None, None)
+    within = b_path is None
+    clip = None
+    if within:
+        errors, last_past = clip_errors(model, a_path, T)
+        if not len(last_past):
+            raise ValueError(f"{_rel(a_path)}: too short for one window of {generate.PAST} + {T} + {generate.TARGET} "
+                             f"frames; choose a shorter --length")
+        k = int(np.argsort(errors["qtg"], kind="stable")[(len(last_past) - 1) // 2])
+        scale = generate.load_clip(a_path, model.fps)[1]
+        a_frame = int(round(last_past[k] / scale))
+        clip = dict(errors=errors, windows=len(last_past), chosen=int(last_past[k]))
+    r = generate.from_files(model, a_path, a_frame, b_path, b_frame, "align", "qtg", within,
+                            baselines=("interpolation", "inertialization"), length=T)
+    rows, parents = generate.picture_rows(r)
+    title = f"{what}: " + generate._title(a_path, r["a_frame"], b_path, r["b_frame"], within)
+    return dict(name=name, what=what, a_path=a_path, b_path=b_path, a_file_frame=a_frame, b_file_frame=b_frame,
+                result=r, clip=clip, rows=rows, parents=parents, title=title)
+
+
+def write_transition(out, x, fps, T, gif):
+    """Write the files of transition ``x`` (:func:`make_transition`) into ``out``: its
+    BVH (and ground truth), its PNG strip, and the GIF of :data:`GIF`; returns their paths."""
+    r, name = x["result"], x["name"]
+    written = [os.path.join(out, name + ".bvh")]
+    bvh.save(written[-1], r["motion"])
+    if r["truth"] is not None:
+        written.append(os.path.join(out, name + ".truth.bvh"))
+        bvh.save(written[-1], r["truth"])
+    written.append(os.path.join(out, name + ".png"))
+    plot.strip(written[-1], x["rows"], x["parents"], generate.phases(T), title=x["title"])
+    if gif and name == GIF:
+        written.append(os.path.join(out, name + ".gif"))
+        plot.animate(written[-1], x["rows"], x["parents"], generate.phases(T), fps=fps, title=x["title"])
+    return written
+
+
+def print_transition(x):
+    """The lines of transition ``x`` on stdout: what it shows, its errors, its files."""
+    r, errors = x["result"], x["result"]["errors"]
+    print(f"  {x['name']:17s} {x['what']}")
+    if x["clip"]:
+        e = x["clip"]["errors"]
+        print(f"  {'':17s} mean joint error over its {x['clip']['windows']} windows: QTG {e['qtg'].mean():.2f} cm, "
+              f"interpolation {e['interpolation'].mean():.2f} cm, inertialization {e['inertialization'].mean():.2f} cm")
+        print(f"  {'':17s} drawn: the median-error window, frames {r['a_frame'] - 1}-{r['b_frame'] + 1}: QTG "
+              f"{errors['qtg']:.2f} cm, interpolation {errors['interpolation']:.2f} cm, inertialization "
+              f"{errors['inertialization']:.2f} cm")
+    print(f"  {'':17s} " + "  ".join(_rel(p) for p in x["files"]))
 
 
 def render_report(model, folder, results, speed, seconds, length=None):

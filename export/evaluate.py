@@ -211,7 +211,8 @@ def load_data(paths, joints=None, progress=True, scale=None):
     config = dataset.Config(joints=list(joints) if joints else None, scale=1.0 if scale is None else float(scale))
     with tempfile.TemporaryDirectory(prefix="qtg-evaluate-") as tmp:
         out = os.path.join(tmp, "data.npz")
-        dataset.prepare(paths, out, config, progress=progress)
+        dataset.prepare(paths, out, config, progress=progress,
+                        joints_hint="the clips must have the joints of the model (--model)")
         return dataset.load(out), "bvh"
 
 
@@ -753,10 +754,11 @@ def command_line(a, split, lengths):
 
 
 def run_evaluate(a):
-    from . import report
+    from . import paths, report
     from .cli import units_scale
 
     t0 = time.perf_counter()
+    paths.check_out_folder(a.out)
     if a.stride < 1:
         raise ValueError(f"--stride must be at least 1, not {a.stride}")
     wanted = parse_methods(a.methods)

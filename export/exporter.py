@@ -218,8 +218,11 @@ def _need(module, extra):
 
 
 def _outputs(a):
-    """``[(kind, length, path)]`` of every file ``qtg export`` is asked to write, checked:
-    none may be an input or another output."""
+    """``[(kind, length, path)]`` of every file ``qtg export`` is asked to write, checked
+    (:func:`qtg_export.paths.check_outputs`): none may be an input (the checkpoint,
+    ``--data``) or another output; an existing file is replaced."""
+    from . import paths
+
     outputs = []
     if a.npz:
         outputs.append(("npz", None, a.npz))
@@ -231,14 +234,8 @@ def _outputs(a):
                 raise ValueError(f"--onnx-lengths: {x!r} is not a whole number of frames")
             n = form.check_length(int(x), "--onnx-lengths")
             outputs.append(("onnx", n, length_path(a.onnx, n)))
-    seen = {os.path.realpath(a.checkpoint): "the checkpoint"}
-    for _, _, path in outputs:
-        real = os.path.realpath(path)
-        if real in seen:
-            raise ValueError(f"{path}: is also {seen[real]}; every output needs a file of its own")
-        if os.path.isdir(path):
-            raise ValueError(f"{path}: is a folder, expected a file name")
-        seen[real] = f"an output ({path})"
+    named = [("--npz" if kind == "npz" else "--onnx" if n is None else "--onnx-lengths", path) for kind, n, path in outputs]
+    paths.check_outputs(named, [("the checkpoint", a.checkpoint), ("--data", a.data)], force=True)
     return outputs
 
 
@@ -319,7 +316,8 @@ def sample_windows(n=64, seed=0, data=None, joints=None):
     else:
         with tempfile.TemporaryDirectory() as tmp:
             out = os.path.join(tmp, "sample.npz")
-            dataset.prepare(data or SAMPLE_DIR, out, dataset.Config(joints=joints), progress=False)
+            dataset.prepare(data or SAMPLE_DIR, out, dataset.Config(joints=joints), progress=False,
+                            joints_hint="--data must hold clips of the model's skeleton")
             ds = dataset.load(out)
     if joints is not None and list(ds.joint_names) != list(joints):
         raise ValueError(f"{data}: its joints {ds.joint_names[:3]}... are not the model's {list(joints)[:3]}...")
@@ -399,11 +397,7 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
     engines = {"numpy": lambda p, t: model.run(p, t, return_confidence=True)}
     skipped = {}
     try:
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        sess = ort.InferenceSession(os.fspath(onnx_path), opts, providers=["CPUExecutionProvider"])
+        sess = onnx_session(onnx_path, model, npz)
         engines["onnxruntime"] = lambda p, t: tuple(sess.run(None, {"past": p, "target": t}))
     except ImportError:
         skipped["onnxruntime"] = "onnxruntime is not installed"
@@ -464,6 +458,33 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
         skipped["comparison"] = "only one engine available: nothing to compare"
     ok = len(engines) >= 2 and all(dp <= POSE_TOL and dg <= POS_TOL_CM for _, _, dp, _, dg in rows)
     return dict(rows=rows, engines=list(engines), skipped=skipped, ok=ok, npz=os.fspath(npz), onnx=os.fspath(onnx_path))
+
+
+def onnx_session(path, model, npz):
+    """An onnxruntime session (one thread) of the graph ``path``, checked to be of the
+    runtime ``model`` (the weight file ``npz``): its pose size and its length. A file
+    that is no ONNX graph, or a graph of another size or length, is a ValueError naming
+    it; ``ImportError`` without onnxruntime."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    try:
+        sess = ort.InferenceSession(os.fspath(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime's own types (InvalidProtobuf, Fail, ...), none of them exported
+        reason = str(e).rpartition("failed:")[2].strip() or type(e).__name__  # ("Load model from X failed:" cut)
+        raise ValueError(f"{path}: not a readable ONNX graph ({reason})") from None
+    inputs, outputs = [x.name for x in sess.get_inputs()], sess.get_outputs()
+    if inputs != ["past", "target"] or not outputs or outputs[0].name != "transition" or len(outputs[0].shape) != 3:
+        raise ValueError(f"{path}: not a QTG graph (inputs {inputs}, outputs {[x.name for x in outputs]}; expected "
+                         "inputs past, target and the output transition (B, N, D), as `qtg export` writes them)")
+    _, frames, size = outputs[0].shape
+    if size != model.pose_size:
+        raise ValueError(f"{path}: a graph of pose size {size}, the model {npz} has {model.pose_size}: not an exported pair")
+    if frames != model.transition_length:
+        raise ValueError(f"{path}: a graph of {frames} frames, the model {npz} makes {model.transition_length}: "
+                         f"give the graph of the model's own length (NAME.onnx, not NAME-{frames}.onnx)")
+    return sess
 
 
 def _sample_fits(model):

@@ -47,9 +47,9 @@ Placement (``--place``):
   ``p = A[last] + (T + 1) * (v_A + R v_B) / 2``.
 - ``keep``: both clips stay where they are in their files.
 
-This module's top level imports only numpy, the standard library and
-``qtg_runtime``, so
-``qtg generate`` starts without torch; matplotlib is imported only for pictures.
+This module's top level imports only numpy, the standard library, ``qtg_runtime``
+and :mod:`qtg_export.paths` (the checks of inputs and outputs, standard library only),
+so ``qtg generate`` starts without torch; matplotlib is imported only for pictures.
 """
 
 import gzip
@@ -61,6 +61,8 @@ from qtg_runtime import bvh, rig, skeleton
 from qtg_runtime.rig import (METHODS, UNITS, align_transform, blend_source, place, place_motion,  # noqa: F401
                              resample_motion, write_back)
 from qtg_runtime.space import PAST, TARGET
+
+from .paths import check_input, check_outputs, check_suffix, write_output
 
 model_arrays = rig.clip_arrays  # the model's view of a clip: root (F, 3), rotations (F, J, 4)
 generator = rig.generator
@@ -77,14 +79,6 @@ def parse_spec(spec, default_frame, what):
     if sep and path and not os.path.exists(spec):
         raise ValueError(f"{what} {spec!r}: FRAME must be an integer, got {frame!r} (use PATH:FRAME, e.g. walk.bvh:60)")
     return spec, default_frame
-
-
-def check_input(path, what):
-    """A ``ValueError`` naming ``what`` unless ``path`` is a file."""
-    if os.path.isdir(path):
-        raise ValueError(f"{what} {path}: is a directory, not a file")
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{what} {path}: no such file")
 
 
 def load_clip(path, fps, scale=1.0):
@@ -158,66 +152,6 @@ def truth_path(out):
         if out.lower().endswith(ext):
             return out[: -len(ext)] + ".truth" + out[-len(ext):]
     return out + ".truth.bvh"
-
-
-def _folder_problem(path):
-    """Why the folder of ``path`` cannot be made, or None: the nearest existing ancestor
-    must be a folder (``afile/x.png`` with ``afile`` a file cannot be written)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(folder):
-        parent = os.path.dirname(folder)
-        if parent == folder:
-            return None
-        folder = parent
-    if not os.path.isdir(folder):
-        return f"{folder} is a file, not a folder"
-    if not os.access(folder, os.W_OK):
-        return f"the folder {folder} is not writable"
-    return None
-
-
-def check_outputs(outputs, inputs, force):
-    """Before anything is written: refuse to write over an input file (ever), an
-    existing file (unless ``force``), a folder, one path twice, or under a file."""
-    real_inputs = {os.path.realpath(p) for p in inputs if p}
-    seen = set()
-    for what, path in outputs:
-        real = os.path.realpath(path)
-        if real in real_inputs:
-            raise ValueError(f"{what} {path} is an input file; it is never overwritten, choose another output name")
-        if real in seen:
-            raise ValueError(f"{what} {path} is named twice among the outputs")
-        seen.add(real)
-        if os.path.isdir(path):
-            raise ValueError(f"{what} {path} is a folder")
-        if os.path.exists(path) and not force:
-            raise ValueError(f"{what} {path} exists; pass --force to overwrite it")
-        problem = _folder_problem(path)
-        if problem:
-            raise ValueError(f"{what} {path}: cannot be written: {problem}")
-
-
-def _check_suffix(path, suffixes, what):
-    if path is not None and not path.lower().endswith(suffixes):
-        raise ValueError(f"{what} {path}: expected a name ending in {' or '.join(suffixes)}")
-
-
-def _makedirs(path, what="output"):
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"{what} {path}: cannot make its folder {folder} ({e.strerror or e})") from None
-
-
-def write_output(path, what, write):
-    """Run ``write()`` (which writes ``path`` atomically); an ``OSError`` becomes a
-    ``ValueError`` naming ``what`` and ``path`` (never the temporary file)."""
-    _makedirs(path, what)
-    try:
-        write()
-    except OSError as e:
-        raise ValueError(f"{what} {path}: cannot write it ({e.strerror or type(e).__name__})") from None
 
 
 def save_bvh(path, motion, what="--out"):
@@ -371,9 +305,9 @@ def _check_arguments(a):
         raise ValueError(f"--length must be at least 1 frame, got {a.length}")
     if a.scale is not None and not (np.isfinite(a.scale) and a.scale > 0):
         raise ValueError(f"--scale must be a finite factor > 0, got {a.scale}")
-    _check_suffix(a.out, (".bvh", ".bvh.gz"), "--out")
-    _check_suffix(a.png, (".png",), "--png")
-    _check_suffix(a.gif, (".gif",), "--gif")
+    check_suffix(a.out, (".bvh", ".bvh.gz"), "--out")
+    check_suffix(a.png, (".png",), "--png")
+    check_suffix(a.gif, (".gif",), "--gif")
 
 
 def confidence_note(model, context, length):
@@ -406,7 +340,8 @@ def run_generate(a):
     check_input(b_path, "--clip" if within else "--to")
     outputs = [("--out", a.out)] + ([("ground truth", truth_path(a.out))] if within else [])
     outputs += [(k, v) for k, v in (("--png", a.png), ("--gif", a.gif)) if v]
-    check_outputs(outputs, [a_path, b_path, a.model, a.joint_map], a.force)
+    inputs = [("--clip", a_path)] if within else [("--from", a_path), ("--to", b_path)]
+    check_outputs(outputs, inputs + [("--model", a.model), ("--joint-map", a.joint_map)], a.force)
     joint_map = rig.load_joint_map(a.joint_map) if a.joint_map else None
 
     model = load_model(a.model)

@@ -34,6 +34,10 @@ from qtg_runtime import model as runtime_model
 from qtg_runtime.space import PAST, TARGET
 
 DEFAULT_POSE_SIZE = 3 + 4 * 21  # 21 model joints
+# Largest sizes counted: the count builds the model, whose GRU alone holds 3 G (3 L + 1 + G)
+# weights (50 MB at these bounds); the shipped model is 48 / 192 / 48 wide, 21 joints.
+MAX_WIDTH = 1024  # --latent, --hidden, --gru
+MAX_JOINTS = 256  # --pose-size up to 3 + 4 x 256
 
 
 def module_macs(module, inp):
@@ -142,11 +146,23 @@ def qtg_config(pose_size=None, latent=None, hidden=None, gru=None, path=runtime_
         cfg, source = shipped_config(path), os.path.relpath(path)
     for k, v in dict(pose_size=pose_size, latent=latent, hidden=hidden, gru=gru).items():
         if v is not None:
-            if int(v) < 1:
-                raise ValueError(f"--{k.replace('_', '-')} must be a positive integer, got {v}")
-            cfg[k] = int(v)
+            cfg[k] = check_size(k, v)
             source = "command line"
     return cfg, source
+
+
+def check_size(name, value):
+    """``value`` as an int, or a ValueError naming the option ``--name``: a width from 1 to
+    :data:`MAX_WIDTH`, a pose size ``3 + 4 J`` (J from 1 to :data:`MAX_JOINTS`)."""
+    option = f"--{name.replace('_', '-')}"
+    value = int(value)
+    if name != "pose_size":
+        if not 1 <= value <= MAX_WIDTH:
+            raise ValueError(f"{option} must be a whole number from 1 to {MAX_WIDTH}, got {value}")
+    elif not (7 <= value <= 3 + 4 * MAX_JOINTS and (value - 3) % 4 == 0):
+        raise ValueError(f"{option} must be 3 + 4 x joints (the root position and one quaternion per joint: 7, 11, "
+                         f"..., up to {3 + 4 * MAX_JOINTS} for {MAX_JOINTS} joints), got {value}")
+    return value
 
 
 def count(pose_size=None, latent=None, hidden=None, gru=None, path=runtime_model.default_path()):

@@ -9,7 +9,9 @@ with the meaning of ``--from`` / ``--to`` (A's last past frame, default its last
 B's first target frame, default 0). Relative clip paths are relative to LIST's folder,
 relative OUT names to FOLDER; without OUT the name is ``A-FRAME_to_B-FRAME.bvh``.
 
-Every clip is loaded once. The transitions are made in three steps: each pair's
+Nothing is written before every pair is checked: its clips load, its frames lie in them,
+and its context passes the check the model makes (:func:`check_pairs`); an error names
+LIST and the line. Every clip is loaded once. The transitions are made in three steps: each pair's
 context is taken by :func:`qtg_runtime.rig.transition` up to the model call, the model
 runs once per ``--batch`` of contexts (``Model.generate_transition`` on ``(P, 2, ...)``
 arrays), and :func:`qtg_runtime.rig.transition` puts each result on its clip's skeleton:
@@ -17,14 +19,28 @@ the files are the ones ``qtg generate --from A:F --to B:F`` writes. ``--jobs N``
 the list over N processes.
 """
 
+import contextlib
 import os
 import re
+from typing import NamedTuple
 
 import numpy as np
 
-from qtg_runtime import rig
+from qtg_runtime import rig, validate
 
-from . import generate
+from . import generate, paths
+
+
+class Pair(NamedTuple):
+    """One transition of the list: its line, A and A's last past frame, B and B's first
+    target frame (file frame numbers), and the output path."""
+
+    line: int
+    a: str
+    fa: int
+    b: str
+    fb: int
+    out: str
 
 
 class _Captured(Exception):
@@ -59,26 +75,46 @@ class _Replay(_Recorder):
         return self._result
 
 
+@contextlib.contextmanager
+def at_line(path, number):
+    """Errors raised inside name the pairs list and the line: ``LIST:N: ...``."""
+    try:
+        yield
+    except (ValueError, FileNotFoundError) as e:  # a clip's BVHError is a ValueError
+        raise ValueError(f"{path}:{number}: {e}") from None
+
+
+def read_text(path):
+    """The text of the pairs list; a ``ValueError`` names the file and the line of a byte
+    that is not UTF-8."""
+    paths.check_input(path, "--pairs")
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise ValueError(f"--pairs {path}:{line}: not UTF-8 text (byte {data[e.start]:#04x})") from None
+
+
 def read_list(path):
     """``[(line number, A path, A frame, B path, B frame, out or None)]`` of a pairs list."""
-    generate.check_input(path, "--pairs")
     folder = os.path.dirname(os.path.abspath(path))
     here = lambda p: p if os.path.isabs(p) else os.path.join(folder, p)  # noqa: E731
     rows = []
-    with open(path, encoding="utf-8") as f:
-        for number, line in enumerate(f, 1):
-            fields = [x for x in re.split(r"[\s,]+", line.split("#", 1)[0].strip()) if x]
-            if not fields:
-                continue
-            if len(fields) not in (2, 3):
-                raise ValueError(f"{path}:{number}: expected 'A.bvh:FRAME B.bvh:FRAME [OUT.bvh]', got {line.strip()!r}")
-            where = f"{path}:{number}:"
-            a, fa = generate.parse_spec(fields[0], -1, where)
-            b, fb = generate.parse_spec(fields[1], 0, where)
-            out = fields[2] if len(fields) == 3 else None
-            if out is not None:
-                generate._check_suffix(out, (".bvh", ".bvh.gz"), where)
-            rows.append((number, here(a), fa, here(b), fb, out))
+    for number, line in enumerate(read_text(path).splitlines(), 1):
+        fields = [x for x in re.split(r"[\s,]+", line.split("#", 1)[0].strip()) if x]
+        if not fields:
+            continue
+        if len(fields) not in (2, 3):
+            raise ValueError(f"{path}:{number}: expected 'A.bvh:FRAME B.bvh:FRAME [OUT.bvh]', got {line.strip()!r}")
+        where = f"{path}:{number}:"
+        a, fa = generate.parse_spec(fields[0], -1, where)
+        b, fb = generate.parse_spec(fields[1], 0, where)
+        out = fields[2] if len(fields) == 3 else None
+        if out is not None:
+            paths.check_suffix(out, (".bvh", ".bvh.gz"), where)
+        rows.append((number, here(a), fa, here(b), fb, out))
     if not rows:
         raise ValueError(f"--pairs {path}: no pairs (lines 'A.bvh:FRAME B.bvh:FRAME [OUT.bvh]')")
     return rows
@@ -90,11 +126,11 @@ def default_name(a, fa, b, fb):
 
 
 def plan(rows, folder):
-    """``[(A, FA, B, FB, out path)]``: each row with its output path under ``folder``."""
+    """``[Pair]``: each row with its output path under ``folder``."""
     out = []
-    for _, a, fa, b, fb, name in rows:
+    for line, a, fa, b, fb, name in rows:
         name = name or default_name(a, fa, b, fb)
-        out.append((a, fa, b, fb, name if os.path.isabs(name) else os.path.join(folder, name)))
+        out.append(Pair(line, a, fa, b, fb, name if os.path.isabs(name) else os.path.join(folder, name)))
     return out
 
 
@@ -111,44 +147,50 @@ class Clips:
             self.cache[path] = motion, frame_scale, idx
         return self.cache[path]
 
+    def pair(self, job):
+        """``(A, A's last past frame, B, B's first target frame, A's model joints, B's)`` of
+        ``job`` (frames at the model's rate; a ValueError names a clip and the range)."""
+        A, a_scale, a_idx = self.get(job.a)
+        B, b_scale, b_idx = self.get(job.b)
+        ka = generate.frame_number(job.fa, a_scale, A.frames, generate.PAST - 1, 0, job.a, "A")
+        kb = generate.frame_number(job.fb, b_scale, B.frames, 0, generate.TARGET - 1, job.b, "B")
+        return A, ka, B, kb, a_idx, b_idx
+
 
 def transitions(model, jobs, place="align", method="qtg", length=None, scale=1.0, joint_map=None, batch=256,
                 progress=None):
-    """Make and write the transitions ``jobs`` ``[(A, FA, B, FB, out)]``; returns the count.
+    """Make and write the transitions ``jobs`` ``[Pair]``; returns the count.
     ``progress(n)`` is called as each batch is written."""
     clips = Clips(model, scale, joint_map)
-    done = 0
     for start in range(0, len(jobs), batch):
         chunk = jobs[start:start + batch]
-        items, contexts = [], []
-        for a_path, fa, b_path, fb, out in chunk:
-            A, a_scale, a_idx = clips.get(a_path)
-            B, b_scale, b_idx = clips.get(b_path)
-            ka = generate.frame_number(fa, a_scale, A.frames, generate.PAST - 1, 0, a_path, "A")
-            kb = generate.frame_number(fb, b_scale, B.frames, 0, generate.TARGET - 1, b_path, "B")
-            items.append((A, ka, B, kb, a_idx, b_idx, out))
-            contexts.append(_context(model, A, ka, B, kb, place, method, length, a_idx, b_idx))
+        items = [clips.pair(job) for job in chunk]
+        contexts = [_context(model, *item, place, length) for item in items]
         results = _generate(model, method, length, contexts)
-        for (A, ka, B, kb, a_idx, b_idx, out), result in zip(items, results):
+        for job, (A, ka, B, kb, a_idx, b_idx), result in zip(chunk, items, results):
             r = rig.transition(_Replay(model, result), A, ka, B, kb, place, "qtg", length, a_idx, b_idx)
-            generate.save_bvh(out, rig.scale_motion(r["motion"], 1.0 / scale), out)
-        done += len(chunk)
+            generate.save_bvh(job.out, rig.scale_motion(r["motion"], 1.0 / scale), job.out)
         if progress:
             progress(len(chunk))
-    return done
+    return len(jobs)
 
 
-def check_frames(clips, jobs):
-    """Load every clip of ``jobs`` and check every frame number (a ValueError names the
-    clip and the range)."""
-    for a_path, fa, b_path, fb, _ in jobs:
-        A, a_scale, _ = clips.get(a_path)
-        B, b_scale, _ = clips.get(b_path)
-        generate.frame_number(fa, a_scale, A.frames, generate.PAST - 1, 0, a_path, "A")
-        generate.frame_number(fb, b_scale, B.frames, 0, generate.TARGET - 1, b_path, "B")
+def check_pairs(model, jobs, list_path, place="align", method="qtg", length=None, scale=1.0, joint_map=None):
+    """Before anything is written: load every clip of ``jobs``, check every frame number
+    and every pair's context with the runtime's one check of a context
+    (:func:`qtg_runtime.validate.check_context`: shapes, finite values, quaternions, and
+    roots within :data:`qtg_runtime.validate.MAX_DISTANCE_CM` of the first past frame, which
+    far-apart clips under ``--place keep`` break); a ValueError names ``list_path`` and
+    the pair's line."""
+    clips = Clips(model, scale, joint_map)
+    rig.generator(model, method, length)  # the method and the length
+    for job in jobs:
+        with at_line(list_path, job.line):
+            context = _context(model, *clips.pair(job), place, length)
+            validate.check_context(*context, model.joint_names)
 
 
-def _context(model, A, ka, B, kb, place, method, length, a_idx, b_idx):
+def _context(model, A, ka, B, kb, a_idx, b_idx, place, length):
     """The ``(past_root, past_rot, target_root, target_rot)`` the runtime gives the generator."""
     try:
         rig.transition(_Recorder(model), A, ka, B, kb, place, "qtg", length, a_idx, b_idx)
@@ -182,27 +224,29 @@ def run_pairs(a):
         raise ValueError(f"--out {a.out}: with --pairs, --out is a folder, and this is a file")
     scale = a.scale if a.scale is not None else generate.UNITS[a.units or "cm"]
     jobs = plan(read_list(a.pairs), a.out)
-    inputs = {p for job in jobs for p in job[0:3:2]}
-    for p in inputs:
-        generate.check_input(p, "--pairs clip")
-    generate.check_outputs([("--pairs output", job[4]) for job in jobs], list(inputs) + [a.pairs, a.model], a.force)
+    for job in jobs:
+        with at_line(a.pairs, job.line):
+            paths.check_input(job.a, "clip A")
+            paths.check_input(job.b, "clip B")
+    inputs = [("a clip of --pairs", p) for job in jobs for p in (job.a, job.b)]
+    paths.check_outputs([("--pairs output", job.out) for job in jobs],
+                        inputs + [("--pairs", a.pairs), ("--model", a.model), ("--joint-map", a.joint_map)], a.force)
     joint_map = rig.load_joint_map(a.joint_map) if a.joint_map else None
     options = dict(place=a.place, method=a.method, length=a.length, scale=scale, joint_map=joint_map)
     model = generate.load_model(a.model)
-    check_frames(Clips(model, scale, joint_map), jobs)  # every clip and frame, before anything is written
+    check_pairs(model, jobs, a.pairs, **options)
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), desc="transitions", unit="pair", disable=getattr(a, "quiet", False))
-    if a.jobs == 1:
-        transitions(model, jobs, progress=bar.update, **options)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
+    with tqdm(total=len(jobs), desc="transitions", unit="pair", disable=getattr(a, "quiet", False)) as bar:
+        if a.jobs == 1:
+            transitions(model, jobs, progress=bar.update, **options)
+        else:
+            from concurrent.futures import ProcessPoolExecutor
 
-        size = max(1, min(64, -(-len(jobs) // a.jobs)))
-        parts = [jobs[i:i + size] for i in range(0, len(jobs), size)]
-        with ProcessPoolExecutor(a.jobs) as pool:
-            for n in pool.map(_job, [(a.model, part, options) for part in parts]):
-                bar.update(n)
-    bar.close()
+            size = max(1, min(64, -(-len(jobs) // a.jobs)))
+            parts = [jobs[i:i + size] for i in range(0, len(jobs), size)]
+            with ProcessPoolExecutor(a.jobs) as pool:
+                for n in pool.map(_job, [(a.model, part, options) for part in parts]):
+                    bar.update(n)
     print(f"wrote {len(jobs)} transitions to {a.out}")
     return 0

@@ -23,7 +23,9 @@ LABELS = {"past": "past context (A)", "generated": "generated", "target": "targe
 UP = np.array([0.0, 1.0, 0.0])
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend; a ValueError saying what to install when
+    matplotlib or pillow is missing (call it first to know before any work)."""
     try:
         import matplotlib
         import PIL  # noqa: F401  (the GIF writer, and matplotlib's PNG support)
@@ -158,7 +160,7 @@ def strip(path, rows, parents, phases, every=5, title=None, dpi=110):
     """Write a PNG strip: for each row a side view and a top view, stills every
     ``every`` generated frames (see :func:`still_frames`) and the root's path over
     all frames, coloured by phase. Written atomically. Returns ``path``."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.collections import LineCollection
 
     parents = np.asarray(parents)
@@ -212,7 +214,7 @@ def animate(path, rows, parents, phases, fps=30.0, title=None, hold=0.4, dpi=72)
     side view above top view; the first and last frames are held ``hold`` seconds
     longer. The axes are drawn once and the skeletons blitted over them, so it is
     quick. Written atomically. Returns ``path``."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.collections import LineCollection
     from matplotlib.lines import Line2D
     from PIL import Image

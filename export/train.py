@@ -82,7 +82,7 @@ from qtg_runtime.feet import find_feet, side
 from . import augment
 from . import checkpoint as ckpt_mod
 from . import dataset as dataset_mod
-from . import distributed
+from . import distributed, paths
 from .model import build, global_positions, widen_hidden
 
 CHECKPOINT_VERSION = ckpt_mod.VERSION
@@ -527,9 +527,13 @@ def _check_args(args):
     parse_range(args["lengths"], "--lengths")
 
 
-def _prepare_run(out, resume, force, given, args):
+def _prepare_run(out, resume, force, given, args, data):
     """``(args, checkpoint or None)``: the run's arguments (a resumed run's own, see
-    :func:`_resume_args`), after refusing an existing run without ``resume`` / ``force``."""
+    :func:`_resume_args`), after refusing an ``out`` that is a file or holds an input
+    (``data``, ``--init``: the run writes and, with ``force``, clears its files there), and
+    an existing run without ``resume`` / ``force``."""
+    paths.check_out_folder(out)
+    paths.check_not_inside(out, [("--data", data), ("--init", given.get("init"))])
     last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
     if resume:
         if not os.path.exists(last_path):
@@ -577,7 +581,7 @@ def train(data, out, resume=False, force=False, **overrides):
     out = os.fspath(out)
     last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
     world = distributed.from_environment()
-    args, ckpt = _prepare_run(out, resume, force, given, args)
+    args, ckpt = _prepare_run(out, resume, force, given, args, data)
     init, started = None, (ckpt or {}).get("init")
     if ckpt is None and given.get("init"):
         args, init = _init_args(given["init"], given)

@@ -139,3 +139,32 @@ def test_fit_gate_closes_a_gate_whose_correction_only_hurts_and_takes_another_lo
     # A loss that rewards error opens the gate further than its start instead.
     _, bias, _ = calibration.fit_gate(model, [cases], features, parents, steps=50, loss=lambda e, c: -e.mean())
     assert float(bias) > 4.0
+
+
+def calibrate_error(capsys, *argv):
+    """The one line ``qtg calibrate`` prints on stderr, asserting exit code 2."""
+    from qtg_export import cli
+
+    assert cli.main(["calibrate", *map(str, argv), "--quiet"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qtg calibrate: error: "), lines
+    return lines[0]
+
+
+def test_calibrate_never_writes_over_an_input_and_needs_force(tmp_path, capsys):
+    """Audit finding 3: ``--data both.npz --out both.npz`` replaced the cache (the guard
+    compared --out with the checkpoint only); an existing --out was replaced without --force.
+    Every input is refused before anything is read, --force or not."""
+    ckpt, data, out = tmp_path / "best.pt", tmp_path / "both.npz", tmp_path / "gated.pt"
+    for path in (ckpt, data, out):
+        path.write_bytes(path.name.encode())
+    line = calibrate_error(capsys, ckpt, "--data", data, "--out", data, "--force")
+    assert f"--out {data} is an input file (--data)" in line
+    line = calibrate_error(capsys, ckpt, "--data", data, "--out", ckpt, "--force")
+    assert f"--out {ckpt} is an input file (the checkpoint)" in line
+    line = calibrate_error(capsys, ckpt, "--data", data, "--out", out)
+    assert f"--out {out} exists; pass --force to overwrite it" in line
+    assert all(p.read_bytes() == p.name.encode() for p in (ckpt, data, out))
+    # With --force the guard lets it through: what fails now is the (dummy) checkpoint.
+    assert f"{ckpt}: not a readable QTG checkpoint" in calibrate_error(capsys, ckpt, "--data", data, "--out", out, "--force")
+    assert out.read_bytes() == b"gated.pt"

@@ -398,3 +398,56 @@ def test_prepare_reports_short_clips_and_empty_splits(sample_clips, tmp_path):
 def test_a_missing_cache_is_named(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"nothere\.npz: no such dataset cache"):
         dataset.load(tmp_path / "nothere.npz")
+
+
+# ------------------------------------------------------------------ what prepare reads is never written over
+
+def prepare_error(capsys, *argv):
+    """The one line ``qtg prepare`` prints on stderr, asserting exit code 2."""
+    assert cli.main(["prepare", *map(str, argv), "--quiet"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qtg prepare: error: "), lines
+    return lines[0]
+
+
+def test_prepare_refuses_an_out_that_is_or_lies_in_its_data(sample_clips, tmp_path, capsys):
+    """Audit finding 1: ``--data src.tar.xz --out src.tar.xz`` and ``--data src/ --out
+    src/clip.bvh.gz`` replaced the archive / the clip by a cache (exit 0)."""
+    archive = tmp_path / "src.tar.xz"
+    with tarfile.open(archive, "w:xz") as tar:
+        tar.add(sample_clips[0], arcname=sample_clips[0].name)
+    before = archive.read_bytes()
+    line = prepare_error(capsys, "--data", archive, "--out", archive, "--force")
+    assert f"--out {archive} is an input file (--data)" in line
+    assert archive.read_bytes() == before
+    folder = tmp_path / "src"
+    folder.mkdir()
+    clip = folder / sample_clips[1].name
+    shutil.copy(sample_clips[1], clip)
+    line = prepare_error(capsys, "--data", folder, "--out", clip, "--force")
+    assert f"--out {clip} lies in the input folder {folder} (--data)" in line
+    line = prepare_error(capsys, "--data", folder, "--out", tmp_path / "cache.bvh.gz")
+    assert f"--out {tmp_path / 'cache.bvh.gz'}: expected a name ending in .npz" in line
+    line = prepare_error(capsys, "--data", archive, "--data", folder, "--out", folder / "cache.npz")
+    assert f"--out {folder / 'cache.npz'} lies in the input folder {folder} (--data)" in line
+    assert clip.read_bytes() == sample_clips[1].read_bytes() and sorted(folder.iterdir()) == [clip]
+
+
+def test_prepare_needs_force_to_overwrite_its_out(sample_clips, tmp_path, capsys):
+    out = tmp_path / "cache.npz"
+    out.write_bytes(b"an earlier cache")
+    line = prepare_error(capsys, "--data", sample_clips[0], "--out", out)
+    assert f"--out {out} exists; pass --force to overwrite it" in line
+    assert out.read_bytes() == b"an earlier cache"
+    assert cli.main(["prepare", "--data", str(sample_clips[0]), "--out", str(out), "--force", "--quiet"]) == 0
+    assert dataset.load(out).names == [sample_clips[0].name]
+
+
+def test_a_truncated_gzip_clip_is_named_in_one_line(sample_clips, tmp_path, capsys):
+    """Audit finding 12: a short cut ``.bvh.gz`` given to --data raised EOFError from
+    ``tarfile.is_tarfile`` (exit 1, a traceback)."""
+    short = tmp_path / "short.bvh.gz"
+    short.write_bytes(gzip.compress(gzip.decompress(sample_clips[0].read_bytes())[:400])[:200])
+    line = prepare_error(capsys, "--data", short, "--out", tmp_path / "c.npz")
+    assert f"{short}:" in line and "Traceback" not in line
+    assert not (tmp_path / "c.npz").exists()

@@ -119,8 +119,25 @@ def test_every_sample_clip_alone_gives_the_shipped_models_joints(model, sample_c
         assert rig.default_joints(bvh.load(path)) == list(model.joint_names), path.name
 
 
-def test_a_length_longer_than_a_clip_is_a_clear_error(tmp_path, capsys):
-    """--length 70: the 68-frame run clip holds no window of 2 + 70 + 2 frames; one line naming it."""
-    assert cli.main(["demo", "--out", str(tmp_path / "out"), "--length", "70", "--no-gif"]) == 2
+def test_a_length_longer_than_a_clip_is_a_clear_error_and_writes_nothing(tmp_path, capsys):
+    """--length 70: the 68-frame run clip holds no window of 2 + 70 + 2 frames; one line naming it.
+    Audit finding 16: the transitions before it were written (8 files), and a bad --model
+    left an empty folder: every transition is made before the first file is written."""
+    out = tmp_path / "new" / "out"
+    assert cli.main(["demo", "--out", str(out), "--length", "70", "--no-gif"]) == 2
     err = capsys.readouterr().err
     assert "dataset-2_run_normal_001.bvh.gz: too short for one window of 2 + 70 + 2 frames" in err
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "bad.npz").write_bytes(b"not a model")
+    assert cli.main(["demo", "--out", str(out), "--model", str(tmp_path / "bad.npz"), "--no-gif"]) == 2
+    assert "bad.npz" in capsys.readouterr().err and not (tmp_path / "new").exists()
+
+
+def test_an_out_that_is_a_file_is_said_to_be_one(tmp_path, capsys):
+    """Audit finding 21: ``[Errno 17] File exists`` after the whole demo was computed."""
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    assert cli.main(["demo", "--out", str(afile), "--no-gif"]) == 2
+    assert f"--out {afile} is a file; --out must be a folder" in capsys.readouterr().err
+    assert afile.read_text() == "mine"
+

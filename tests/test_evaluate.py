@@ -3,6 +3,7 @@ kind, per source, against interpolation, the confidence), the results files and 
 schema (validated with jsonschema), determinism, and the QTG rows through the runtime API."""
 
 import csv
+import gzip
 import json
 import math
 import os
@@ -367,6 +368,21 @@ def test_user_errors(steady_folder, tmp_path, capsys):
                         + [x for d in data for x in ("--data", str(d))] + argv)
         assert code == 2
         assert message in capsys.readouterr().err
+
+
+def test_an_out_file_and_a_cut_clip_are_one_line_errors(steady_folder, sample_clips, tmp_path, capsys):
+    """Audit findings 21 and 12: an --out that is a file gave ``[Errno 17] File exists``
+    after the whole evaluation; a cut ``.bvh.gz`` as --data raised EOFError (exit 1)."""
+    afile = tmp_path / "afile"
+    afile.write_text("mine")
+    short = tmp_path / "short.bvh.gz"
+    short.write_bytes(gzip.compress(gzip.decompress(sample_clips[0].read_bytes())[:400])[:200])
+    for data, out, words in ((steady_folder, afile, f"--out {afile} is a file; --out must be a folder"),
+                             (short, tmp_path / "e", f"{short}:")):
+        assert cli.main(["evaluate", "--quiet", "--data", str(data), "--out", str(out)]) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("qtg evaluate: error: ") and words in lines[0], lines
+    assert afile.read_text() == "mine" and not (tmp_path / "e").exists()
 
 
 def test_cache_uses_its_test_split(steady_folder, tmp_path):

@@ -5,6 +5,7 @@ initialised QTG on the sample skeleton (its decoder's last layer made non-zero, 
 the correction is exercised). Needs torch and onnx; skipped with a reason without.
 """
 
+import gzip
 import os
 
 import numpy as np
@@ -219,10 +220,76 @@ def test_export_refuses_an_output_that_is_an_input_or_another_output(ds, tmp_pat
     torch.save(ckpt, path)
     before = path.read_bytes()
     assert cli.main(["export", str(path), "--npz", str(path)]) == 2
-    assert "is also the checkpoint" in capsys.readouterr().err
+    assert f"--npz {path} is an input file (the checkpoint)" in capsys.readouterr().err
     assert cli.main(["export", str(path), "--npz", str(tmp_path / "x"), "--onnx", str(tmp_path / "x")]) == 2
-    assert "every output needs a file of its own" in capsys.readouterr().err
+    assert "is named twice among the outputs" in capsys.readouterr().err
     assert path.read_bytes() == before and not (tmp_path / "x").exists()
+
+
+def test_export_never_writes_over_its_data(ds, sample_cache, tmp_path, capsys):
+    """Audit finding 2: ``qtg export CKPT --npz X --data X`` replaced the cache X (exit 0)."""
+    ckpt, _ = make_checkpoint(ds)
+    torch.save(ckpt, tmp_path / "best.pt")
+    data = tmp_path / "data.npz"
+    data.write_bytes(sample_cache.read_bytes())
+    assert cli.main(["export", str(tmp_path / "best.pt"), "--npz", str(data), "--data", str(data)]) == 2
+    assert f"--npz {data} is an input file (--data)" in one_line(capsys, "export")
+    assert data.read_bytes() == sample_cache.read_bytes()
+
+
+def one_line(capsys, command):
+    """The one line of ``qtg COMMAND``'s error on stderr."""
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"qtg {command}: error: "), lines
+    return lines[0]
+
+
+def test_a_plain_pickle_checkpoint_is_one_line_and_no_warning(tmp_path, capsys):
+    """Audit finding 24: torch's UserWarning on a pickle of another protocol came before
+    the one-line error."""
+    import pickle
+    import warnings
+
+    with open(tmp_path / "plain.pt", "wb") as f:
+        pickle.dump({"version": 1}, f, protocol=4)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert cli.main(["export", str(tmp_path / "plain.pt"), "--npz", str(tmp_path / "x.npz")]) == 2
+    assert "plain.pt: not a readable QTG checkpoint" in one_line(capsys, "export")
+    assert not [w for w in caught if "pickle protocol" in str(w.message)]
+
+
+def test_check_refuses_what_is_no_graph_of_the_model_in_one_line(exported, tmp_path, capsys):
+    """Audit findings 13 and 19: a cut or junk .onnx, or a .npz given as the graph, raised
+    onnxruntime's InvalidProtobuf; a graph of another length, a broadcasting error."""
+    _, _, _, npz, onnx_path = exported
+    cut = tmp_path / "cut.onnx"
+    cut.write_bytes(onnx_path.read_bytes()[:1000])
+    (tmp_path / "junk.onnx").write_bytes(b"junk " * 50)
+    for graph in (cut, tmp_path / "junk.onnx", npz):
+        assert cli.main(["check", str(npz), str(graph)]) == 2
+        assert f"{graph}: not a readable ONNX graph" in one_line(capsys, "check")
+    model = exporter.torch_from_npz(npz)
+    short = exporter.export_onnx(model, str(tmp_path / "qtg-10.onnx"), length=10)
+    assert cli.main(["check", str(npz), short]) == 2
+    assert f"{short}: a graph of 10 frames, the model {npz} makes 30" in one_line(capsys, "check")
+
+
+def test_check_data_errors_name_the_file_and_no_missing_option(exported, sample_clips, tmp_path, capsys):
+    """Audit findings 12 and 20: a cut .bvh.gz as --data raised EOFError; clips of another
+    skeleton were told to use --joints, which check does not have."""
+    from test_bvh import SMALL
+
+    _, _, _, npz, onnx_path = exported
+    short = tmp_path / "short.bvh.gz"
+    short.write_bytes(gzip.compress(gzip.decompress(sample_clips[0].read_bytes())[:400])[:200])
+    assert cli.main(["check", str(npz), str(onnx_path), "--data", str(short)]) == 2
+    assert f"{short}:" in one_line(capsys, "check")
+    (tmp_path / "other.bvh").write_text(SMALL)
+    assert cli.main(["check", str(npz), str(onnx_path), "--data", str(tmp_path / "other.bvh")]) == 2
+    line = one_line(capsys, "check")
+    assert "other.bvh: no joint" in line and "--data must hold clips of the model's skeleton" in line
+    assert "--joints" not in line
 
 
 @pytest.mark.parametrize("unit", [1.0, 0.01], ids=["cm", "metres"])

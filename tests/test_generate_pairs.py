@@ -74,3 +74,53 @@ def test_a_bad_frame_anywhere_writes_nothing(sample_clips, tmp_path, capsys):
     code, _, err = qtg(capsys, "--pairs", lst, "--out", tmp_path / "out")
     assert code == 2 and str(sample_clips[0]) in err and "99999" in err, err
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def far_clip(clip, path, cm=3e6):
+    """``clip`` saved to ``path`` with its root moved ``cm`` along x."""
+    motion = bvh.load(clip)
+    motion.positions[:, 0, 0] += cm
+    bvh.save(path, motion)
+    return path
+
+
+def test_every_pair_is_checked_as_the_model_checks_it_before_any_is_written(sample_clips, tmp_path, capsys):
+    """Audit finding 17: 256 good pairs and a 257th whose B clip is 3e6 cm away (--place keep)
+    failed in the second batch, after writing 256 files. The error names the list and line."""
+    far = far_clip(sample_clips[1], tmp_path / "far.bvh")
+    lst = tmp_path / "pairs.txt"
+    lines = [f"{sample_clips[0]}:{40 + i % 20} {sample_clips[1]}:10 out{i}.bvh" for i in range(256)]
+    lst.write_text("\n".join(lines + [f"{sample_clips[0]}:50 {far}:10 far.bvh"]) + "\n")
+    code, _, err = qtg(capsys, "--pairs", lst, "--out", tmp_path / "out", "--place", "keep")
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"qtg generate: error: {lst}:257: ") and "3e+06 cm" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_pair_errors_name_the_list_and_line(sample_clips, tmp_path, capsys):
+    """Audit finding 18: a clip's error named no line of the list; a list that is not UTF-8
+    gave Python's codec message without its file."""
+    lst = tmp_path / "pairs.txt"
+    lst.write_text(f"# header\n{sample_clips[0]}:40 {sample_clips[1]}:10\n{sample_clips[0]}:40 {tmp_path}/none.bvh\n")
+    code, _, err = qtg(capsys, "--pairs", lst, "--out", tmp_path / "out")
+    assert code == 2 and f"{lst}:3: clip B {tmp_path}/none.bvh: no such file" in err, err
+    lst.write_text(f"{sample_clips[0]}:40 {sample_clips[1]}:99999\n")
+    code, _, err = qtg(capsys, "--pairs", lst, "--out", tmp_path / "out")
+    assert code == 2 and err.startswith(f"qtg generate: error: {lst}:1: ") and "99999" in err, err
+    lst.write_bytes(f"{sample_clips[0]}:40 {sample_clips[1]}:10\n".encode() + b"\xff\xfe caf\xe9\n")
+    code, _, err = qtg(capsys, "--pairs", lst, "--out", tmp_path / "out")
+    assert code == 2 and f"--pairs {lst}:2: not UTF-8 text" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_error_while_writing_is_printed_after_the_progress_bar(pair_list, tmp_path, capsys, monkeypatch):
+    """Audit finding 18: the error was printed on the progress bar's line."""
+    from qtg_export import generate
+
+    def full(path, motion, what="--out"):
+        raise ValueError(f"{what} {path}: cannot write it (No space left on device)")
+
+    monkeypatch.setattr(generate, "save_bvh", full)
+    code, _, err = qtg(capsys, "--pairs", pair_list[0], "--out", tmp_path / "out")
+    assert code == 2 and "transitions:" in err
+    assert err.splitlines()[-1].startswith("qtg generate: error: ") and "No space left on device" in err, err

@@ -128,6 +128,24 @@ def test_cli_rejects_bad_size(capsys):
     assert "--gru" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("option,value,words", [
+    ("--pose-size", "10", "--pose-size must be 3 + 4 x joints"),
+    ("--pose-size", "3", "--pose-size must be 3 + 4 x joints"),
+    ("--pose-size", str(3 + 4 * 100000), "up to 1027 for 256 joints"),
+    ("--hidden", "99999999999", "--hidden must be a whole number from 1 to 1024"),
+    ("--latent", "1025", "--latent must be a whole number from 1 to 1024"),
+])
+def test_cli_refuses_sizes_it_cannot_build_in_one_line(capsys, option, value, words):
+    """Audit finding 14: --pose-size 10 raised torch's reshape error, --hidden 99999999999
+    the allocator's; both are refused before a model is built."""
+    from qtg_export import cli
+
+    assert cli.main(["ops", option, value]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("qtg ops: error: ") and words in lines[0], lines
+    assert value in lines[0]
+
+
 def test_sizes_come_from_the_weight_file(tmp_path, capsys):
     """Default sizes are the exported model's (its metadata), the options override them."""
     from qtg_export import bench, cli

@@ -198,3 +198,27 @@ def test_device_cpu_named_is_the_default_path(sample_cache, tmp_path, capsys):
     assert qtg_train(capsys, sample_cache, b, "--max-steps", "2", "--device", "cpu")[0] == 0
     wa, wb = weights(a / "last.pt"), weights(b / "last.pt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_out_never_holds_an_input_and_is_a_folder(sample_cache, tmp_path, capsys):
+    """Audit findings 5 and 21: ``--force --init DIR/best.pt --out DIR`` deleted the
+    checkpoint it was to start from; an --out that is a file gave ``[Errno 17] File exists``."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best.pt").write_bytes(b"the checkpoint to fine-tune")
+    code, _, err = qtg_train(capsys, sample_cache, run, "--force", "--init", str(run / "best.pt"))
+    assert code == 2
+    one_line_error(err, f"--out {run} holds --init {run / 'best.pt'}, an input")
+    assert (run / "best.pt").read_bytes() == b"the checkpoint to fine-tune"
+    data = run / "cache.npz"
+    data.write_bytes(sample_cache.read_bytes())
+    code, _, err = qtg_train(capsys, data, run, "--force")
+    assert code == 2
+    one_line_error(err, f"--out {run} holds --data {data}, an input")
+    assert sorted(p.name for p in run.iterdir()) == ["best.pt", "cache.npz"]
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    code, _, err = qtg_train(capsys, sample_cache, afile)
+    assert code == 2
+    one_line_error(err, f"--out {afile} is a file; --out must be a folder")
+    assert afile.read_text() == "not a folder"
