@@ -1,7 +1,8 @@
 """Shared fixtures: the shipped sample clips, the training archives, a prepared sample cache.
 
 Fixture names are part of the test suite's interface (other test files use them):
-``sample_dir``, ``sample_clips``, ``archive``, ``archive_source``, ``archives``, ``sample_cache``.
+``sample_dir``, ``sample_clips``, ``archive``, ``archive_source``, ``archives``, ``sample_cache``,
+``raised_within``.
 
 In CI (the environment variable ``CI`` set, as ``.ci/run`` does) the run fails at the
 start when a package that cross-checks depend on is missing (:data:`REQUIRED_IN_CI`):
@@ -11,6 +12,7 @@ runtime was never compared with onnxruntime and torch.
 
 import importlib
 import os
+import threading
 from pathlib import Path
 
 import pytest
@@ -121,3 +123,25 @@ def sample_cache(sample_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("sample-cache") / "sample.npz"
     dataset.prepare(sample_dir, out, dataset.Config(), progress=False)
     return out
+
+
+@pytest.fixture
+def raised_within():
+    """``raised_within(f, seconds=10.0)``: the exception ``f()`` raises (None if it returns),
+    run in a daemon thread; fails the test when ``f`` has not ended after ``seconds`` (an
+    endless loop keeps spinning in its thread, the test goes on)."""
+    def run_within(f, seconds=10.0):
+        box = []
+
+        def run():
+            try:
+                f()
+            except Exception as e:  # noqa: BLE001 - handed to the test
+                box.append(e)
+
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        t.join(seconds)
+        assert not t.is_alive(), f"{f} did not return within {seconds} s: an endless loop"
+        return box[0] if box else None
+    return run_within

@@ -1,7 +1,6 @@
 """Planted feet: finding the legs, foot contacts, the two-bone IK and the clean-up."""
 
 import inspect
-import threading
 
 import numpy as np
 import pytest
@@ -378,31 +377,13 @@ def test_plant_names_a_floor_of_the_wrong_shape(model, legs):
         feet.plant(np.zeros((4, 30, 3)), rot, model.offsets, model.parents, legs, floor=np.zeros(3))
 
 
-def _raised_within(f, seconds=10.0):
-    """The exception ``f()`` raises (None if it returns), run in a daemon thread; fails the
-    test when ``f`` has not ended after ``seconds`` (an endless loop)."""
-    box = []
-
-    def run():
-        try:
-            f()
-        except Exception as e:  # noqa: BLE001 - handed to the test
-            box.append(e)
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    t.join(seconds)
-    assert not t.is_alive(), "did not return: an endless loop"
-    return box[0] if box else None
-
-
 LEGS7 = ["Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
 TREE7 = [-1, 0, 1, 2, 0, 4, 5]
 
 
 @pytest.mark.parametrize("parents", [[-1, 3, 1, 2, 0, 4, 5], TREE7[::-1], OUR_PARENTS[::-1]],
                          ids=["cycle", "reversed", "ours reversed"])
-def test_parents_that_are_no_tree_are_refused_not_walked_forever(parents):
+def test_parents_that_are_no_tree_are_refused_not_walked_forever(parents, raised_within):
     """Finding 6: find_feet, prepare and plant looped forever on a cycle in ``parents``."""
     names = LEGS7 if len(parents) == 7 else OURS
     legs7 = feet.find_feet(LEGS7, TREE7)
@@ -413,7 +394,7 @@ def test_parents_that_are_no_tree_are_refused_not_walked_forever(parents):
     for where, f in (("find_feet", lambda: feet.find_feet(names, parents)),
                      ("prepare", lambda: feet.prepare(np.ones((J, 3)), parents, legs)),
                      ("prepare", lambda: feet.plant(np.zeros((5, 3)), rot, np.ones((J, 3)), parents, legs))):
-        e = _raised_within(f)
+        e = raised_within(f)
         assert isinstance(e, ValueError) and str(e).startswith(f"{where}: parents do not form a tree"), e
 
 

@@ -1,6 +1,5 @@
 """Forward kinematics on hand-built poses, heading extraction and removal."""
 
-import threading
 
 import numpy as np
 import pytest
@@ -136,25 +135,6 @@ def test_ancestors_and_connected_subtree():
     assert skeleton.connected(parents, [4]) == [4] and skeleton.connected(parents, []) == []
 
 
-def raised_within(f, seconds=10.0):
-    """The exception ``f()`` raises (None if it returns), run in a thread; fails the test
-    when ``f`` has not ended after ``seconds`` (an endless loop: it keeps spinning in
-    its daemon thread, the test goes on)."""
-    box = []
-
-    def run():
-        try:
-            f()
-        except Exception as e:  # noqa: BLE001 - handed to the test
-            box.append(e)
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    t.join(seconds)
-    assert not t.is_alive(), f"{f} did not return within {seconds} s: an endless loop"
-    return box[0] if box else None
-
-
 CYCLE = [-1, 3, 1, 2, 0, 4, 5]  # 1 -> 3 -> 2 -> 1
 TREE = [-1, 0, 1, 2, 0, 4, 5]
 
@@ -173,7 +153,7 @@ def test_check_parents_refuses_what_is_no_tree_stored_parents_first(parents, joi
     assert skeleton.check_parents(TREE).tolist() == TREE and skeleton.check_parents([]).tolist() == []
 
 
-def test_ancestors_and_connected_refuse_a_cycle():
+def test_ancestors_and_connected_refuse_a_cycle(raised_within):
     for f in (lambda: skeleton.ancestors(np.array(CYCLE), 2), lambda: skeleton.connected(CYCLE, [2, 6])):
         e = raised_within(f)
         assert isinstance(e, ValueError) and "parents do not form a tree" in str(e), e
