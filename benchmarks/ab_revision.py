@@ -4,10 +4,11 @@
 
 For a change that should make a function faster and leave its output alone: the module
 ``path`` is loaded twice, as it is and as ``git show REV:path`` has it (as a module of the
-same package, so its relative imports resolve to the working tree's), and ``function`` of
-each is called on the same random world-space contexts of the shipped model's rig (any
-function that takes ``generate_transition``'s context and ``length=``: the baselines), in
-turns, round by round, one thread. Printed per batch size: the largest difference between
+same package, so its relative imports resolve to the working tree's: only this module is
+at the revision), and ``function`` of each is called on the same random world-space
+contexts of the shipped model's rig (any function that takes ``generate_transition``'s
+context and ``length=``: the baselines; or a method of the module's ``load_model()``,
+e.g. ``qtg_runtime/model.py generate_transition``), in turns, round by round, one thread. Printed per batch size: the largest difference between
 the two outputs, then each version's CPU time per call (median and min over ``--repeat``
 rounds) and the ratio of the medians.
 """
@@ -24,7 +25,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import qtg_runtime
-from qtg_runtime import quat
+from qtg_runtime import model as runtime_model, quat
 
 
 def load_at(path, rev):
@@ -58,9 +59,9 @@ def main():
     name = ".".join(Path(a.path).with_suffix("").parts)
     new = importlib.import_module(name)
     old = load_at(a.path, a.rev)
-    if not hasattr(new, a.function) or not hasattr(old, a.function):
-        p.error(f"{a.function}: not a function of {a.path} both here and at {a.rev}")
-    fns = {"working tree": getattr(new, a.function), a.rev: getattr(old, a.function)}
+    fns = {"working tree": _function(new, a.function), a.rev: _function(old, a.function)}
+    if None in fns.values():
+        p.error(f"{a.function}: not a function of {a.path} (nor a method of its load_model()) both here and at {a.rev}")
     J = qtg_runtime.load_model().num_joints
     rng = np.random.default_rng(0)
     print(f"# python benchmarks/ab_revision.py {a.path} {a.function} --rev {a.rev} --batch "
@@ -81,6 +82,15 @@ def main():
             print(f"batch {B:4d}: max difference {diff:.3g}; " + "; ".join(
                 f"{k} {med[k] * 1e6:.1f} / {min(v) * 1e6:.1f} us" for k, v in times.items())
                 + f"; working tree / {a.rev} {med['working tree'] / med[a.rev]:.2f}")
+
+
+def _function(module, name):
+    """``module.name``, else the method ``name`` of ``module.load_model()``, else None."""
+    if hasattr(module, name):
+        return getattr(module, name)
+    if not hasattr(module, "load_model"):
+        return None
+    return getattr(module.load_model(runtime_model.default_path()), name, None)  # the shipped model, both times
 
 
 def _time(f, context, length, n=1):
