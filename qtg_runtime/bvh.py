@@ -418,13 +418,22 @@ def _check_motion(motion, parents, channels):
     for p, o in motion.end_sites:
         if not (isinstance(p, (int, np.integer)) and 0 <= p < J) or np.shape(o) != (3,):
             raise ValueError(f"motion: End Site ({p!r}, {o!r}): expected (joint index, offset (3,))")
-    for what, a in (("rotation", motion.rotations), ("position", motion.positions)):
-        bad = ~np.isfinite(a).reshape(len(a), -1).all(axis=1)
-        if bad.any():
-            raise ValueError(f"motion: frame {int(np.flatnonzero(bad)[0])} has a {what} that is not finite")
-    if not (np.isfinite(motion.offsets).all() and all(np.isfinite(o).all() for _, o in motion.end_sites)):
-        raise ValueError("motion: an offset is not finite")
+    check_finite(motion, "motion")
     check_frame_time(motion.frame_time, "motion: frame time")
+
+
+def check_finite(motion, what):
+    """A ``ValueError`` naming ``what``, the frame and the joint where a rotation or a
+    position ``(F, J, ...)`` of ``motion`` is NaN or inf (or naming an offset that is)."""
+    for kind, a in (("rotation", motion.rotations), ("position", motion.positions)):
+        a = np.asarray(a, dtype=np.float64)
+        if not np.isfinite(a).all():
+            index = [int(i) for i in np.argwhere(~np.isfinite(a))[0]]
+            joint = f" of joint {motion.names[index[1]]!r}" if a.ndim == 3 and index[1] < len(motion.names) else ""
+            raise ValueError(f"{what}: frame {index[0]} has a {kind}{joint} that is not finite (NaN or inf)")
+    if not (np.isfinite(np.asarray(motion.offsets, dtype=np.float64)).all()
+            and all(np.isfinite(np.asarray(o, dtype=np.float64)).all() for _, o in motion.end_sites)):
+        raise ValueError(f"{what}: an offset is not finite (NaN or inf)")
 
 
 def _writable_name(name):

@@ -489,6 +489,7 @@ def as_motion(clip, what):
     """``clip`` itself if it is a :class:`~qtg_runtime.bvh.Motion`, else the BVH file it names."""
     if isinstance(clip, bvh.Motion):
         bvh.check_frame_time(clip.frame_time, f"{what} frame_time")
+        bvh.check_finite(clip, what)  # named by frame and joint here, not by an array index of the context later
         return clip
     if not isinstance(clip, (str, bytes, os.PathLike)):
         raise ValueError(f"{what}: expected a bvh.Motion or the path of a .bvh / .bvh.gz file, "

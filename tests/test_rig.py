@@ -470,6 +470,26 @@ def test_transition_between_refuses_a_motion_of_a_bad_frame_time(frame_time):
         rig.nominal_fps(frame_time)
 
 
+@pytest.mark.parametrize("field, index, message", [
+    ("rotations", (40, 3, 1), r"^clip_b: frame 40 has a rotation of joint '{joint}' that is not finite"),
+    ("positions", (7, 0, 2), r"^clip_b: frame 7 has a position of joint '{joint}' that is not finite"),
+])
+def test_transition_between_names_the_frame_and_joint_of_a_value_that_is_not_finite(field, index, message):
+    """Finding 25: a NaN in a Motion was named by an index of the model's context array
+    ('past_rot: NaN or inf at index (1, 2, 0)'), not by its clip, frame and joint; it is
+    refused whether or not the frame is one the transition uses."""
+    a = cmu_clip()
+    values = getattr(a, field).copy()
+    values[index] = np.nan
+    bad = dataclasses.replace(a, **{field: values})
+    m = StandIn(a)
+    with pytest.raises(ValueError, match=message.format(joint=a.names[index[1]])):
+        rig.transition_between(a, 100, bad, 300, model=m, method="interpolation", scale=100)
+    values[index] = np.inf
+    with pytest.raises(ValueError, match=r"^clip_a: frame .* that is not finite \(NaN or inf\)$"):
+        rig.transition_between(bad, 100, a, 300, model=m, method="interpolation", scale=100)
+
+
 @pytest.mark.parametrize("frames", [0, 1])
 def test_transition_between_says_a_clip_is_too_short(frames):
     """Finding 22: a 0- or 1-frame clip was told to pick a frame in 1..-1, 1..0 or 0..-1."""
