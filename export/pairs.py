@@ -158,15 +158,18 @@ class Clips:
 
 
 def transitions(model, jobs, place="align", method="qtg", length=None, scale=1.0, joint_map=None, batch=256,
-                progress=None):
+                progress=None, checked=None):
     """Make and write the transitions ``jobs`` ``[Pair]``; returns the count.
-    ``progress(n)`` is called as each batch is written."""
-    clips = Clips(model, scale, joint_map)
+    ``progress(n)`` is called as each batch is written. ``checked``: what
+    :func:`check_pairs` returned for these jobs and options (their clips, loaded, and
+    contexts), so that neither is made twice."""
+    clips, contexts = checked or (Clips(model, scale, joint_map), None)
     for start in range(0, len(jobs), batch):
         chunk = jobs[start:start + batch]
         items = [clips.pair(job) for job in chunk]
-        contexts = [_context(model, *item, place, length) for item in items]
-        results = _generate(model, method, length, contexts)
+        batch_contexts = (contexts[start:start + batch] if contexts is not None
+                          else [_context(model, *item, place, length) for item in items])
+        results = _generate(model, method, length, batch_contexts)
         for job, (A, ka, B, kb, a_idx, b_idx), result in zip(chunk, items, results):
             r = rig.transition(_Replay(model, result), A, ka, B, kb, place, "qtg", length, a_idx, b_idx)
             generate.save_bvh(job.out, rig.scale_motion(r["motion"], 1.0 / scale), job.out)
@@ -181,13 +184,15 @@ def check_pairs(model, jobs, list_path, place="align", method="qtg", length=None
     (:func:`qtg_runtime.validate.check_context`: shapes, finite values, quaternions, and
     roots within :data:`qtg_runtime.validate.MAX_DISTANCE_CM` of the first past frame, which
     far-apart clips under ``--place keep`` break); a ValueError names ``list_path`` and
-    the pair's line."""
-    clips = Clips(model, scale, joint_map)
+    the pair's line. Returns ``(clips, contexts)``: the loaded :class:`Clips` and each
+    job's context, for :func:`transitions` (``checked``)."""
+    clips, contexts = Clips(model, scale, joint_map), []
     rig.generator(model, method, length)  # the method and the length
     for job in jobs:
         with at_line(list_path, job.line):
-            context = _context(model, *clips.pair(job), place, length)
-            validate.check_context(*context, model.joint_names)
+            contexts.append(_context(model, *clips.pair(job), place, length))
+            validate.check_context(*contexts[-1], model.joint_names)
+    return clips, contexts
 
 
 def _context(model, A, ka, B, kb, a_idx, b_idx, place, length):
@@ -234,12 +239,12 @@ def run_pairs(a):
     joint_map = rig.load_joint_map(a.joint_map) if a.joint_map else None
     options = dict(place=a.place, method=a.method, length=a.length, scale=scale, joint_map=joint_map)
     model = generate.load_model(a.model)
-    check_pairs(model, jobs, a.pairs, **options)
+    checked = check_pairs(model, jobs, a.pairs, **options)
     from tqdm import tqdm
 
     with tqdm(total=len(jobs), desc="transitions", unit="pair", disable=getattr(a, "quiet", False)) as bar:
         if a.jobs == 1:
-            transitions(model, jobs, progress=bar.update, **options)
+            transitions(model, jobs, progress=bar.update, checked=checked, **options)
         else:
             from concurrent.futures import ProcessPoolExecutor
 
