@@ -455,15 +455,20 @@ def run_bench(a):
         raise ValueError(f"--model: no file {a.model}")
     npz = a.model or runtime_model.default_path()
     if a.json:  # an existing file is replaced (a new timing run), an input never
-        onnx = a.onnx or os.path.splitext(npz)[0] + ".onnx"
         data = DEFAULT_CACHE if a.data is None else None if a.data == "sample" else a.data
-        check_outputs([("--json", a.json)], [("--model", npz), ("--onnx", onnx), ("--data", data)], force=True)
+        check_outputs([("--json", a.json)], [("--model", npz), ("--onnx", _onnx_path(a, npz)), ("--data", data)],
+                      force=True)
     model = qtg_runtime.load_model(npz)
     T = model.transition_length
     lengths = parse_lengths(a.lengths) if a.lengths else [T]
     check_lengths(model, lengths)
     with tempfile.TemporaryDirectory() as tmp:
         return _bench(a, npz, model, lengths, batches, passes, wanted, tmp)
+
+
+def _onnx_path(a, npz):
+    """The ONNX graph ``qtg bench`` times: ``--onnx``, else the one beside the weight file ``npz``."""
+    return a.onnx or os.path.splitext(npz)[0] + ".onnx"
 
 
 def _bench(a, npz, model, lengths, batches, passes, wanted, tmp):
@@ -485,7 +490,7 @@ def _bench(a, npz, model, lengths, batches, passes, wanted, tmp):
 
     onnx_path = None
     if "onnxruntime" in wanted:
-        onnx_path = a.onnx or os.path.splitext(npz)[0] + ".onnx"
+        onnx_path = _onnx_path(a, npz)
         if not os.path.exists(onnx_path):
             if a.onnx:
                 raise ValueError(f"--onnx: no file {a.onnx}")

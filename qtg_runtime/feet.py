@@ -670,9 +670,7 @@ def prepare(offsets, parents, feet):
     if feet is None or isinstance(feet, FootRig):
         return feet
     feet = _check_feet(feet)
-    offsets = validate.as_array("prepare offsets", offsets)
-    validate.check_dtype("prepare offsets", offsets)
-    offsets = offsets.astype(np.float64)
+    offsets = _real("prepare offsets", offsets).astype(np.float64)
     parents = skeleton.check_parents(parents, "prepare").tolist()
     if offsets.shape != (len(parents), 3):
         raise ValueError(f"prepare: expected offsets ({len(parents)}, 3) for {len(parents)} parents, "

@@ -194,14 +194,12 @@ def read(path):
     return data, meta
 
 
-def _is_int(x):
-    """Whether ``x`` (a JSON value) is an integer: an int, not a bool nor a float such as ``2.0``."""
-    return isinstance(x, int) and not isinstance(x, bool)
+_is_int = validate.is_whole  # a JSON value that is an integer: not a bool nor a float such as 2.0
 
 
 def _is_number(x):
     """Whether ``x`` (a JSON value) is a finite number, not a bool."""
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    return validate.is_number(x) and math.isfinite(x)
 
 
 def _check_meta(path, meta):
