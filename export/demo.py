@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from qtg_runtime import bvh, form
+from qtg_runtime import bvh, validate
 from qtg_runtime.files import atomic_write_bytes
 
 from . import exporter, generate, methods, paths, plot, report, timing
@@ -155,7 +155,7 @@ def run_demo(a):
     paths.check_outputs([("--out", path) for _, path in outputs(out, a.gif)], [("--model", a.model)], a.force)
     folder = exporter.SAMPLE_DIR
     model = generate.load_model(a.model)
-    T = model.transition_length if a.length is None else form.check_length(a.length, "--length")
+    T = model.transition_length if a.length is None else validate.check_length(a.length, "--length")
     plot.pyplot()  # matplotlib and pillow are there
 
     print(f"qtg demo: {len(TRANSITIONS)} transitions of {T} frames between the sample clips in {_rel(folder)}")

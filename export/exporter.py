@@ -30,7 +30,7 @@ import tempfile
 
 import numpy as np
 
-from qtg_runtime import form, space
+from qtg_runtime import space, validate
 from qtg_runtime import model as runtime_model
 
 OPSET = 17
@@ -232,7 +232,7 @@ def _outputs(a):
         for x in lengths:
             if not x.isdigit():
                 raise ValueError(f"--onnx-lengths: {x!r} is not a whole number of frames")
-            n = form.check_length(int(x), "--onnx-lengths")
+            n = validate.check_length(int(x), "--onnx-lengths")
             outputs.append(("onnx", n, length_path(a.onnx, n)))
     named = [("--npz" if kind == "npz" else "--onnx" if n is None else "--onnx-lengths", path) for kind, n, path in outputs]
     paths.check_outputs(named, [("the checkpoint", a.checkpoint), ("--data", a.data)], force=True)

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from qtg_runtime import form
+from qtg_runtime import form, validate
 
 
 def interpolation_line(context, n):
@@ -183,7 +183,7 @@ class QTG(nn.Module):
         """``(B, 2, D)``, ``(B, 2, D)`` model-space context -> ``(B, n, D)`` transition
         (``n = length``, default ``transition``); with ``return_confidence`` also the
         gate ``(B,)`` (ones without a gate)."""
-        n = self.transition if length is None else form.check_length(length)
+        n = self.transition if length is None else validate.check_length(length)
         context = self.norm(torch.cat([past, target], dim=1))  # (B, 4, D)
         codes = self.encoder(context)
         y = self.decoder(self.latents(codes, n))
@@ -227,7 +227,7 @@ class RTN(nn.Module):
         self.decoder = mlp([lstm, *decoder, pose_size])
 
     def forward(self, past, target, length=None):
-        n = self.transition if length is None else form.check_length(length)
+        n = self.transition if length is None else validate.check_length(length)
         p, g = self.norm(past), self.norm(target)
         goal = g[:, 0]
         t_enc = self.target_enc(goal)

@@ -33,7 +33,6 @@ WINDOWS = ("sine", "none")
 # Gate features, in the order of the gate's weights (see gate_features).
 GATE_FEATURES = ("corr_rot", "corr_root", "vel_rot", "vel_root", "gap_rot", "novelty", "length")
 GATE_EPS = 1e-6
-MAX_LENGTH = 10_000
 
 
 def blend_matrix(kind, n):
@@ -97,15 +96,6 @@ def interpolation_line(context, n):
 def time_to_arrival(n, scale):
     """``(n,)`` time input of steps ``t = 0 .. n - 1``: ``(n - t) / scale``."""
     return (n - np.arange(n)) / float(scale)
-
-
-def check_length(length, what="length"):
-    """``length`` as an int in ``1 .. MAX_LENGTH``, or a ValueError naming it."""
-    if isinstance(length, (bool, np.bool_)) or not isinstance(length, (int, np.integer)):
-        raise ValueError(f"{what}: expected a whole number of frames, got {length!r}")
-    if not 1 <= int(length) <= MAX_LENGTH:
-        raise ValueError(f"{what}: expected 1 to {MAX_LENGTH} frames, got {int(length)}")
-    return int(length)
 
 
 def _log_rms(x, axes):

@@ -217,9 +217,9 @@ def _check_meta(path, meta):
     need(cfg.get("base") in ("hermite", "lerp", "none"), f"model_config['base'] = {cfg.get('base')!r}")
     need(cfg.get("window", "none") in ("none", "sine"), f"model_config['window'] = {cfg.get('window')!r}")
     if meta.get("format_version") != 1:
-        need(_is_int(cfg.get("time_scale")) and 1 <= cfg["time_scale"] <= form.MAX_LENGTH,
+        need(_is_int(cfg.get("time_scale")) and 1 <= cfg["time_scale"] <= validate.MAX_LENGTH,
              f"model_config['time_scale'] = {cfg.get('time_scale')!r}, expected a whole number of frames "
-             f"from 1 to {form.MAX_LENGTH}")
+             f"from 1 to {validate.MAX_LENGTH}")
         need(isinstance(cfg.get("gate"), bool), f"model_config['gate'] = {cfg.get('gate')!r}, expected true or false")
     need((cfg["pose_size"] - 3) % 4 == 0, f"pose_size {cfg['pose_size']} is not 3 + 4 J")
     J = (cfg["pose_size"] - 3) // 4
@@ -343,7 +343,7 @@ class Model:
         return (out, gate.reshape(lead)) if return_confidence else out
 
     def _length(self, length):
-        return self.transition_length if length is None else form.check_length(length)
+        return self.transition_length if length is None else validate.check_length(length)
 
     def _fold_of(self, n):
         """The fast path's matrices for length ``n`` (made once per length, then shared)."""
