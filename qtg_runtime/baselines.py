@@ -205,13 +205,7 @@ def _check(past_root, past_rot, target_root, target_rot, length):
     length = validate.check_length(length)
     lead = validate.check_context(past_root, past_rot, target_root, target_rot)
     pr, pq, tr, tq = (np.asarray(a, dtype=np.float64) for a in (past_root, past_rot, target_root, target_rot))
-    return pr, _unit(pq), tr, _unit(tq), lead, length
-
-
-def _unit(q):
-    """Unit quaternions from nonzero ones ``(..., 4)`` of any scale: divided by their
-    largest component first (as the model does), so that their squares stay finite."""
-    return quat.normalize(q / np.abs(q).max(axis=-1, keepdims=True))
+    return pr, quat.normalize(pq), tr, quat.normalize(tq), lead, length
 
 
 def inertialization_spring(past_root, past_rot, target_root, target_rot, length=LENGTH, halflife=6.0):

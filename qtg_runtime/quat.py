@@ -14,6 +14,8 @@ Every function broadcasts over leading dimensions and is a small pure
 function in the style of Daniel Holden's ``quat.py``.
 """
 
+import functools
+
 import numpy as np
 
 EPS = 1e-8
@@ -28,10 +30,29 @@ def identity(shape=()):
     return q
 
 
+@functools.lru_cache(maxsize=None)
+def _norm_limits(dtype):
+    """The norms ``(lo, hi)`` between which a quaternion's squares of ``dtype`` neither
+    overflow nor lose precision by underflow."""
+    info = np.finfo(dtype)
+    return float(np.sqrt(info.tiny)) * 2, float(np.sqrt(info.max)) / 2
+
+
 def normalize(q, eps=EPS):
-    """Unit quaternions ``(..., 4)``; a zero-norm input becomes the identity."""
+    """Unit quaternions ``(..., 4)`` from quaternions of any scale; a zero-norm input
+    becomes the identity. A quaternion whose squares would overflow or underflow (a norm
+    beyond about ``1e-154 .. 1e154`` in float64, ``1e-19 .. 1e19`` in float32) is divided
+    by its largest component first; the rest are divided by their norm alone, so their
+    rounding does not change."""
     q = np.asarray(q)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    with np.errstate(over="ignore", under="ignore"):
+        n = np.linalg.norm(q, axis=-1, keepdims=True)
+    lo, hi = _norm_limits(n.dtype)
+    if n.size and not lo < n.min() <= n.max() < hi:  # some squares may have overflowed or underflowed (zero too)
+        extreme = (n >= hi) | (n <= lo)
+        big = np.abs(q).max(axis=-1, keepdims=True)
+        q = q / np.where(extreme & (big > 0) & (big < np.inf), big, 1.0)
+        n = np.linalg.norm(q, axis=-1, keepdims=True)
     safe = np.where(n > eps, n, 1.0)
     out = q / safe
     return np.where(n > eps, out, identity(q.shape[:-1]).astype(out.dtype))

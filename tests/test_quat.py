@@ -138,6 +138,26 @@ def test_zero_norm_normalize_gives_identity(dtype):
     assert np.all(np.isfinite(quat.normalize(np.zeros(4))))
 
 
+@pytest.mark.parametrize("dtype, scale", [(np.float64, 1e-300), (np.float64, 1e-160), (np.float64, 1e160),
+                                          (np.float64, 1e300), (np.float32, 1e-30), (np.float32, 1e-20),
+                                          (np.float32, 1e20), (np.float32, 1e35)])
+def test_normalize_takes_quaternions_of_any_scale(dtype, scale):
+    # Squares of 1e300 overflow and of 1e-300 underflow: a plain q / |q| gives 0 or the
+    # identity there; the rotation must come out the same at every scale.
+    q = np.array([[0.5, -1.0, 2.0, 0.25], [0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]], dtype)
+    expected = quat.normalize(q)
+    assert np.isclose(np.linalg.norm(expected[0]), 1.0) and expected[1, 0] == 1.0
+    with np.errstate(all="raise"):
+        out = quat.normalize(q * dtype(scale))
+    assert out.dtype == dtype
+    np.testing.assert_allclose(out, expected, rtol=0, atol=4 * np.finfo(dtype).eps)
+
+
+def test_normalize_rounding_of_ordinary_quaternions_is_a_plain_division():
+    q = np.random.default_rng(0).normal(size=(64, 4))
+    assert np.array_equal(quat.normalize(q), q / np.linalg.norm(q, axis=-1, keepdims=True))
+
+
 @given(raw_quats)
 def test_normalize_gives_unit_norm(q):
     np.testing.assert_allclose(np.linalg.norm(quat.normalize(q)), 1.0, atol=1e-12)
