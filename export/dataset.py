@@ -596,3 +596,27 @@ def _check_frames(path, data):
     if pos.shape != (frames, 3) or rot.shape != (frames, joints, 4):
         raise ValueError(f"{path}: not a consistent QTG dataset cache (root_pos {pos.shape}, rot {rot.shape}; "
                          f"expected ({frames}, 3) and ({frames}, {joints}, 4) from starts and joint_names)")
+    _check_finite(path, data)
+
+
+# Frames per pass of the cache's finite check (a mapped cache may be larger than memory).
+CHECK_FRAMES = 1 << 16
+
+
+def _check_finite(path, data):
+    """A ValueError naming the clip, its frame and the joint of the first NaN or inf in the
+    cache's frames (:func:`prepare` never writes one: a damaged or hand-made cache), read
+    :data:`CHECK_FRAMES` at a time."""
+    pos, rot = data["root_pos"], data["rot"]
+    for a in range(0, len(pos), CHECK_FRAMES):
+        p, r = np.asarray(pos[a:a + CHECK_FRAMES]), np.asarray(rot[a:a + CHECK_FRAMES])
+        bad_p, bad_r = ~np.isfinite(p).all(axis=-1), ~np.isfinite(r).all(axis=-1).all(axis=-1)
+        if not (bad_p.any() or bad_r.any()):
+            continue
+        frame = a + int(np.flatnonzero(bad_p | bad_r)[0])
+        clip = int(np.searchsorted(np.asarray(data["starts"]), frame, side="right")) - 1
+        name = str(np.asarray(data["names"])[clip])
+        where = "the root position" if bad_p[frame - a] else \
+            f"joint {data['joint_names'][int(np.flatnonzero(~np.isfinite(r[frame - a]).all(axis=-1))[0])]}"
+        raise ValueError(f"{path}: clip {name} (number {clip}), frame {frame - int(data['starts'][clip])}: "
+                         f"{where} is not a finite number; run `qtg prepare` again")

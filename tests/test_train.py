@@ -2,6 +2,8 @@
 
 import json
 
+import re
+
 import numpy as np
 import pytest
 
@@ -389,6 +391,26 @@ def test_a_cache_whose_frames_disagree_with_its_clips_is_refused(sample_cache, t
     bad = tmp_path / "bad.npz"
     dataset._atomic_savez(bad, arrays)
     with pytest.raises(ValueError, match=r"bad.npz: not a consistent QTG dataset cache \(root_pos"):
+        dataset.load(bad)
+
+
+@pytest.mark.parametrize("entry, value", [("rot", np.nan), ("root_pos", np.inf)])
+def test_a_cache_with_a_nan_or_inf_is_refused_naming_clip_frame_and_joint(sample_cache, tmp_path, monkeypatch, entry, value):
+    with np.load(sample_cache) as z:
+        arrays = {k: z[k] for k in z.files}
+    clip, frame = 1, 3  # the second clip's fourth frame
+    row = int(arrays["starts"][clip]) + frame
+    if entry == "rot":
+        arrays["rot"][row, 2, 1] = value
+        where = f"joint {arrays['joint_names'][2]}"
+    else:
+        arrays["root_pos"][row, 0] = value
+        where = "the root position"
+    bad = tmp_path / "bad.npz"
+    dataset._atomic_savez(bad, arrays)
+    monkeypatch.setattr(dataset, "CHECK_FRAMES", 7)  # the bad frame in a later pass than the first
+    name = str(arrays["names"][clip])
+    with pytest.raises(ValueError, match=rf"bad.npz: clip {re.escape(name)} \(number 1\), frame 3: {where} is not a finite"):
         dataset.load(bad)
 
 
