@@ -591,7 +591,16 @@ def load(path):
 def _check_frames(path, data):
     """The frame arrays agree with ``starts`` and the joints (a mapped array is used as it
     is, so its shape is checked here, not on first use)."""
-    frames, joints = int(np.asarray(data["starts"])[-1]), len(data["joint_names"])
+    starts = np.asarray(data["starts"])
+    if starts.ndim != 1 or len(starts) < 1 or starts[0] != 0 or np.any(np.diff(starts) < 0):
+        raise ValueError(f"{path}: not a consistent QTG dataset cache (starts {starts.shape}: expected the first "
+                         "frame of every clip, from 0, rising, and the frame count last)")
+    clips = len(starts) - 1
+    for k in ("names", "kinds", "sources", "splits", "clip_offsets"):
+        if len(data[k]) != clips:
+            raise ValueError(f"{path}: not a consistent QTG dataset cache ({k} holds {len(data[k])} entries for "
+                             f"{clips} clips in starts)")
+    frames, joints = int(starts[-1]), len(data["joint_names"])
     pos, rot = data["root_pos"], data["rot"]
     if pos.shape != (frames, 3) or rot.shape != (frames, joints, 4):
         raise ValueError(f"{path}: not a consistent QTG dataset cache (root_pos {pos.shape}, rot {rot.shape}; "

@@ -394,6 +394,30 @@ def test_a_cache_whose_frames_disagree_with_its_clips_is_refused(sample_cache, t
         dataset.load(bad)
 
 
+@pytest.mark.parametrize("entry", ["names", "kinds", "sources", "splits", "clip_offsets"])
+def test_a_cache_whose_clip_lists_disagree_with_its_starts_is_refused(sample_cache, tmp_path, entry):
+    with np.load(sample_cache) as z:
+        arrays = {k: z[k] for k in z.files}
+    clips = len(arrays["starts"]) - 1
+    arrays[entry] = arrays[entry][:-1]
+    bad = tmp_path / "bad.npz"
+    dataset._atomic_savez(bad, arrays)
+    with pytest.raises(ValueError, match=rf"bad.npz: not a consistent QTG dataset cache \({entry} holds {clips - 1} "
+                                         rf"entries for {clips} clips"):
+        dataset.load(bad)
+
+
+def test_a_cache_whose_starts_fall_is_refused(sample_cache, tmp_path):
+    with np.load(sample_cache) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["starts"] = arrays["starts"].copy()
+    arrays["starts"][1], arrays["starts"][2] = arrays["starts"][2], arrays["starts"][1]
+    bad = tmp_path / "bad.npz"
+    dataset._atomic_savez(bad, arrays)
+    with pytest.raises(ValueError, match=r"bad.npz: not a consistent QTG dataset cache \(starts"):
+        dataset.load(bad)
+
+
 @pytest.mark.parametrize("entry, value", [("rot", np.nan), ("root_pos", np.inf)])
 def test_a_cache_with_a_nan_or_inf_is_refused_naming_clip_frame_and_joint(sample_cache, tmp_path, monkeypatch, entry, value):
     with np.load(sample_cache) as z:
