@@ -584,8 +584,29 @@ def load(path):
     missing = sorted(REQUIRED - set(data))
     if missing:
         raise ValueError(f"{path}: not a complete QTG dataset cache (missing {', '.join(missing)}); run `qtg prepare` again")
+    _check_skeleton(path, data)
     _check_frames(path, data)
     return Dataset(data)
+
+
+def _check_skeleton(path, data):
+    """The cache's configuration parses, and its skeleton and frame rate agree with its joints."""
+    try:
+        config = json.loads(str(data["config"]))
+        int(config["transition"]), tuple(config["holdout_kinds"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a consistent QTG dataset cache (its config entry: {e})") from None
+    joints = len(data["joint_names"])
+    parents, offsets = np.asarray(data["parents"]), np.asarray(data["offsets"])
+    clip_offsets, fps = np.asarray(data["clip_offsets"]), np.asarray(data["fps"])
+    for name, a, shape in (("parents", parents, (joints,)), ("offsets", offsets, (joints, 3)),
+                           ("clip_offsets", clip_offsets, (len(clip_offsets), joints, 3)), ("fps", fps, ())):
+        if a.shape != shape:
+            raise ValueError(f"{path}: not a consistent QTG dataset cache ({name} {a.shape}; expected {shape} for "
+                             f"{joints} joints)")
+    if not (fps.dtype.kind in "fiu" and np.isfinite(fps) and fps > 0):
+        raise ValueError(f"{path}: not a consistent QTG dataset cache (fps {fps!r}; expected a positive number)")
+    skeleton.check_parents(parents, f"{path}: not a consistent QTG dataset cache")
 
 
 def _check_frames(path, data):

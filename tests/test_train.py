@@ -407,6 +407,33 @@ def test_a_cache_whose_clip_lists_disagree_with_its_starts_is_refused(sample_cac
         dataset.load(bad)
 
 
+@pytest.mark.parametrize("entry, value, message", [
+    ("config", np.array("{not json"), r"its config entry"),
+    ("parents", np.array([-1, 0, 3, 2]), r"parents \(4,\); expected"),
+    ("fps", np.array(-30.0), r"fps array\(-30\.\); expected a positive number"),
+    ("offsets", np.zeros((2, 3)), r"offsets \(2, 3\); expected"),
+])
+def test_a_cache_with_a_broken_skeleton_or_config_is_refused_naming_it(sample_cache, tmp_path, entry, value, message):
+    with np.load(sample_cache) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays[entry] = value
+    bad = tmp_path / "bad.npz"
+    dataset._atomic_savez(bad, arrays)
+    with pytest.raises(ValueError, match=r"bad.npz: not a consistent QTG dataset cache.*" + message):
+        dataset.load(bad)
+
+
+def test_a_cache_whose_parents_loop_is_refused(sample_cache, tmp_path):
+    with np.load(sample_cache) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["parents"] = arrays["parents"].copy()
+    arrays["parents"][1] = 3  # joint 1's parent listed after it: a walk up the tree could loop
+    bad = tmp_path / "bad.npz"
+    dataset._atomic_savez(bad, arrays)
+    with pytest.raises(ValueError, match=r"bad.npz: not a consistent QTG dataset cache: parents"):
+        dataset.load(bad)
+
+
 def test_a_cache_whose_starts_fall_is_refused(sample_cache, tmp_path):
     with np.load(sample_cache) as z:
         arrays = {k: z[k] for k in z.files}
