@@ -24,11 +24,10 @@ from qtg_export import cli, dataset, exporter  # noqa: E402
 from qtg_runtime import model as rm  # noqa: E402
 
 POSE_TOL = exporter.POSE_TOL  # on real windows, between every pair of engines
-# On random contexts, against the float64 reference: twice that. A trained recurrence amplifies
-# float32 rounding on input far from any motion (8deec697, the network shipped on 2026-12-17:
-# onnxruntime 1.04e-4 from float64 at batch 64, the engines within 1e-4 on real windows); a wrong
-# implementation is more than 100 times further (test_engines_are_not_trivially_equal).
-RANDOM_POSE_TOL = 2 * POSE_TOL
+# On random contexts, against the float64 reference: five times that (exporter.RANDOM_POSE_TOL). A
+# trained recurrence amplifies float32 rounding on input far from any motion (see the exporter); a
+# wrong implementation is more than 100 times further (test_engines_are_not_trivially_equal).
+RANDOM_POSE_TOL = exporter.RANDOM_POSE_TOL
 POS_TOL_CM = 0.01
 SHIPPED = os.path.join(os.path.dirname(qtg_runtime.__file__), "models")
 
@@ -159,6 +158,9 @@ def test_qtg_check_command(random_pair, capsys):
             assert f"real B=4 N={n}" in out and any(line.startswith(f"real B=4 N={n}") and pair in line
                                                     for line in out.splitlines()), (n, pair)
     assert "random B=4" not in out
+    # Random contexts: each engine against the float64 reference, no float32 pair.
+    random_rows = [line for line in out.splitlines() if line.startswith("random B=")]
+    assert len(random_rows) == 2 * 3 and all(line.split()[4] == "float64" for line in random_rows), random_rows
     assert out.strip().splitlines()[-1].startswith("OK")
 
 
@@ -177,6 +179,15 @@ def test_qtg_check_catches_a_mismatched_pair(random_pair, capsys):
     npz, _ = random_pair
     assert cli.main(["check", npz, os.path.join(SHIPPED, "qtg.onnx")]) == 1
     assert "FAILED" in capsys.readouterr().out
+    # The random-context rows catch it too, against float64, at their wider tolerance.
+    report = exporter.crosscheck(npz, os.path.join(SHIPPED, "qtg.onnx"))
+    worst = max(dp for case, pair, dp, _, _ in report["rows"] if case == "random B=64" and pair == "onnxruntime vs float64")
+    assert worst > 10 * exporter.RANDOM_POSE_TOL, worst
+
+
+def test_pose_tolerance_by_case():
+    assert exporter.pose_tolerance("random B=64") == exporter.RANDOM_POSE_TOL == 5 * exporter.POSE_TOL
+    assert exporter.pose_tolerance("real B=1") == exporter.pose_tolerance("real B=4 N=60") == exporter.POSE_TOL
 
 
 def test_qtg_check_missing_file(tmp_path, capsys):
