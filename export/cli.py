@@ -164,6 +164,7 @@ def cmd_train(a):
         raise ValueError(f"--nproc {nproc}: this process was started by torchrun (WORLD_SIZE={os.environ['WORLD_SIZE']}); "
                          "leave --nproc out and give torchrun --nproc-per-node instead")
     if nproc > 1:
+        train.check_run(a.data, a.out, resume=a.resume, force=a.force, processes=nproc, **opts)  # before N workers start
         distributed.launch(nproc, train.train, a.data, a.out, resume=a.resume, force=a.force, **opts)
         best = os.path.join(a.out, "best.pt")
     else:

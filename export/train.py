@@ -566,29 +566,63 @@ def _init_args(init, given):
     return args, ckpt
 
 
-def train(data, out, resume=False, force=False, **overrides):
-    """Train a model; returns the path of the best checkpoint. See the module docstring.
-
-    In a distributed run (the ``torchrun`` variables, :mod:`qtg_export.distributed`)
-    every process calls this with the same arguments: ``batch`` is the global batch, of
-    which each rank cuts and trains on its share; rank 0 alone validates and writes."""
+def _settle(data, out, resume, force, overrides):
+    """``(args, checkpoint, init, started)``: the run's arguments, checked (the defaults,
+    ``overrides`` (None: the default), a resumed run's own, an ``--init`` checkpoint's), the
+    checkpoint it resumes (or None), the weights it starts from (or None) and the record of
+    where it started. Refuses what :func:`train` cannot run before anything is read or written
+    but the checkpoints named."""
     args = default_args()
     unknown = set(overrides) - set(args)
     if unknown:
         raise ValueError(f"unknown training options: {sorted(unknown)}")
     given = {k: v for k, v in overrides.items() if v is not None}
     args.update(given)
-    out = os.fspath(out)
-    last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
-    world = distributed.from_environment()
     args, ckpt = _prepare_run(out, resume, force, given, args, data)
     init, started = None, (ckpt or {}).get("init")
     if ckpt is None and given.get("init"):
         args, init = _init_args(given["init"], given)
+        if init["model_config"].get("gate"):  # a trained model has no gate: calibrate fits it after
+            raise ValueError(f"--init {args['init']}: a calibrated checkpoint (its safety gate on); fine-tune the "
+                             "checkpoint it was calibrated from, then calibrate the result again")
         started = {"checkpoint": args["init"], "epoch": init["epoch"], "global_step": init["global_step"]}
         if init.get("weights_sha256"):  # a weight file: name its content, not only its path
             started["weights_sha256"] = init["weights_sha256"]
     _check_args(args)
+    parse_range(args["lengths"], "--lengths")
+    return args, ckpt, init, started
+
+
+def _load_data(data, args):
+    """``(dataset, windows)``: the cache ``data`` and its train split's window count,
+    refused when that is none."""
+    ds = dataset_mod.load(data)
+    n_train = count_windows(ds, "train", args["stride"])
+    if n_train == 0:
+        raise ValueError(f"{data}: no training windows (split 'train' is empty or its clips are too short)")
+    return ds, n_train
+
+
+def check_run(data, out, resume=False, force=False, processes=1, **overrides):
+    """What :func:`train` refuses before its first step, without training or writing
+    anything: the options, ``out``, the checkpoints named, the cache ``data``, a batch that
+    ``processes`` cannot share equally. ``qtg train --nproc N`` calls it so that a bad option
+    is one error at once, not one from the N processes it would start."""
+    args, _, _, _ = _settle(data, os.fspath(out), resume, force, overrides)
+    distributed.World(0, processes).share(args["batch"])
+    _load_data(data, args)
+
+
+def train(data, out, resume=False, force=False, **overrides):
+    """Train a model; returns the path of the best checkpoint. See the module docstring.
+
+    In a distributed run (the ``torchrun`` variables, :mod:`qtg_export.distributed`)
+    every process calls this with the same arguments: ``batch`` is the global batch, of
+    which each rank cuts and trains on its share; rank 0 alone validates and writes."""
+    out = os.fspath(out)
+    last_path, best_path, log_path = (os.path.join(out, n) for n in ("last.pt", "best.pt", "log.jsonl"))
+    world = distributed.from_environment()
+    args, ckpt, init, started = _settle(data, out, resume, force, overrides)
     part = world.share(args["batch"])
     device = torch_device(args["device"])
     if device.type == "cuda" and world.size > 1:
@@ -601,11 +635,8 @@ def train(data, out, resume=False, force=False, **overrides):
     torch.set_num_threads(int(args["threads"]))
     torch.manual_seed(args["seed"])
 
-    ds = dataset_mod.load(data)
+    ds, n_train = _load_data(data, args)
     sampler = Sampler(ds, "train", args)
-    n_train = count_windows(ds, "train", args["stride"])
-    if n_train == 0:
-        raise ValueError(f"{data}: no training windows (split 'train' is empty or its clips are too short)")
     validation = Validation(ds, args) if world.main else None
 
     model = _on_device(build(args["model"], **model_kwargs(args, ds)), device)
@@ -623,9 +654,6 @@ def train(data, out, resume=False, force=False, **overrides):
         rng.bit_generator.state = ckpt["rng_state"]
         torch.set_rng_state(ckpt["torch_rng"])
     elif init is not None:
-        if init["model_config"].get("gate") and not model.config.get("gate"):
-            raise ValueError(f"--init {args['init']}: a calibrated checkpoint (its safety gate on); fine-tune the "
-                             "checkpoint it was calibrated from, then calibrate the result again")
         if init["model_config"] != model.config:
             raise ValueError(f"--init: the model of {args['init']} ({init['model_config']}) does not fit the data in "
                              f"{data} ({model.config}): fine-tune on the cache it was trained on")

@@ -82,6 +82,33 @@ def test_a_batch_the_processes_cannot_share_equally_is_refused(sample_cache, tmp
     assert not (tmp_path / "odd").exists()
 
 
+@pytest.mark.parametrize("extra, words", [
+    (["--batch", "7"], ["--batch 7: not divisible by the 2 processes"]),
+    (["--lengths", "9-3"], ["--lengths"]),
+    (["--resume"], ["no checkpoint to resume"]),
+    (["--init", "no-such.pt"], ["--init no-such.pt", "no such checkpoint"]),
+])
+def test_nproc_refuses_bad_options_before_any_worker_starts(sample_cache, tmp_path, capsys, monkeypatch, extra, words):
+    """``qtg train --nproc N`` checks what train would refuse in its own process first: one
+    line at once, no worker started (they would each report it, seconds later), nothing written."""
+    monkeypatch.setattr(distributed, "launch", lambda *a, **k: pytest.fail("the workers were started"))
+    out = tmp_path / "never"
+    code = cli.main(["train", "--data", str(sample_cache), "--out", str(out), *TINY, "--nproc", "2", *extra])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(w in err[0] for w in words), err
+    assert not out.exists()
+
+
+def test_nproc_refuses_a_folder_holding_a_run_before_any_worker_starts(sample_cache, one_process, capsys, monkeypatch):
+    monkeypatch.setattr(distributed, "launch", lambda *a, **k: pytest.fail("the workers were started"))
+    before = sorted(os.listdir(one_process))
+    code = cli.main(["train", "--data", str(sample_cache), "--out", str(one_process), *TINY, "--nproc", "2"])
+    assert code == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert sorted(os.listdir(one_process)) == before
+
+
 def test_world_from_the_torchrun_variables():
     assert distributed.from_environment({}) == distributed.World(0, 1, 0)
     w = distributed.from_environment({"RANK": "3", "WORLD_SIZE": "4", "LOCAL_RANK": "1"})
