@@ -220,10 +220,14 @@ def test_transformed_windows_script(sample_cache, tmp_path, capsys):
     assert transformed_windows.main([shipped, "--data", str(sample_cache), "--lengths", "10", "--windows", "8"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "| 10 |" in line]
     assert [r.split(" | ")[0][2:] for r in rows] == list(transformed_windows.TRANSFORMS)
-    for row in rows:  # interpolation's cm, then the model's cm · ratio · worse
+    for row in rows:  # interpolation's cm, then the model's cm · ratio · worse, each printed to 0.01
         interp, cell = row.split(" | ")[2:4]
-        cm, ratio = float(cell.split(" · ")[0]), float(cell.split(" · ")[1].rstrip("×"))
-        assert float(interp) > 0 and abs(cm / float(interp) - ratio) < 0.01 + 0.01 * ratio
+        interp, cm, ratio = float(interp), float(cell.split(" · ")[0]), float(cell.split(" · ")[1].rstrip("×"))
+        assert interp > 0
+        # The printed ratio is the ratio of the two errors: as far from cm / interp as the three roundings
+        # (half a unit of the last place each) can put it, and no further.
+        rounding = 0.005 / interp + cm * 0.005 / interp ** 2 + 0.005
+        assert abs(cm / interp - ratio) <= rounding + 1e-9, (row, cm / interp, ratio, rounding)
     check_one_line_errors(transformed_windows.main, shipped, sample_cache, tmp_path, capsys)
 
 
