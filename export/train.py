@@ -521,10 +521,14 @@ def _on_device(model, device):
 
 
 def _check_args(args):
+    """Refuse the options that need no data to be found wrong (the ones the data decides,
+    e.g. that the rig has feet for ``--augment splice``, are the sampler's)."""
     for k in ("batch", "epochs", "stride", "val_stride", "threads"):
         if not isinstance(args[k], int) or args[k] < 1:
             raise ValueError(f"--{k.replace('_', '-')}: expected a positive whole number, got {args[k]!r}")
     parse_range(args["lengths"], "--lengths")
+    parse_range(args["tempo"], "--tempo", float)
+    augmentations(args)
 
 
 def _prepare_run(out, resume, force, given, args, data):
@@ -589,7 +593,6 @@ def _settle(data, out, resume, force, overrides):
         if init.get("weights_sha256"):  # a weight file: name its content, not only its path
             started["weights_sha256"] = init["weights_sha256"]
     _check_args(args)
-    parse_range(args["lengths"], "--lengths")
     return args, ckpt, init, started
 
 

@@ -85,6 +85,8 @@ def test_a_batch_the_processes_cannot_share_equally_is_refused(sample_cache, tmp
 @pytest.mark.parametrize("extra, words", [
     (["--batch", "7"], ["--batch 7: not divisible by the 2 processes"]),
     (["--lengths", "9-3"], ["--lengths"]),
+    (["--tempo", "1.2-0.8"], ["--tempo", "1.2-0.8"]),
+    (["--augment", "mirror,flip"], ["--augment", "unknown ['flip']"]),
     (["--resume"], ["no checkpoint to resume"]),
     (["--init", "no-such.pt"], ["--init no-such.pt", "no such checkpoint"]),
 ])
