@@ -1,6 +1,7 @@
 """A runtime function of the working tree timed in turns against the same function at a git revision.
 
     .venv/bin/python benchmarks/ab_revision.py qtg_runtime/baselines.py interpolation --rev HEAD --batch 1 64
+    .venv/bin/python benchmarks/ab_revision.py qtg_runtime/baselines.py inertialization --with qtg_runtime/quat.py
 
 For a change that should make a function faster and leave its output alone: the module
 ``path`` is loaded twice, as it is and as ``git show REV:path`` has it (as a module of the
@@ -8,9 +9,12 @@ same package, so its relative imports resolve to the working tree's: only this m
 at the revision), and ``function`` of each is called on the same random world-space
 contexts of the shipped model's rig (any function that takes ``generate_transition``'s
 context and ``length=``: the baselines; or a method of the module's ``load_model()``,
-e.g. ``qtg_runtime/model.py generate_transition``), in turns, round by round, one thread. Printed per batch size: the largest difference between
-the two outputs, then each version's CPU time per call (median and min over ``--repeat``
-rounds) and the ratio of the medians.
+e.g. ``qtg_runtime/model.py generate_transition``), in turns, round by round, one thread.
+``--with`` names other modules of the runtime that the module imports, to be taken at the
+revision too (for a change in ``quat.py`` timed through the baselines that call it).
+Printed per batch size: the largest difference between the two outputs, then each
+version's CPU time per call (median and min over ``--repeat`` rounds) and the ratio of the
+medians.
 """
 
 import argparse
@@ -37,7 +41,7 @@ def load_at(path, rev):
     package = ".".join(Path(path).with_suffix("").parts[:-1])
     tmp = Path(tempfile.mkdtemp()) / Path(path).name
     tmp.write_text(text)
-    spec = importlib.util.spec_from_file_location(f"{package}._at_revision", tmp)
+    spec = importlib.util.spec_from_file_location(f"{package}._at_revision_{Path(path).stem}", tmp)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -51,21 +55,33 @@ def main():
     p.add_argument("--batch", type=int, nargs="+", default=[1, 64])
     p.add_argument("--length", type=int, default=30)
     p.add_argument("--repeat", type=int, default=21)
+    p.add_argument("--with", dest="also", nargs="+", default=[], metavar="MODULE",
+                   help="modules of the runtime the module imports, taken at the revision too, e.g. qtg_runtime/quat.py")
     a = p.parse_args()
     if min(a.batch) < 1 or a.repeat < 1 or a.length < 1:
         p.error("--batch, --repeat and --length: expected numbers >= 1")
-    if not Path(a.path).is_file():
-        p.error(f"{a.path}: no such file")
+    for path in [a.path, *a.also]:
+        if not Path(path).is_file():
+            p.error(f"{path}: no such file")
     name = ".".join(Path(a.path).with_suffix("").parts)
     new = importlib.import_module(name)
     old = load_at(a.path, a.rev)
+    for path in a.also:  # the revision's module in place of the working tree's, under every name old imported it by
+        here = importlib.import_module(".".join(Path(path).with_suffix("").parts))
+        names = [k for k, v in vars(old).items() if v is here]
+        if not names:
+            p.error(f"--with {path}: {a.path} does not import it")
+        there = load_at(path, a.rev)
+        for k in names:
+            setattr(old, k, there)
     fns = {"working tree": _function(new, a.function), a.rev: _function(old, a.function)}
     if None in fns.values():
         p.error(f"{a.function}: not a function of {a.path} (nor a method of its load_model()) both here and at {a.rev}")
     J = qtg_runtime.load_model().num_joints
     rng = np.random.default_rng(0)
     print(f"# python benchmarks/ab_revision.py {a.path} {a.function} --rev {a.rev} --batch "
-          f"{' '.join(map(str, a.batch))} --length {a.length} --repeat {a.repeat}")
+          f"{' '.join(map(str, a.batch))} --length {a.length} --repeat {a.repeat}"
+          + (f" --with {' '.join(a.also)}" if a.also else ""))
     with threadpool_limits(1):
         for B in a.batch:
             lead = () if B == 1 else (B,)

@@ -30,6 +30,25 @@ def identity(shape=()):
     return q
 
 
+def length(v, keepdims=False):
+    """Euclidean norms of ``(..., K)`` arrays over their last axis: ``(...)``, or
+    ``(..., 1)`` with ``keepdims``. The same values, bit for bit, as
+    ``np.linalg.norm(v, axis=-1)`` (the squares are summed in its order), without its
+    overhead on small arrays, and on large ones as a few whole-array operations:
+    several times faster on the short axes of quaternions and vectors, where a
+    reduction over the last axis is slow."""
+    v = np.asarray(v)
+    if not np.issubdtype(v.dtype, np.inexact):  # whole numbers: squared as floats, as np.linalg.norm does
+        v = v.astype(np.float64)
+    if v.size < 2048:  # (measured: where the reduction's fixed cost stops winning)
+        return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=keepdims))
+    total = v[..., 0] * v[..., 0] if v.shape[-1] else np.zeros(v.shape[:-1], v.dtype)
+    for i in range(1, v.shape[-1]):
+        total = total + v[..., i] * v[..., i]
+    n = np.sqrt(total)
+    return n[..., None] if keepdims else n
+
+
 @functools.lru_cache(maxsize=None)
 def _norm_limits(dtype):
     """The norms ``(lo, hi)`` between which a quaternion's squares of ``dtype`` neither
@@ -46,16 +65,18 @@ def normalize(q, eps=EPS):
     rounding does not change."""
     q = np.asarray(q)
     with np.errstate(over="ignore", under="ignore"):
-        n = np.linalg.norm(q, axis=-1, keepdims=True)
+        n = length(q, keepdims=True)
     lo, hi = _norm_limits(n.dtype)
     if n.size and not lo < n.min() <= n.max() < hi:  # some squares may have overflowed or underflowed (zero too)
         extreme = (n >= hi) | (n <= lo)
         big = np.abs(q).max(axis=-1, keepdims=True)
         q = q / np.where(extreme & (big > 0) & (big < np.inf), big, 1.0)
-        n = np.linalg.norm(q, axis=-1, keepdims=True)
-    safe = np.where(n > eps, n, 1.0)
-    out = q / safe
-    return np.where(n > eps, out, identity(q.shape[:-1]).astype(out.dtype))
+        n = length(q, keepdims=True)
+    ok = n > eps
+    out = q / np.where(ok, n, 1.0)
+    if ok.all():  # the usual case: no identity to put in (a whole array of them costs as much as the division)
+        return out
+    return np.where(ok, out, identity(q.shape[:-1]).astype(out.dtype))
 
 
 def mul(a, b):
@@ -140,7 +161,7 @@ def to_angle_axis(q, eps=EPS):
     """``(angle, axis)`` of unit quaternions: angles ``(...)`` in [0, pi] and unit
     axes ``(..., 3)`` (the x axis where the angle is zero)."""
     q = abs(normalize(q))
-    s = np.linalg.norm(q[..., 1:], axis=-1)
+    s = length(q[..., 1:])
     angle = 2.0 * np.arctan2(s, q[..., 0])
     axis = np.where(s[..., None] > eps, q[..., 1:] / np.maximum(s, eps)[..., None], AXES["x"])
     return angle, axis
@@ -149,7 +170,7 @@ def to_angle_axis(q, eps=EPS):
 def log(q, eps=EPS):
     """Quaternion logarithm of unit quaternions: ``(..., 3)``, half the rotation vector."""
     q = np.asarray(q)
-    s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    s = length(q[..., 1:], keepdims=True)
     half = np.arctan2(s, q[..., :1])
     scale = np.where(s > eps, half / np.maximum(s, eps), 1.0 / np.where(np.abs(q[..., :1]) > eps, q[..., :1], 1.0))
     return q[..., 1:] * scale
@@ -158,9 +179,12 @@ def log(q, eps=EPS):
 def exp(v, eps=EPS):
     """Quaternion exponential of ``(..., 3)`` vectors: unit quaternions ``(..., 4)``."""
     v = np.asarray(v)
-    half = np.linalg.norm(v, axis=-1, keepdims=True)
-    sinc = np.where(half > eps, np.sin(half) / np.maximum(half, eps), 1.0)
-    return np.concatenate([np.cos(half), v * sinc], axis=-1)
+    half = length(v, keepdims=True)
+    cos = np.cos(half)
+    out = np.empty(v.shape[:-1] + (4,), cos.dtype)
+    out[..., :1] = cos
+    np.multiply(v, np.where(half > eps, np.sin(half) / np.maximum(half, eps), 1.0), out=out[..., 1:])
+    return out
 
 
 def to_scaled_angle_axis(q):

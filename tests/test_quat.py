@@ -125,6 +125,44 @@ def test_matrix_round_trip_half_turns_and_batches():
 
 # -- normalisation, hemisphere ------------------------------------------------------------
 
+@given(st.integers(1, 6), st.sampled_from([0, 1, 5, 3000]), st.sampled_from([np.float64, np.float32, np.int64]),
+       st.integers(0, 2**32 - 1))
+def test_length_is_numpys_norm_bit_for_bit(k, n, dtype, seed):
+    """``quat.length`` is a faster ``np.linalg.norm(v, axis=-1)``: the same bits, at every
+    scale (squares that overflow to inf or underflow to zero included), dtype and size
+    (small arrays and large ones take different paths)."""
+    rng = np.random.default_rng(seed)
+    scales = {np.float64: [1e-200, 1e-160, 1e-8, 1.0, 3.0, 1e20, 1e160], np.float32: [1e-25, 1e-20, 1e-4, 1.0, 1e20],
+              np.int64: [1.0, 1e3, 1e9]}[dtype]  # each dtype's ordinary, overflowing and underflowing squares
+    v = (rng.normal(size=(n, k)) * rng.choice(scales, size=(n, 1))).astype(dtype)
+    with np.errstate(over="ignore", under="ignore"):
+        want, got = np.linalg.norm(v, axis=-1), quat.length(v)
+        kept = quat.length(v, keepdims=True)
+    assert got.dtype == want.dtype and got.shape == want.shape and kept.shape == (n, 1)
+    assert np.array_equal(got, want) and np.array_equal(kept[:, 0], want)
+
+
+def test_length_of_special_values_and_shapes():
+    v = np.array([[np.nan, 0.0, 1.0], [np.inf, 0.0, 0.0], [0.0, 0.0, 0.0], [-3.0, 4.0, 0.0]])
+    np.testing.assert_array_equal(quat.length(v), [np.nan, np.inf, 0.0, 5.0])
+    assert quat.length(np.zeros((2, 0, 3))).shape == (2, 0)
+    assert quat.length(np.zeros((2, 0))).tolist() == [0.0, 0.0]
+    assert quat.length([3, 4]) == 5.0 and quat.length([3, 4]).dtype == np.float64
+
+
+def test_exp_is_its_formula_bit_for_bit():
+    """``quat.exp`` writes ``(cos |v|, sin |v| / |v| v)`` into one array: the values of
+    the plain formula, in every dtype, the tiny vectors' limit (``v`` itself) included."""
+    rng = np.random.default_rng(3)
+    for dtype in (np.float64, np.float32):
+        v = (rng.normal(size=(7, 5, 3)) * rng.choice([0.0, 1e-12, 1e-4, 1.0, 10.0], size=(7, 5, 1))).astype(dtype)
+        half = np.linalg.norm(v, axis=-1, keepdims=True)
+        sinc = np.where(half > quat.EPS, np.sin(half) / np.maximum(half, quat.EPS), 1.0)
+        want = np.concatenate([np.cos(half), v * sinc], axis=-1)
+        got = quat.exp(v)
+        assert got.dtype == want.dtype == dtype and np.array_equal(got, want)
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_zero_norm_normalize_gives_identity(dtype):
     q = np.zeros((2, 3, 4), dtype)
