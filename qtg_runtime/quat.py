@@ -40,9 +40,9 @@ def length(v, keepdims=False):
     v = np.asarray(v)
     if not np.issubdtype(v.dtype, np.inexact):  # whole numbers: squared as floats, as np.linalg.norm does
         v = v.astype(np.float64)
-    if v.size < 2048:  # (measured: where the reduction's fixed cost stops winning)
+    if v.size < 2048:  # (measured: where the reduction's fixed cost stops winning; empty arrays too)
         return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=keepdims))
-    total = v[..., 0] * v[..., 0] if v.shape[-1] else np.zeros(v.shape[:-1], v.dtype)
+    total = v[..., 0] * v[..., 0]
     for i in range(1, v.shape[-1]):
         total = total + v[..., i] * v[..., i]
     n = np.sqrt(total)
