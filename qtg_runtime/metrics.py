@@ -41,7 +41,7 @@ def joint_errors(pred_pos, true_pos):
     """Euclidean distance of every joint, ``(..., T, J)``, from positions ``(..., T, J, 3)``."""
     pred, true = _same_shape(pred_pos, true_pos, "positions")
     _check_last(pred, "positions", 3, 3, "(..., T, J, 3)")
-    return np.linalg.norm(pred - true, axis=-1)
+    return quat.length(pred - true)
 
 
 def mpjpe_cm(pred_pos, true_pos, joints=None):
@@ -255,7 +255,7 @@ def seam_jumps(pos, past=2, target=2):
         return x[..., k, :, :]
 
     def size(d):
-        return np.linalg.norm(d, axis=-1).mean(axis=-1)
+        return quat.length(d).mean(axis=-1)
 
     return {
         "velocity_start": size(at(P) - 2 * at(P - 1) + at(P - 2)),

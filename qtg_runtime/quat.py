@@ -345,11 +345,11 @@ def between(a, b, eps=EPS):
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     c = np.cross(a, b)
-    w = np.sqrt(np.sum(a * a, axis=-1) * np.sum(b * b, axis=-1)) + np.sum(a * b, axis=-1)
+    scale = np.sqrt(np.sum(a * a, axis=-1) * np.sum(b * b, axis=-1))
+    w = scale + np.sum(a * b, axis=-1)
     q = np.concatenate([w[..., None], c], axis=-1)
     # Opposite directions: w and c vanish; turn half way round about any perpendicular.
-    scale = np.sqrt(np.sum(a * a, axis=-1) * np.sum(b * b, axis=-1))
-    opposite = (np.linalg.norm(q, axis=-1) <= eps * np.maximum(scale, eps)) & (scale > 0.0)
+    opposite = (length(q) <= eps * np.maximum(scale, eps)) & (scale > 0.0)
     if np.any(opposite):
         helper = np.where(np.abs(a[..., :1]) < 0.9, AXES["x"], AXES["y"])
         perp = np.cross(a, helper)
