@@ -376,18 +376,23 @@ def pose_difference(a, b, root_std, root_mean=0.0):
     return max(float(d[..., 3:].max(initial=0.0)), float(root.max(initial=0.0))), root_cm
 
 
-def compare(outputs, offsets, parents, root_std, root_mean=0.0):
+def compare(outputs, offsets, parents, root_std, root_mean=0.0, against=None):
     """Largest pairwise differences of ``{engine: (B, T, D)}``. Returns
     ``{"a vs b": (pose, root_cm, positions_cm)}``: see :func:`pose_difference`; the
-    last is the largest distance between global joint positions after forward kinematics."""
+    last is the largest distance between global joint positions after forward kinematics.
+    Every pair in ``outputs``' order, or with ``against`` (one of its keys) only each
+    other engine against that one."""
     names = list(outputs)
-    pos = {k: global_positions(v, offsets, parents) for k, v in outputs.items()}
+    if against is not None and against not in outputs:
+        raise ValueError(f"compare against: {against!r} is not one of the engines {names}")
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:] if against in (None, a, b)]
+    used = {k for pair in pairs for k in pair}
+    pos = {k: global_positions(v, offsets, parents) for k, v in outputs.items() if k in used}
     res = {}
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            dp, dr = pose_difference(outputs[a], outputs[b], root_std, root_mean)
-            dg = float(np.linalg.norm(pos[a] - pos[b], axis=-1).max())
-            res[f"{a} vs {b}"] = (dp, dr, dg)
+    for a, b in pairs:
+        dp, dr = pose_difference(outputs[a], outputs[b], root_std, root_mean)
+        dg = float(np.linalg.norm(pos[a] - pos[b], axis=-1).max())
+        res[f"{a} vs {b}"] = (dp, dr, dg)
     return res
 
 
@@ -446,9 +451,9 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
             gate_diff = max(float(np.abs(g - gates["numpy"]).max()) for g in gates.values())
             if gate_diff > GATE_TOL:
                 rows.append((f"{kind} B={B}", "confidence", gate_diff, 0.0, float("inf")))
-            for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"]).items():
-                if kind == "random" and not pair.endswith("vs float64"):
-                    continue
+            against = "float64" if kind == "random" else None
+            for pair, diffs in compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"],
+                                       against).items():
                 rows.append((f"{kind} B={B}", pair) + diffs)
     if "torch" in engines:  # ONNX graphs have one length; the runtime and torch take any
         # Other lengths on real windows where there are any, beside the runtime's float64

@@ -87,10 +87,9 @@ def check_pair(npz, onnx_path, windows):
                 assert out.shape == (B, 30, model.pose_size) and np.isfinite(out).all()
             if kind == "random":
                 outs["float64"] = model.run_reference(past, target)
+            against = "float64" if kind == "random" else None
             for pair, (dp, _, dg) in exporter.compare(outs, model.offsets, model.parents, norm["root_std"],
-                                                        norm["root_mean"]).items():
-                if kind == "random" and not pair.endswith("vs float64"):
-                    continue
+                                                        norm["root_mean"], against).items():
                 worst[(kind, B, pair)] = (dp, dg)
                 assert dp <= (RANDOM_POSE_TOL if kind == "random" else POSE_TOL), (kind, B, pair, dp)
                 assert dg <= POS_TOL_CM, (kind, B, pair, dg)
@@ -145,6 +144,24 @@ def test_fk_difference_is_measured_in_cm(windows):
     d = np.linalg.norm(exporter.global_positions(moved, model.offsets, model.parents)
                        - exporter.global_positions(pose, model.offsets, model.parents), axis=-1)
     np.testing.assert_allclose(d, 1.0, atol=1e-9)
+
+
+def test_compare_against_one_engine(windows):
+    """``against``: only the pairs with that engine, each with the figures the full
+    comparison gives it; an engine not there is a ValueError naming it."""
+    model = rm.load_model(os.path.join(SHIPPED, "qtg.npz"))
+    past, target = windows["real"]
+    base = model.run(past[:2], target[:2]).astype(np.float64)
+    outs = {"a": base, "b": base + 1e-3, "ref": base + 3e-3}
+    norm = model.meta["normalisation"]
+    full = exporter.compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"])
+    assert list(full) == ["a vs b", "a vs ref", "b vs ref"]
+    some = exporter.compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"], "ref")
+    assert list(some) == ["a vs ref", "b vs ref"]
+    assert some == {k: full[k] for k in some}
+    assert some["a vs ref"][0] > some["b vs ref"][0] > 0
+    with pytest.raises(ValueError, match="'float64' is not one of the engines"):
+        exporter.compare(outs, model.offsets, model.parents, norm["root_std"], norm["root_mean"], "float64")
 
 
 def test_qtg_check_command(random_pair, capsys):
