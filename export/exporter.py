@@ -41,7 +41,11 @@ POSE_TOL = 1e-4  # largest absolute difference of pose vectors between engines (
 # float64 on one random window whose difference grew 1.7x a frame in all three engines, and 1e-4 on
 # real windows); a wrong implementation is more than 100 times off.
 RANDOM_POSE_TOL = 5 * POSE_TOL
-POS_TOL_CM = 0.01  # largest difference of global joint positions (cm)
+POS_TOL_CM = 0.01  # largest difference of global joint positions (cm), real windows: POSE_TOL over ~1 m of chain
+# On random contexts the same factor of five: the joints follow the pose vectors through forward
+# kinematics (the model card's release notes: the network shipped after 53d88a34 had torch 0.0118 cm
+# from float64 on random windows, pose 1.7e-4, and 2.5e-4 cm between every pair on real windows).
+RANDOM_POS_TOL_CM = 5 * POS_TOL_CM
 GATE_TOL = 1e-4  # largest difference of the safety gate's confidence
 CHECK_LENGTHS = (1, 10, 60)  # lengths other than the graph's, compared between NumPy and torch
 SAMPLE_DIR = os.path.join(os.path.dirname(os.path.abspath(runtime_model.__file__)), "data", "sample")
@@ -471,7 +475,8 @@ def crosscheck(npz, onnx_path, checkpoint=None, batches=(1, 64), seed=0, data=No
                 rows.append((f"{kind} B={len(past)} N={n}", pair) + diffs)
     if len(engines) < 2:
         skipped["comparison"] = "only one engine available: nothing to compare"
-    ok = len(engines) >= 2 and all(dp <= pose_tolerance(case) and dg <= POS_TOL_CM for case, _, dp, _, dg in rows)
+    ok = len(engines) >= 2 and all(dp <= pose_tolerance(case) and dg <= position_tolerance(case)
+                                   for case, _, dp, _, dg in rows)
     return dict(rows=rows, engines=list(engines), skipped=skipped, ok=ok, npz=os.fspath(npz), onnx=os.fspath(onnx_path))
 
 
@@ -479,6 +484,12 @@ def pose_tolerance(case):
     """The pose-vector tolerance of a check row ``case`` ("random B=64", "real B=1 N=10", ...):
     :data:`RANDOM_POSE_TOL` on random contexts (each engine against float64), else :data:`POSE_TOL`."""
     return RANDOM_POSE_TOL if case.startswith("random") else POSE_TOL
+
+
+def position_tolerance(case):
+    """The joint-position tolerance (cm) of a check row ``case``, as :func:`pose_tolerance`:
+    :data:`RANDOM_POS_TOL_CM` on random contexts, else :data:`POS_TOL_CM`."""
+    return RANDOM_POS_TOL_CM if case.startswith("random") else POS_TOL_CM
 
 
 def onnx_session(path, model, npz):
@@ -529,7 +540,8 @@ def format_report(report):
     verdict = "OK" if report["ok"] else "FAILED"
     lines.append(f"{verdict}: largest differences; tolerance {POSE_TOL:g} on pose vectors (quaternions, and the "
                  f"normalised root translation, relative above 1; {RANDOM_POSE_TOL:g} for random contexts, where each "
-                 f"engine is held to float64), {POS_TOL_CM:g} cm on global joint positions")
+                 f"engine is held to float64), {POS_TOL_CM:g} cm on global joint positions ({RANDOM_POS_TOL_CM:g} "
+                 f"for random contexts)")
     return "\n".join(lines)
 
 

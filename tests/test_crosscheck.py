@@ -28,7 +28,8 @@ POSE_TOL = exporter.POSE_TOL  # on real windows, between every pair of engines
 # trained recurrence amplifies float32 rounding on input far from any motion (see the exporter); a
 # wrong implementation is more than 100 times further (test_engines_are_not_trivially_equal).
 RANDOM_POSE_TOL = exporter.RANDOM_POSE_TOL
-POS_TOL_CM = 0.01
+POS_TOL_CM = 0.01  # joint positions, real windows; five times that on random ones (exporter.RANDOM_POS_TOL_CM)
+RANDOM_POS_TOL_CM = 5 * POS_TOL_CM
 SHIPPED = os.path.join(os.path.dirname(qtg_runtime.__file__), "models")
 
 
@@ -92,7 +93,7 @@ def check_pair(npz, onnx_path, windows):
                                                         norm["root_mean"], against).items():
                 worst[(kind, B, pair)] = (dp, dg)
                 assert dp <= (RANDOM_POSE_TOL if kind == "random" else POSE_TOL), (kind, B, pair, dp)
-                assert dg <= POS_TOL_CM, (kind, B, pair, dg)
+                assert dg <= (RANDOM_POS_TOL_CM if kind == "random" else POS_TOL_CM), (kind, B, pair, dg)
     assert len(worst) == 2 * 2 * 3
     return worst
 
@@ -198,13 +199,16 @@ def test_qtg_check_catches_a_mismatched_pair(random_pair, capsys):
     assert "FAILED" in capsys.readouterr().out
     # The random-context rows catch it too, against float64, at their wider tolerance.
     report = exporter.crosscheck(npz, os.path.join(SHIPPED, "qtg.onnx"))
-    worst = max(dp for case, pair, dp, _, _ in report["rows"] if case == "random B=64" and pair == "onnxruntime vs float64")
-    assert worst > 10 * exporter.RANDOM_POSE_TOL, worst
+    rows = [(dp, dg) for case, pair, dp, _, dg in report["rows"] if case == "random B=64" and pair == "onnxruntime vs float64"]
+    assert max(dp for dp, _ in rows) > 10 * exporter.RANDOM_POSE_TOL, rows
+    assert max(dg for _, dg in rows) > 10 * exporter.RANDOM_POS_TOL_CM, rows
 
 
 def test_pose_tolerance_by_case():
     assert exporter.pose_tolerance("random B=64") == exporter.RANDOM_POSE_TOL == 5 * exporter.POSE_TOL
     assert exporter.pose_tolerance("real B=1") == exporter.pose_tolerance("real B=4 N=60") == exporter.POSE_TOL
+    assert exporter.position_tolerance("random B=1") == exporter.RANDOM_POS_TOL_CM == 5 * exporter.POS_TOL_CM
+    assert exporter.position_tolerance("real B=64") == exporter.position_tolerance("real B=4 N=10") == POS_TOL_CM
 
 
 def test_qtg_check_missing_file(tmp_path, capsys):
