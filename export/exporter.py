@@ -43,7 +43,7 @@ POSE_TOL = 1e-4  # largest absolute difference of pose vectors between engines (
 RANDOM_POSE_TOL = 5 * POSE_TOL
 POS_TOL_CM = 0.01  # largest difference of global joint positions (cm), real windows: POSE_TOL over ~1 m of chain
 # On random contexts the same factor of five: the joints follow the pose vectors through forward
-# kinematics (the model card's release notes: the network shipped after 53d88a34 had torch 0.0118 cm
+# kinematics (the model card's release notes: 35b75186, shipped after 53d88a34, had torch 0.0118 cm
 # from float64 on random windows, pose 1.7e-4, and 2.5e-4 cm between every pair on real windows).
 RANDOM_POS_TOL_CM = 5 * POS_TOL_CM
 GATE_TOL = 1e-4  # largest difference of the safety gate's confidence
