@@ -33,17 +33,18 @@ case $STEP in
   evaluate)
     [ $# -eq 3 ] && [ -f "$3" ] || { echo "release.sh evaluate: name the model before as a weight file (OLD.npz)" >&2; exit 2; }
     OLD=$3
-    qtg evaluate --data cache/both.npz --out results/test --lengths 10,20,30,45,60 --stride 10 --split test --quiet
-    qtg evaluate --data qtg_runtime/data/sample --out results/sample --lengths 10,30,60 --quiet
+    # qtg evaluate prints its whole report; keep its last line (what it wrote; errors go to stderr)
+    qtg evaluate --data cache/both.npz --out results/test --lengths 10,20,30,45,60 --stride 10 --split test --quiet | tail -n 1
+    qtg evaluate --data qtg_runtime/data/sample --out results/sample --lengths 10,30,60 --quiet | tail -n 1
     [ -f "$RUN/hard.pt" ] || qtg calibrate "$RUN/best.pt" --data cache/both.npz --out "$RUN/hard.pt" --hard --quiet
     qtg export "$RUN/hard.pt" --npz "$RUN/hard.npz"
     qtg export "$RUN/best.pt" --npz "$RUN/ungated.npz"
     for gate in ungated hard; do
       qtg evaluate --data cache/both.npz --model "$RUN/$gate.npz" --out "results/test-gate-$gate" --lengths 10,30,60 \
-        --methods qtg,interpolation --quiet
+        --methods qtg,interpolation --quiet | tail -n 1
     done
     qtg evaluate --data cache/both.npz --out "$RUN/test-only30" --lengths 30 --methods interpolation \
-      --checkpoint "new=$RUN/best.pt" --no-plot --quiet
+      --checkpoint "new=$RUN/best.pt" --no-plot --quiet | tail -n 1
     python benchmarks/novel_motion.py "$OLD" qtg_runtime/models/qtg.npz --data cache/both.npz --split test > "$RUN/novel-test.txt"
     python benchmarks/transformed_windows.py "$OLD" qtg_runtime/models/qtg.npz --data cache/both.npz --split test \
       > "$RUN/transformed-test.txt"
