@@ -19,10 +19,10 @@ usage() { sed -n '2,15p' "$0" >&2; exit 2; }
 STEP=$1 RUN=$2
 [ -f "$RUN/best.pt" ] || { echo "release.sh: $RUN/best.pt: no such checkpoint (RUN is a qtg train --out folder)" >&2; exit 2; }
 [ -f cache/both.npz ] || { echo "release.sh: cache/both.npz: no such cache (qtg prepare, README 'Training')" >&2; exit 2; }
+LIC=$(python -c 'from qtg_export.dataset import LICENSE; print(LICENSE)')
+ATTR=$(python -c 'from qtg_export.dataset import ATTRIBUTION; print(ATTRIBUTION)')
 case $STEP in
   export)
-    LIC=$(python -c 'from qtg_export.dataset import LICENSE; print(LICENSE)')
-    ATTR=$(python -c 'from qtg_export.dataset import ATTRIBUTION; print(ATTRIBUTION)')
     [ -f "$RUN/gated-best.pt" ] || qtg calibrate "$RUN/best.pt" --data cache/both.npz --out "$RUN/gated-best.pt" --quiet
     qtg export "$RUN/gated-best.pt" --npz qtg_runtime/models/qtg.npz --onnx qtg_runtime/models/qtg.onnx \
       --onnx-lengths 10,60 --data cache/both.npz --license "$LIC" --attribution "$ATTR"
@@ -37,8 +37,8 @@ case $STEP in
     qtg evaluate --data cache/both.npz --out results/test --lengths 10,20,30,45,60 --stride 10 --split test --quiet | tail -n 1
     qtg evaluate --data qtg_runtime/data/sample --out results/sample --lengths 10,30,60 --quiet | tail -n 1
     [ -f "$RUN/hard.pt" ] || qtg calibrate "$RUN/best.pt" --data cache/both.npz --out "$RUN/hard.pt" --hard --quiet
-    qtg export "$RUN/hard.pt" --npz "$RUN/hard.npz"
-    qtg export "$RUN/best.pt" --npz "$RUN/ungated.npz"
+    qtg export "$RUN/hard.pt" --npz "$RUN/hard.npz" --license "$LIC" --attribution "$ATTR"
+    qtg export "$RUN/best.pt" --npz "$RUN/ungated.npz" --license "$LIC" --attribution "$ATTR"
     for gate in ungated hard; do
       qtg evaluate --data cache/both.npz --model "$RUN/$gate.npz" --out "results/test-gate-$gate" --lengths 10,30,60 \
         --methods qtg,interpolation --quiet | tail -n 1
