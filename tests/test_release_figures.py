@@ -23,12 +23,14 @@ def kind(windows, ratio, worse, first3=0.5):
 
 
 def write_results(folder, per_kind, version=3, methods=None):
-    """A results.json of one length (30 frames) with the per-kind figures given."""
+    """A results.json of one length (30 frames) with the per-kind figures given (and their
+    mean, as qtg evaluate writes it beside them)."""
     folder.mkdir(parents=True, exist_ok=True)
+    mean_kind = sum(k["ratio"] for k in per_kind.values()) / len(per_kind)
     doc = {"version": version, "split": "test", "model": {"sha256": "ab" * 32},
            "by_length": {"30": {"methods": methods or {},
                                 "vs_interpolation": {"qtg": {"windows_worse": 0.25, "windows_worse_10pct": 0.125,
-                                                             "per_kind": per_kind}}}}}
+                                                             "mean_kind_ratio": mean_kind, "per_kind": per_kind}}}}}
     (folder / "results.json").write_text(json.dumps(doc))
     return folder
 
@@ -56,8 +58,9 @@ def test_foot_skate_against_the_truth_and_the_clean_ups_cost(figures, tmp_path):
 
 
 def test_the_shipped_results_agree_with_the_readme_table(figures):
-    """Two code paths over one committed file: this tool's mean of per-kind ratios (three
-    decimals) is the README's 'mean of per-kind ratios' row (two) at every length, to rounding."""
+    """Over the committed file: this tool's mean of per-kind ratios (three decimals) is the
+    README's 'mean of per-kind ratios' row (two, from tools/readme_tables.py) at every length,
+    to rounding."""
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     table = dict(re.findall(r"^\| (\d+) \| mean of per-kind ratios \|  \|  \|  \| ([0-9.]+) \|", readme, re.M))
     lines = figures.report(ROOT / "results" / "test", [])

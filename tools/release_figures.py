@@ -18,7 +18,8 @@ copies them by hand out of results.md:
   clean-up, and how much the clean-up moves the MPJPE.
 
 Ratios to interpolation are those of ``vs_interpolation`` (the same windows, method by
-method). The standard library only; paths are relative to the working directory.
+method), as ``qtg evaluate`` wrote them; the format check is ``readme_tables``'s, beside
+this file. The standard library only; paths are relative to the working directory.
 """
 
 import argparse
@@ -26,7 +27,8 @@ import json
 import sys
 from pathlib import Path
 
-RESULTS_VERSION = 3
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from readme_tables import check_results  # noqa: E402  (the results format's one check)
 
 
 def load(folder, method):
@@ -39,20 +41,13 @@ def load(folder, method):
         raise ValueError(f"{path}: no such file (give the folder qtg evaluate --out wrote)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not a JSON file ({e})") from None
-    if not isinstance(doc, dict) or doc.get("version") != RESULTS_VERSION or "by_length" not in doc:
-        found = doc.get("version") if isinstance(doc, dict) else None
-        raise ValueError(f"{path}: not a qtg evaluate results.json of version {RESULTS_VERSION} (version {found!r})")
+    check_results(path, doc)
     for length, block in doc["by_length"].items():
         compared = sorted(block.get("vs_interpolation", {}))
         if method not in compared:
             raise ValueError(f"{path}: length {length} has no {method!r} against interpolation "
                              f"(it has {', '.join(compared) or 'none'}; --method names another)")
     return path, doc
-
-
-def mean(xs):
-    xs = list(xs)
-    return sum(xs) / len(xs)
 
 
 def share_without(per_kind, left_out):
@@ -67,7 +62,8 @@ def length_lines(length, block, holdout, method="qtg"):
     """The printed lines of one transition length of a results.json."""
     v = block["vs_interpolation"][method]
     per_kind = v["per_kind"]
-    lines = [f"{length} frames: mean of per-kind ratios {mean(k['ratio'] for k in per_kind.values()):.3f}, "
+    mean_kind = "–" if v["mean_kind_ratio"] is None else f"{v['mean_kind_ratio']:.3f}"
+    lines = [f"{length} frames: mean of per-kind ratios {mean_kind}, "
              f"windows worse {100 * v['windows_worse']:.1f}% ({100 * v['windows_worse_10pct']:.1f}% by over 10%), "
              f"worst first-3 ratio {max(k['first3_ratio'] for k in per_kind.values()):.2f}"]
     for h in (h for h in holdout if h in per_kind):
