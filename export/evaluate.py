@@ -175,6 +175,9 @@ RESULTS_SCHEMA = {
 }
 # Optional (results written before it lack it): why there are no foot figures, null when there are.
 RESULTS_SCHEMA["properties"]["settings"]["properties"]["foot_metrics_unavailable"] = {"type": ["string", "null"]}
+# Optional too (results written before it lack it): the kinds the data's split keeps out of train
+# (``holdout_kinds``: a cache's, from qtg prepare's ``--holdout-kinds``; BVH sources: the default's).
+RESULTS_SCHEMA["properties"]["holdout_kinds"] = {"type": "array", "items": {"type": "string"}}
 # Optional too: the NumPy model the qtg rows ran (null when none did).
 RESULTS_SCHEMA["properties"]["model"] = {"oneOf": [{"type": "null"}, _object({
     "path": {"type": "string"}, "sha256": {"type": "string", "pattern": "^[0-9a-f]{64}$"}, "gate": {"type": "boolean"}})]}
@@ -809,7 +812,8 @@ def run_evaluate(a):
         print(f"warning: foot metrics unavailable: {settings['feet_unavailable']}", file=sys.stderr)
     body = evaluate(ds, split, lengths, methods, a.stride, settings, stats_label, progress=not a.quiet)
     results = {"version": RESULTS_VERSION, "data": [os.fspath(d) for d in a.data], "split": split, "clips": len(clips),
-               "stride": int(a.stride), "fps": float(ds.fps), "joints": list(ds.joint_names), **body,
+               "stride": int(a.stride), "fps": float(ds.fps), "joints": list(ds.joint_names),
+               "holdout_kinds": list(ds.holdout_kinds), **body,
                "unavailable": unavailable, "model": model_entry(model, methods)}
     command = command_line(a, split, lengths)
     report.write_outputs(results, a.out, command, plot=a.plot)

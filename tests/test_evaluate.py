@@ -62,6 +62,7 @@ def test_window_count_and_exact_values_on_steady_motion(steady_folder, tmp_path)
     jsonschema.validate(r, evaluate.RESULTS_SCHEMA)
     assert r["clips"] == 4 and r["split"] == "all" and r["joints"] == ["Hips"] and r["lengths"] == [10, 30]
     assert r["model"] is None  # no qtg row ran
+    assert r["holdout_kinds"] == list(dataset.DEFAULT_HOLDOUT_KINDS)  # BVH sources are split with the default config
     thirty, ten = r["by_length"]["30"], r["by_length"]["10"]
     assert thirty["windows"] == 0 + 1 + 2 + 3
     assert thirty["by_kind"] == {"walk": {"windows": 1, "clips": 2}, "walk-turn-left": {"windows": 3, "clips": 1},
@@ -387,10 +388,13 @@ def test_an_out_file_and_a_cut_clip_are_one_line_errors(steady_folder, sample_cl
 
 def test_cache_uses_its_test_split(steady_folder, tmp_path):
     cache = tmp_path / "steady.npz"
-    dataset.prepare(steady_folder, cache, dataset.Config(test_fraction=1.0), progress=False)  # every clip in test
+    config = dataset.Config(test_fraction=1.0, holdout_kinds=("run",))  # every clip in test
+    dataset.prepare(steady_folder, cache, config, progress=False)
     run(["--data", cache, "--out", tmp_path / "a", "--methods", "interpolation", "--no-plot"])
     r = load(tmp_path / "a")
+    jsonschema.validate(r, evaluate.RESULTS_SCHEMA)
     assert r["split"] == "test" and r["clips"] == 4 and r["by_length"]["30"]["windows"] == 6
+    assert r["holdout_kinds"] == ["run"]  # the cache's, as prepared
     assert r["settings"]["stats"] == "windows of the evaluated clips"  # no train split to take L2P's statistics from
     code = cli.main(["evaluate", "--quiet", "--data", str(cache), "--out", str(tmp_path / "b"), "--split", "train"])
     assert code == 2

@@ -22,12 +22,13 @@ def kind(windows, ratio, worse, first3=0.5):
     return {"windows": windows, "ratio": ratio, "windows_worse": worse, "first3_ratio": first3}
 
 
-def write_results(folder, per_kind, version=3, methods=None):
+def write_results(folder, per_kind, version=3, methods=None, holdout_kinds=None):
     """A results.json of one length (30 frames) with the per-kind figures given (and their
-    mean, as qtg evaluate writes it beside them)."""
+    mean, as qtg evaluate writes it beside them); ``holdout_kinds`` None: not recorded."""
     folder.mkdir(parents=True, exist_ok=True)
     mean_kind = sum(k["ratio"] for k in per_kind.values()) / len(per_kind)
     doc = {"version": version, "split": "test", "model": {"sha256": "ab" * 32},
+           **({} if holdout_kinds is None else {"holdout_kinds": holdout_kinds}),
            "by_length": {"30": {"methods": methods or {},
                                 "vs_interpolation": {"qtg": {"windows_worse": 0.25, "windows_worse_10pct": 0.125,
                                                              "mean_kind_ratio": mean_kind, "per_kind": per_kind}}}}}
@@ -46,6 +47,21 @@ def test_mean_of_kinds_and_the_other_kinds_share(figures, tmp_path):
     assert "worst first-3 ratio 0.70" in lines[1]
     assert lines[2] == "  held 0.90x, 50% worse; the other kinds 7.5% worse"  # 30 of 400
     assert not any("not-there" in line for line in lines)
+
+
+def test_the_held_out_kinds_default_to_those_the_file_records(figures, tmp_path, capsys):
+    per_kind = {"walk": kind(100, 0.2, 0.0), "held": kind(100, 0.9, 0.5)}
+    recorded = write_results(tmp_path / "new", per_kind, holdout_kinds=["held"])
+    assert figures.main([str(recorded)]) == 0
+    out = capsys.readouterr().out
+    assert "  held 0.90x, 50% worse; the other kinds 0.0% worse" in out
+    assert figures.main([str(recorded), "--holdout", "walk"]) == 0  # --holdout replaces the recorded list
+    out = capsys.readouterr().out
+    assert "  walk 0.20x, 0% worse; the other kinds 50.0% worse" in out and "  held " not in out
+    older = write_results(tmp_path / "old", per_kind)  # written before results.json recorded them
+    assert figures.main([str(older)]) == 0
+    out = capsys.readouterr().out
+    assert "does not record its held-out kinds: name them with --holdout" in out and "  held " not in out
 
 
 def test_foot_skate_against_the_truth_and_the_clean_ups_cost(figures, tmp_path):

@@ -9,8 +9,9 @@ copies them by hand out of results.md:
 
 - the mean of the per-kind ratios to interpolation (each kind counts once) and the share of
   all windows worse than interpolation (in brackets: more than 10% worse);
-- each kind named by ``--holdout`` (by default the held-out kinds, never trained on): its
-  ratio and share, and the share of the other kinds' windows;
+- each kind named by ``--holdout`` (by default the held-out kinds the file records, those
+  the data's split keeps out of train): its ratio and share, and the share of the other
+  kinds' windows;
 - per source (archive): the MPJPE in cm and its ratio to interpolation;
 - the worst kind's ratio over the first three generated frames (the seam);
 - where the file has them (``qtg`` with the foot clean-up, ``qtg_no_feet`` without, and
@@ -82,11 +83,17 @@ def length_lines(length, block, holdout, method="qtg"):
     return lines
 
 
-def report(folder, holdout, method="qtg"):
-    """The printed lines of one results folder."""
+def report(folder, holdout=None, method="qtg"):
+    """The printed lines of one results folder; ``holdout`` None: the held-out kinds the
+    file records (files written before results.json recorded them: none, and a line says so)."""
     path, doc = load(folder, method)
     model = doc.get("model") or {}
     lines = [f"{path} (model sha256 {str(model.get('sha256', 'unknown'))[:8]}, split {doc.get('split')})"]
+    if holdout is None:
+        holdout = doc.get("holdout_kinds")
+        if holdout is None:
+            holdout = []
+            lines.append("  (this file does not record its held-out kinds: name them with --holdout)")
     for length, block in doc["by_length"].items():
         lines += length_lines(length, block, holdout, method)
     return lines
@@ -96,12 +103,12 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("folders", nargs="+", help="folders qtg evaluate --out wrote (each holds results.json)")
-    parser.add_argument("--holdout", default="wave-right-hand,walk-turn-right",
-                        help="comma-separated kinds to report apart (default: the held-out kinds)")
+    parser.add_argument("--holdout", help="comma-separated kinds to report apart (default: the held-out kinds "
+                                          "each results.json records)")
     parser.add_argument("--method", default="qtg",
                         help="the method to report (default qtg; `new` in a --checkpoint new=... evaluation)")
     args = parser.parse_args(argv)
-    holdout = [h for h in args.holdout.split(",") if h]
+    holdout = None if args.holdout is None else [h for h in args.holdout.split(",") if h]
     try:
         for i, folder in enumerate(args.folders):
             print(("\n" if i else "") + "\n".join(report(folder, holdout, args.method)))
