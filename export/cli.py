@@ -13,6 +13,8 @@ stays fast.
 import argparse
 import importlib
 import math
+import os
+import select
 import sys
 
 # (name, module under qtg_export, help)
@@ -276,17 +278,35 @@ def build_parser():
 def main(argv=None):
     """Run ``qtg``; returns the exit code. A user error (:data:`USER_ERRORS`: a bad file,
     folder or value) is one line ``qtg COMMAND: error: ...`` on stderr and exit code 2;
-    Ctrl-C is one line and 130; anything else is a bug and raises."""
+    Ctrl-C is one line and 130; stdout's reader gone (``qtg ops | head -1``) is a quiet
+    stop and 141, as a shell reports it; anything else is a bug and raises."""
     parser = build_parser()
     a = parser.parse_args(argv)
     try:
-        return a.func(a) or 0
+        code = a.func(a) or 0
+        sys.stdout.flush()  # here, not at exit, so that a closed pipe is seen below
+        return code
     except USER_ERRORS as e:
         print(f"qtg {a.command}: error: {error_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"qtg {a.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        if not stdout_closed():
+            raise  # another pipe (a worker's, a socket): a bug or a failure to see
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's own flush at exit fails no more
+        return 141  # 128 + SIGPIPE
+
+
+def stdout_closed():
+    """Whether stdout is a pipe or socket whose reader has gone (poll's POLLERR)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll (Windows), no file descriptor
+        return False
 
 
 def error_line(e):

@@ -74,3 +74,32 @@ def test_a_new_folder_goes_again_when_nothing_was_written_in_it(tmp_path):
         (there / "a" / "b" / "written").write_text("x")
         raise ValueError("failed")
     assert (there / "a" / "b" / "written").is_file()
+
+
+CLOSED_STDOUT = """
+import os, sys
+if sys.argv[1] == "stdout":
+    read, write = os.pipe()
+    os.close(read)  # the reader has gone, as `qtg ops | head -1` after its line
+    os.dup2(write, 1)
+from qtg_export import cli, ops
+def chatty(a):
+    print("a line\\n" * 10)
+    if sys.argv[1] == "other-pipe":  # another pipe breaking, stdout open: not hidden
+        raise BrokenPipeError(32, "Broken pipe")
+ops.run_ops = chatty
+sys.exit(cli.main(["ops"]))
+"""
+
+
+@pytest.mark.parametrize("case", ["stdout", "other-pipe"])
+def test_a_closed_stdout_is_a_quiet_stop(case):
+    """``qtg ... | head``: no traceback, exit code 141 (a shell's for SIGPIPE); a broken pipe
+    elsewhere still raises."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", CLOSED_STDOUT, case], capture_output=True, text=True, timeout=300)
+    if case == "stdout":
+        assert done.returncode == 141 and done.stderr == "", done.stderr
+    else:
+        assert done.returncode == 1 and "BrokenPipeError" in done.stderr and "Traceback" in done.stderr
