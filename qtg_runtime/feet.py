@@ -54,8 +54,8 @@ HEIGHT_CM = metrics.CONTACT_HEIGHT_CM  # a foot joint below floor + this is low
 # ... and one slower than this (cm per frame, horizontal) is planted, by transition length
 # (frames, cm per frame; linear in between, constant beyond the ends: contact_speed). Chosen
 # on the val split with the shipped model (benchmarks/feet_sweep.py,
-# benchmarks/results/2026-12-18-feet-sweep-0bedcce4.txt): at 10, 30 and 60 frames, the smallest
-# of 4-8 whose foot skate is at most the truth's (the MPJPE raised by at most 2.2% on val, at 10
+# benchmarks/results/2026-12-18-feet-sweep-ac024951.txt): at 10, 30 and 60 frames, the smallest
+# of 4-8 whose foot skate is at most the truth's (the MPJPE raised by at most 2.1% on val, at 10
 # frames). Generated feet that should rest creep at 2-7 cm/frame (more in long transitions, where
 # the gate leaves more of interpolation's sliding), where the truth's rest below 1.
 SPEED_BY_LENGTH = ((10, 4.0), (30, 4.0), (60, 6.0))
