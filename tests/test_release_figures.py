@@ -99,3 +99,16 @@ def test_bad_folders_are_named(figures, tmp_path, capsys):
     (tmp_path / "bad" / "results.json").write_text("{not json")
     assert figures.main([str(tmp_path / "bad")]) == 2
     assert "bad/results.json: not a JSON file" in capsys.readouterr().err
+
+
+def test_a_closed_stdout_is_a_quiet_stop(tmp_path):
+    """``release_figures.py ... | head -1``: no traceback, exit code 141."""
+    import subprocess
+    import sys
+    folder = write_results(tmp_path / "r", {"walk": kind(10, 0.2, 0.0)})
+    script = ("import os, runpy, sys\n"
+              "read, write = os.pipe(); os.close(read); os.dup2(write, 1)\n"
+              f"sys.argv = ['release_figures.py', {str(folder)!r}]\n"
+              f"runpy.run_path({str(ROOT / 'tools' / 'release_figures.py')!r}, run_name='__main__')\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 141 and done.stderr == "", done.stderr

@@ -25,6 +25,7 @@ this file. The standard library only; paths are relative to the working director
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -112,9 +113,13 @@ def main(argv=None):
     try:
         for i, folder in enumerate(args.folders):
             print(("\n" if i else "") + "\n".join(report(folder, holdout, args.method)))
+        sys.stdout.flush()  # here, not at exit, so that a closed pipe is seen below
     except ValueError as e:
         print(f"release_figures: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # stdout's reader has gone (`... | head`): stop quietly, as qtg does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return 0
 
 
