@@ -2,6 +2,9 @@
 before any work: ``qtg bench``'s --json and limits, and the shared guards of
 :mod:`qtg_export.paths` (audit findings 4, 16, 23)."""
 
+import subprocess
+import sys
+
 import pytest
 
 from qtg_export import cli, paths
@@ -96,8 +99,6 @@ sys.exit(cli.main(["ops"]))
 def test_a_closed_stdout_is_a_quiet_stop(case):
     """``qtg ... | head``: no traceback, exit code 141 (a shell's for SIGPIPE); a broken pipe
     elsewhere still raises."""
-    import subprocess
-    import sys
     done = subprocess.run([sys.executable, "-c", CLOSED_STDOUT, case], capture_output=True, text=True, timeout=300)
     if case == "stdout":
         assert done.returncode == 141 and done.stderr == "", done.stderr

@@ -3,6 +3,8 @@
 import importlib.util
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -103,8 +105,6 @@ def test_bad_folders_are_named(figures, tmp_path, capsys):
 
 def test_a_closed_stdout_is_a_quiet_stop(tmp_path):
     """``release_figures.py ... | head -1``: no traceback, exit code 141."""
-    import subprocess
-    import sys
     folder = write_results(tmp_path / "r", {"walk": kind(10, 0.2, 0.0)})
     script = ("import os, runpy, sys\n"
               "read, write = os.pipe(); os.close(read); os.dup2(write, 1)\n"
